@@ -1,0 +1,236 @@
+"""The robot model: tubes (geometry, stiffness, precurvature profile) and their nesting.
+
+Units: m, N m^2 (stiffness), 1/m (curvature), kg/m (linear density). Tube order: outermost first.
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from ._validation import as_float_array, is_concrete, require, require_finite
+
+
+class Tube(eqx.Module):
+    """One superelastic tube: a straight proximal part and piecewise-constant precurvature.
+
+    The precurvature profile is a list of sections along the tube, measured from its proximal end:
+    section `j` starts at `section_starts[j]` (m) and has the curvature vector
+    `(section_curvatures[j, 0], section_curvatures[j, 1], 0)` (1/m) in the tube's own material
+    frame. The usual tube, `Tube(length, curved_length, curvature, ...)`, has two sections: straight
+    from 0, then curved about its x axis from `length - curved_length` to the distal end.
+
+    **Fields:**
+    - `length`: total length L (m), > 0.
+    - `section_starts`: (S,) ascending, first 0, last <= L (m).
+    - `section_curvatures`: (S, 2) precurvature (kappa_x, kappa_y) of each section (1/m).
+    - `bending_stiffness`: EI (N m^2), > 0. `torsional_stiffness`: GJ (N m^2), > 0.
+    - `outer_diameter`, `inner_diameter`: m, NaN when unknown (used for nesting checks and weight).
+    - `linear_density`: mass per unit length (kg/m), >= 0; only gravity loads use it.
+    """
+
+    length: Float[Array, ""]
+    section_starts: Float[Array, " S"]
+    section_curvatures: Float[Array, "S 2"]
+    bending_stiffness: Float[Array, ""]
+    torsional_stiffness: Float[Array, ""]
+    outer_diameter: Float[Array, ""]
+    inner_diameter: Float[Array, ""]
+    linear_density: Float[Array, ""]
+
+    def __init__(
+        self,
+        length,
+        curved_length,
+        curvature,
+        bending_stiffness,
+        torsional_stiffness,
+        *,
+        outer_diameter=math.nan,
+        inner_diameter=math.nan,
+        linear_density=0.0,
+    ):
+        length = as_float_array(length, "Tube.length", ())
+        curved_length = as_float_array(curved_length, "Tube.curved_length", ())
+        curvature = as_float_array(curvature, "Tube.curvature", ())
+        require_finite(curved_length, "Tube.curved_length")
+        require(curved_length >= 0, "Tube.curved_length", "must be >= 0", curved_length)
+        require(curved_length <= length, "Tube.curved_length",
+                "must not exceed Tube.length (the curved part is part of the tube)", curved_length)
+        self.length = length
+        self.section_starts = jnp.stack([jnp.zeros_like(length), length - curved_length])
+        self.section_curvatures = jnp.stack(
+            [jnp.zeros(2, length.dtype), jnp.stack([curvature, jnp.zeros_like(curvature)])]
+        )
+        self.bending_stiffness = as_float_array(bending_stiffness, "Tube.bending_stiffness", ())
+        self.torsional_stiffness = as_float_array(torsional_stiffness, "Tube.torsional_stiffness", ())
+        self.outer_diameter = as_float_array(outer_diameter, "Tube.outer_diameter", ())
+        self.inner_diameter = as_float_array(inner_diameter, "Tube.inner_diameter", ())
+        self.linear_density = as_float_array(linear_density, "Tube.linear_density", ())
+
+    def __check_init__(self):
+        for name in ("length", "bending_stiffness", "torsional_stiffness", "section_curvatures",
+                     "section_starts", "linear_density"):
+            require_finite(getattr(self, name), f"Tube.{name}")
+        require(self.length > 0, "Tube.length", "must be > 0 m", self.length)
+        require(self.bending_stiffness > 0, "Tube.bending_stiffness", "must be > 0 N m^2",
+                self.bending_stiffness)
+        require(self.torsional_stiffness > 0, "Tube.torsional_stiffness", "must be > 0 N m^2",
+                self.torsional_stiffness)
+        require(self.linear_density >= 0, "Tube.linear_density", "must be >= 0 kg/m",
+                self.linear_density)
+        starts = self.section_starts
+        if starts.ndim != 1 or starts.shape[0] < 1:
+            raise ValueError(f"Tube.section_starts: expected shape (S,) with S >= 1, got {starts.shape}")
+        if self.section_curvatures.shape != (starts.shape[0], 2):
+            raise ValueError(
+                f"Tube.section_curvatures: expected shape ({starts.shape[0]}, 2), "
+                f"got {self.section_curvatures.shape}"
+            )
+        require(starts[0] == 0, "Tube.section_starts", "the first section must start at 0", starts)
+        require(jnp.all(jnp.diff(starts) >= 0), "Tube.section_starts", "must be ascending", starts)
+        require(starts[-1] <= self.length, "Tube.section_starts",
+                "must lie within the tube (<= Tube.length)", starts)
+        if is_concrete(self.outer_diameter, self.inner_diameter):
+            od, id_ = np.asarray(self.outer_diameter), np.asarray(self.inner_diameter)
+            if not np.isnan(od):
+                require(od > 0, "Tube.outer_diameter", "must be > 0 m", od)
+            if not np.isnan(id_):
+                require(id_ >= 0, "Tube.inner_diameter", "must be >= 0 m", id_)
+            if not (np.isnan(od) or np.isnan(id_)):
+                require(id_ < od, "Tube.inner_diameter", "must be smaller than Tube.outer_diameter",
+                        id_)
+
+    @classmethod
+    def from_sections(
+        cls,
+        length,
+        section_starts,
+        section_curvatures,
+        bending_stiffness,
+        torsional_stiffness,
+        **kwargs,
+    ) -> Tube:
+        """A tube with a general piecewise-constant precurvature profile (see the class docstring).
+
+        `section_starts` (S,) in m from the proximal end, first 0; `section_curvatures` (S, 2) in 1/m.
+        """
+        tube = cls(length, 0.0, 0.0, bending_stiffness, torsional_stiffness, **kwargs)
+        starts = as_float_array(section_starts, "Tube.section_starts")
+        curvatures = as_float_array(section_curvatures, "Tube.section_curvatures")
+        tube = eqx.tree_at(lambda t: (t.section_starts, t.section_curvatures), tube,
+                           (starts, curvatures))
+        tube.__check_init__()
+        return tube
+
+    @classmethod
+    def from_geometry(
+        cls,
+        length,
+        curved_length,
+        curvature,
+        outer_diameter,
+        inner_diameter,
+        youngs_modulus,
+        *,
+        shear_modulus=None,
+        poisson_ratio=None,
+        density=0.0,
+    ) -> Tube:
+        """A tube from its cross-section and material: EI = E I, GJ = G J with
+        I = pi (D^4 - d^4) / 64, J = 2 I, and G = E / (2 (1 + nu)) when `poisson_ratio` is given.
+
+        Diameters in m, moduli in Pa, density in kg/m^3 (mass per length = density * area).
+        Give exactly one of `shear_modulus` and `poisson_ratio`.
+        """
+        if (shear_modulus is None) == (poisson_ratio is None):
+            raise ValueError(
+                "Tube.from_geometry: give exactly one of shear_modulus and poisson_ratio"
+            )
+        od = as_float_array(outer_diameter, "Tube.outer_diameter", ())
+        id_ = as_float_array(inner_diameter, "Tube.inner_diameter", ())
+        e = as_float_array(youngs_modulus, "Tube.youngs_modulus", ())
+        require(e > 0, "Tube.youngs_modulus", "must be > 0 Pa", e)
+        require(od > 0, "Tube.outer_diameter", "must be > 0 m", od)
+        require((id_ >= 0) & (id_ < od), "Tube.inner_diameter",
+                "must satisfy 0 <= inner_diameter < outer_diameter", id_)
+        if shear_modulus is not None:
+            g = as_float_array(shear_modulus, "Tube.shear_modulus", ())
+            require(g > 0, "Tube.shear_modulus", "must be > 0 Pa", g)
+        else:
+            nu = as_float_array(poisson_ratio, "Tube.poisson_ratio", ())
+            require((nu > -1) & (nu < 0.5), "Tube.poisson_ratio", "must lie in (-1, 0.5)", nu)
+            g = e / (2 * (1 + nu))
+        second_moment = math.pi * (od**4 - id_**4) / 64
+        area = math.pi * (od**2 - id_**2) / 4
+        rho = as_float_array(density, "Tube.density", ())
+        require(rho >= 0, "Tube.density", "must be >= 0 kg/m^3", rho)
+        return cls(
+            length,
+            curved_length,
+            curvature,
+            e * second_moment,
+            g * 2 * second_moment,
+            outer_diameter=od,
+            inner_diameter=id_,
+            linear_density=rho * area,
+        )
+
+
+class Robot(eqx.Module):
+    """A concentric-tube robot: its tubes, outermost first.
+
+    The model assumes the tubes are concentric and frictionless. Nesting rules checked here:
+    each inner tube is at least as long as the tube around it (otherwise no joint values can put its
+    distal end at or beyond the outer tube's), and, where diameters are known, an inner tube's outer
+    diameter is below its outer tube's inner diameter.
+    """
+
+    tubes: tuple[Tube, ...]
+
+    def __init__(self, tubes):
+        tubes = tuple(tubes)
+        if len(tubes) == 0:
+            raise ValueError("Robot.tubes: need at least one tube")
+        for index, tube in enumerate(tubes):
+            if not isinstance(tube, Tube):
+                raise TypeError(f"Robot.tubes[{index}]: expected a ctr.Tube, got {type(tube).__name__}")
+        self.tubes = tubes
+
+    def __check_init__(self):
+        for i in range(len(self.tubes) - 1):
+            outer, inner = self.tubes[i], self.tubes[i + 1]
+            require(inner.length >= outer.length, f"Robot.tubes[{i + 1}].length",
+                    f"an inner tube must be at least as long as its outer tube tubes[{i}] "
+                    f"({np.asarray(outer.length) if is_concrete(outer.length) else '?'} m)",
+                    inner.length)
+            if is_concrete(inner.outer_diameter, outer.inner_diameter):
+                od, id_ = np.asarray(inner.outer_diameter), np.asarray(outer.inner_diameter)
+                if not (np.isnan(od) or np.isnan(id_)):
+                    require(od < id_, f"Robot.tubes[{i + 1}].outer_diameter",
+                            f"must be below the inner diameter of its outer tube tubes[{i}] "
+                            f"({id_} m)", od)
+
+    @property
+    def num_tubes(self) -> int:
+        return len(self.tubes)
+
+    @property
+    def lengths(self) -> Float[Array, " N"]:
+        return jnp.stack([t.length for t in self.tubes])
+
+    @property
+    def bending_stiffness(self) -> Float[Array, " N"]:
+        return jnp.stack([t.bending_stiffness for t in self.tubes])
+
+    @property
+    def torsional_stiffness(self) -> Float[Array, " N"]:
+        return jnp.stack([t.torsional_stiffness for t in self.tubes])
+
+    @property
+    def linear_density(self) -> Float[Array, " N"]:
+        return jnp.stack([t.linear_density for t in self.tubes])

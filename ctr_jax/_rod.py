@@ -1,0 +1,86 @@
+"""The Kirchhoff-rod equations of a concentric-tube robot along its arc length s.
+
+Frames: the backbone carries a Bishop (rotation-minimising) frame R(s), with R(0) = I = the world
+frame at the base, so R' = R hat(omega) with omega = (omega_x, omega_y, 0). Tube i's material frame is
+R Rz(theta_i): theta_i is its angle about the tangent relative to the Bishop frame, and
+theta_i' = u_iz, the tube's torsion.
+
+Moment balance over the present tubes (world moment m, Bishop components m_b = R^T m):
+    (m_b)_xy = sum_i EI_i (omega - Rz(theta_i) u*_i)   =>   omega from m_b and the precurvatures,
+torsion of each tube from its own balance about its tangent (frictionless: no torque between tubes):
+    (m_iz)' = EI_i (u_ix u*_iy - u_iy u*_ix) - [outermost tube] l . tangent,   u_iz = m_iz / GJ_i,
+and the whole cross-section: p' = R e3, m' = -p' x n - l, with the internal force n(s) known in
+closed form from the loads (they are given in the world frame).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ._rotation import quaternion_derivative_bishop, quaternion_to_matrix
+
+
+class RodState(eqx.Module):
+    """The integrated state at one arc length.
+
+    - `quaternion` (4,): the Bishop frame R as (w, x, y, z), not necessarily of unit norm.
+    - `position` (3,) m, world. `moment` (3,) N m: internal moment m, world (the moment the distal
+      part exerts on the proximal part).
+    - `tube_angles` (N,) rad: theta_i. `torsional_moments` (N,) N m: m_iz = GJ_i u_iz.
+    """
+
+    quaternion: Float[Array, "4"]
+    position: Float[Array, "3"]
+    moment: Float[Array, "3"]
+    tube_angles: Float[Array, " N"]
+    torsional_moments: Float[Array, " N"]
+
+
+class RodConstants(eqx.Module):
+    """What the vector field needs besides the per-step grid data."""
+
+    bending_stiffness: Float[Array, " N"]
+    torsional_stiffness: Float[Array, " N"]
+    distributed_moment: Float[Array, "3"]
+
+
+def bending_curvature(moment_bishop_xy, tube_angles, precurvature, present_stiffness):
+    """Backbone curvature (omega_x, omega_y) (1/m) and the precurvatures in the Bishop frame.
+
+    `present_stiffness` (N,) is EI_i for present tubes and 0 for absent ones.
+    """
+    c, s = jnp.cos(tube_angles), jnp.sin(tube_angles)
+    kx, ky = precurvature[:, 0], precurvature[:, 1]
+    bishop_kx = c * kx - s * ky
+    bishop_ky = s * kx + c * ky
+    total = jnp.sum(present_stiffness)
+    omega_x = (moment_bishop_xy[0] + jnp.sum(present_stiffness * bishop_kx)) / total
+    omega_y = (moment_bishop_xy[1] + jnp.sum(present_stiffness * bishop_ky)) / total
+    return omega_x, omega_y, bishop_kx, bishop_ky
+
+
+def rod_vector_field(s, y: RodState, args) -> RodState:
+    """d(state)/ds for the step described by `args = (RodConstants, one row of StepGrid)`."""
+    constants, step = args
+    rotation = quaternion_to_matrix(y.quaternion)
+    tangent = rotation[:, 2]
+    moment_bishop = rotation.T @ y.moment
+    present = step.present
+    stiffness = constants.bending_stiffness * present
+    omega_x, omega_y, bishop_kx, bishop_ky = bending_curvature(
+        moment_bishop[:2], y.tube_angles, step.precurvature, stiffness
+    )
+    force = step.force_at_segment_end + step.force_rate * (step.segment_end - s)
+    axial_distributed_moment = jnp.dot(tangent, constants.distributed_moment)
+    # (u_i x u*_i)_z = (omega x Rz(theta_i) u*_i)_z, since rotations about z keep z-components
+    torque_rate = (stiffness * (omega_x * bishop_ky - omega_y * bishop_kx)
+                   - step.outermost * axial_distributed_moment)
+    return RodState(
+        quaternion=quaternion_derivative_bishop(y.quaternion, omega_x, omega_y),
+        position=tangent,
+        moment=-jnp.cross(tangent, force) - constants.distributed_moment,
+        tube_angles=present * y.torsional_moments / constants.torsional_stiffness,
+        torsional_moments=torque_rate,
+    )

@@ -1,0 +1,48 @@
+"""Rotation helpers: unit quaternions (w, x, y, z) and rotations about the z axis."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+
+def quaternion_to_matrix(q: Float[Array, "4"]) -> Float[Array, "3 3"]:
+    """Rotation matrix of the quaternion `q` = (w, x, y, z), which need not be normalised.
+
+    The homogeneous form divides by |q|^2, so a Runge-Kutta step that changes |q| slightly does not
+    change the rotation it represents; the result is orthonormal to rounding for any non-zero `q`.
+    """
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    s = 2.0 / (w * w + x * x + y * y + z * z)
+    return jnp.stack(
+        [
+            jnp.stack([1 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)]),
+            jnp.stack([s * (x * y + w * z), 1 - s * (x * x + z * z), s * (y * z - w * x)]),
+            jnp.stack([s * (x * z - w * y), s * (y * z + w * x), 1 - s * (x * x + y * y)]),
+        ]
+    )
+
+
+def quaternion_derivative_bishop(
+    q: Float[Array, "4"], omega_x: Float[Array, ""], omega_y: Float[Array, ""]
+) -> Float[Array, "4"]:
+    """dq/ds = q * (0, omega) / 2 for a body-frame angular rate omega = (omega_x, omega_y, 0)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return 0.5 * jnp.stack(
+        [
+            -x * omega_x - y * omega_y,
+            w * omega_x - z * omega_y,
+            w * omega_y + z * omega_x,
+            x * omega_y - y * omega_x,
+        ]
+    )
+
+
+def rotation_z(angle: Float[Array, "*batch"]) -> Float[Array, "*batch 3 3"]:
+    """Rotation matrix Rz(angle) about the z axis (right-handed, angle in rad)."""
+    c, s = jnp.cos(angle), jnp.sin(angle)
+    zero, one = jnp.zeros_like(angle), jnp.ones_like(angle)
+    return jnp.stack(
+        [jnp.stack([c, -s, zero], -1), jnp.stack([s, c, zero], -1), jnp.stack([zero, zero, one], -1)],
+        -2,
+    )

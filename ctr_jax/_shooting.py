@@ -1,0 +1,280 @@
+"""The shooting solve: Newton (optimistix) on the base moments so that the tip conditions hold.
+
+Unknowns at s = 0 (scaled by a reference moment so that tolerances are dimensionless): the
+backbone's bending moment (x, y) in the base frame and the N torsional moments. Residuals at the
+tip: the bending moment minus the applied tip moment (Bishop x, y components), and for each tube
+its torsional moment at its distal end (frozen beyond it), which must vanish, except the
+innermost tube's, which must equal the axial component of the tip moment.
+Derivatives of the solution come from the implicit function theorem (`optx.ImplicitAdjoint`).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import optimistix as optx
+
+from ._equilibrium import Equilibrium
+from ._integrate import RK4, integrate
+from ._joints import Joints
+from ._loads import Loads
+from ._robot import Robot
+from ._rod import RodConstants, RodState
+from ._rotation import quaternion_to_matrix, rotation_z
+from ._segments import StepGrid, distal_ends, step_grid
+from ._validation import error_if, is_concrete
+
+_DEFAULT_TOLERANCE = {jnp.dtype("float64"): 1e-10, jnp.dtype("float32"): 2e-5}
+
+
+class ShootingSolver(eqx.Module):
+    """Settings of the shooting solve.
+
+    - `num_steps`: integration steps over [0, tip], spread over the segments (static).
+    - `integrator`: a diffrax explicit Runge-Kutta solver (default: classic RK4, order 4).
+    - `rtol`, `atol`: Newton tolerances on the scaled unknowns and residuals (dimensionless; the
+      reference moment is sum(EI) / tip arc length). None: 1e-10 in float64, 2e-5 in float32.
+    - `max_newton_steps`: Newton iterations before giving up (then `converged` is False).
+    """
+
+    num_steps: int = eqx.field(static=True, default=64)
+    integrator: diffrax.AbstractSolver = RK4(scan_kind="lax")
+    rtol: float | None = eqx.field(static=True, default=None)
+    atol: float | None = eqx.field(static=True, default=None)
+    max_newton_steps: int = eqx.field(static=True, default=30)
+
+    def tolerances(self, dtype) -> tuple[float, float]:
+        default = _DEFAULT_TOLERANCE.get(jnp.dtype(dtype), 1e-10)
+        return (default if self.rtol is None else self.rtol,
+                default if self.atol is None else self.atol)
+
+
+class _Problem(eqx.Module):
+    """Everything the residual needs for one configuration (a PyTree of arrays)."""
+
+    constants: RodConstants
+    grid: StepGrid
+    base_rotation: jax.Array  # (N,) alpha_i
+    base_translation: jax.Array  # (N,) beta_i
+    tip_moment: jax.Array  # (3,)
+    moment_scale: jax.Array  # ()
+
+
+def _initial_state(unknowns, problem: _Problem) -> RodState:
+    scale = problem.moment_scale
+    bending = unknowns[:2] * scale
+    torsion = unknowns[2:] * scale
+    twist_behind_base = -problem.base_translation * torsion / problem.constants.torsional_stiffness
+    dtype = unknowns.dtype
+    return RodState(
+        quaternion=jnp.array([1.0, 0.0, 0.0, 0.0], dtype),
+        position=jnp.zeros(3, dtype),
+        moment=jnp.concatenate([bending, jnp.sum(torsion)[None]]),
+        tube_angles=problem.base_rotation + twist_behind_base,
+        torsional_moments=torsion,
+    )
+
+
+def _tip_residual(tip: RodState, problem: _Problem):
+    rotation = quaternion_to_matrix(tip.quaternion)
+    bending = rotation.T @ (tip.moment - problem.tip_moment)
+    axial_tip_moment = jnp.dot(rotation[:, 2], problem.tip_moment)
+    num_tubes = tip.torsional_moments.shape[0]
+    target = jnp.zeros(num_tubes, tip.moment.dtype).at[-1].set(axial_tip_moment)
+    residual = jnp.concatenate([bending[:2], tip.torsional_moments - target])
+    return residual / problem.moment_scale
+
+
+def _shooting_residual(unknowns, args):
+    problem, integrator = args
+    tip = integrate(integrator, _initial_state(unknowns, problem), problem.constants, problem.grid,
+                    save_all=False)
+    return _tip_residual(tip, problem)
+
+
+def _configuration_checks(robot: Robot, joints: Joints, loads: Loads):
+    """(condition that must hold, message) pairs that involve joint and load values."""
+    beta = joints.translation
+    ends = distal_ends(robot, joints)
+    checks = [
+        (jnp.all(jnp.isfinite(beta)) & jnp.all(jnp.isfinite(joints.rotation)),
+         "Joints: translation and rotation must be finite (no NaN or infinity)"),
+        (jnp.all(beta <= 0), "Joints.translation: every beta_i must be <= 0"),
+        (jnp.all(beta[:-1] >= beta[1:]),
+         "Joints.translation: nesting order broken, need beta_outer >= beta_inner (an inner "
+         "tube's base cannot be in front of its outer tube's base)"),
+        (jnp.all(ends > 0),
+         "Joints.translation: a tube's distal end beta_i + L_i lies at or behind s = 0"),
+        (jnp.all(ends[:-1] <= ends[1:]),
+         "Joints.translation: nesting order broken, every inner tube's distal end beta_i + L_i "
+         "must be at or beyond its outer tube's"),
+        (jnp.all(loads.point_force_positions <= ends[-1]),
+         "Loads.point_force_positions: must be <= the robot tip arc length beta_N + L_N"),
+    ]
+    for name in ("tip_force", "tip_moment", "point_forces", "point_force_positions",
+                 "distributed_force", "distributed_moment"):
+        checks.append((jnp.all(jnp.isfinite(getattr(loads, name))),
+                       f"Loads.{name}: must be finite (no NaN or infinity)"))
+    return checks
+
+
+def _check_shapes(robot: Robot, joints: Joints, loads: Loads) -> None:
+    n = robot.num_tubes
+    if joints.translation.shape != (n,):
+        raise ValueError(
+            f"Joints.translation: expected shape ({n},) for a robot of {n} tubes, got "
+            f"{joints.translation.shape} (batch with jax.vmap)"
+        )
+    if joints.rotation.shape != (n,):
+        raise ValueError(f"Joints.rotation: expected shape ({n},), got {joints.rotation.shape}")
+    for name in ("tip_force", "tip_moment", "distributed_force", "distributed_moment"):
+        if getattr(loads, name).shape != (3,):
+            raise ValueError(f"Loads.{name}: expected shape (3,), got {getattr(loads, name).shape}"
+                             " (batch with jax.vmap)")
+    k = loads.point_force_positions.shape
+    if len(k) != 1 or loads.point_forces.shape != (k[0], 3):
+        raise ValueError(f"Loads.point_forces: expected shapes (K,) and (K, 3), got {k} and "
+                         f"{loads.point_forces.shape}")
+    if loads.tube_distributed_force is not None and loads.tube_distributed_force.shape != (n, 3):
+        raise ValueError(f"Loads.tube_distributed_force: expected shape ({n}, 3), got "
+                         f"{loads.tube_distributed_force.shape}")
+
+
+def solve(
+    robot: Robot,
+    joints: Joints,
+    loads: Loads | None = None,
+    *,
+    solver: ShootingSolver = ShootingSolver(),
+    guess: Equilibrium | jax.Array | None = None,
+    samples: Literal["backbone", "tip"] = "backbone",
+    throw: bool = False,
+) -> Equilibrium:
+    """Equilibrium of `robot` at `joints` under `loads` (world frame, SI units).
+
+    **Arguments:**
+    - `robot`, `joints` (arrays of shape (N,)), `loads` (None: unloaded).
+    - `solver`: a `ShootingSolver` (steps, integrator, tolerances).
+    - `guess`: a previous `Equilibrium` (warm start from its shooting unknowns) or an (N + 2,)
+      array of base moments in N m; None starts from zero moments.
+    - `samples`: "backbone" (every step) or "tip" (only the tip: cheaper for large sweeps).
+    - `throw`: raise if the Newton solve did not converge (else see `converged`).
+
+    Works under `jax.jit`, `jax.vmap` (batch joints and/or loads) and forward/reverse autodiff
+    (implicit differentiation; no derivatives through Newton's iterations).
+
+    **Returns:** an `Equilibrium`.
+    """
+    if loads is None:
+        loads = Loads()
+    if not isinstance(robot, Robot):
+        raise TypeError(f"robot: expected a ctr.Robot, got {type(robot).__name__}")
+    if not isinstance(joints, Joints):
+        raise TypeError(f"joints: expected a ctr.Joints, got {type(joints).__name__}")
+    if not isinstance(loads, Loads):
+        raise TypeError(f"loads: expected a ctr.Loads, got {type(loads).__name__}")
+    if samples not in ("backbone", "tip"):
+        raise ValueError(f"samples: expected 'backbone' or 'tip', got {samples!r}")
+    _check_shapes(robot, joints, loads)
+    checks = _configuration_checks(robot, joints, loads)
+    if is_concrete(robot, joints, loads):
+        for condition, message in checks:
+            if not bool(condition):
+                raise ValueError(message)
+    if isinstance(guess, Equilibrium):
+        guess = guess.shooting_unknowns
+    return _solve(robot, joints, loads, solver, guess, samples, throw)
+
+
+@eqx.filter_jit
+def _solve(robot, joints, loads, solver, guess, samples, throw) -> Equilibrium:
+    translation = joints.translation
+    for condition, message in _configuration_checks(robot, joints, loads):
+        translation = error_if(translation, jnp.logical_not(condition), message)
+    joints = Joints(translation, joints.rotation)
+
+    grid = step_grid(robot, joints, loads, solver.num_steps)
+    dtype = grid.start.dtype
+    tip_arc_length = distal_ends(robot, joints)[-1]
+    problem = _Problem(
+        constants=RodConstants(robot.bending_stiffness, robot.torsional_stiffness,
+                               loads.distributed_moment),
+        grid=grid,
+        base_rotation=joints.rotation,
+        base_translation=translation,
+        tip_moment=loads.tip_moment,
+        moment_scale=jnp.sum(robot.bending_stiffness) / tip_arc_length,
+    )
+    num_unknowns = robot.num_tubes + 2
+    if guess is None:
+        unknowns0 = jnp.zeros(num_unknowns, dtype)
+    else:
+        guess = jnp.asarray(guess, dtype)
+        if guess.shape != (num_unknowns,):
+            raise ValueError(f"guess: expected shape ({num_unknowns},), got {guess.shape}")
+        unknowns0 = jax.lax.stop_gradient(guess) / problem.moment_scale
+    rtol, atol = solver.tolerances(dtype)
+    newton = optx.Newton(rtol=rtol, atol=atol)
+    solution = optx.root_find(
+        _shooting_residual,
+        newton,
+        unknowns0,
+        args=(problem, solver.integrator),
+        max_steps=solver.max_newton_steps,
+        adjoint=optx.ImplicitAdjoint(),
+        throw=False,
+    )
+    unknowns = solution.value
+    states = integrate(solver.integrator, _initial_state(unknowns, problem), problem.constants,
+                       grid, save_all=True)
+    residual = _tip_residual(jax.tree_util.tree_map(lambda x: x[-1], states), problem)
+    converged = (solution.result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(residual))
+    equilibrium = _equilibrium_from_states(states, grid, problem, unknowns, residual, converged,
+                                           solution, samples)
+    if throw:
+        equilibrium = error_if(
+            equilibrium, jnp.logical_not(converged),
+            "ctr.solve: the shooting (Newton) solve did not converge; try a warm start (guess=), "
+            "load ramping, more ShootingSolver.max_newton_steps, or check the loads",
+        )
+    return equilibrium
+
+
+def _equilibrium_from_states(states: RodState, grid: StepGrid, problem: _Problem, unknowns,
+                             residual, converged, solution, samples) -> Equilibrium:
+    arc_length = jnp.concatenate([grid.start[:1], grid.start + grid.size])
+    # the step each sample belongs to: s = 0 opens step 0, every other sample closes a step
+    step_of_sample = jnp.concatenate([jnp.zeros(1, jnp.int32),
+                                      jnp.arange(grid.start.shape[0], dtype=jnp.int32)])
+    if samples == "tip":
+        states = jax.tree_util.tree_map(lambda x: x[-1:], states)
+        arc_length, step_of_sample = arc_length[-1:], step_of_sample[-1:]
+    present = grid.present[step_of_sample]
+    force = (grid.force_at_segment_end[step_of_sample]
+             + grid.force_rate[step_of_sample]
+             * (grid.segment_end[step_of_sample] - arc_length)[:, None])
+    rotations = jax.vmap(quaternion_to_matrix)(states.quaternion)
+    tip_rotation = rotations[-1] @ rotation_z(states.tube_angles[-1, -1])
+    gj = problem.constants.torsional_stiffness
+    return Equilibrium(
+        arc_length=arc_length,
+        positions=states.position,
+        rotations=rotations,
+        tube_angles=states.tube_angles,
+        tube_torsion=present * states.torsional_moments / gj[None, :],
+        tube_present=present > 0,
+        internal_moment=states.moment,
+        internal_force=force,
+        tip_position=states.position[-1],
+        tip_rotation=tip_rotation,
+        tube_twist=states.tube_angles[-1] - problem.base_rotation,
+        shooting_unknowns=unknowns * problem.moment_scale,
+        boundary_residual=residual * problem.moment_scale,
+        converged=converged,
+        result=solution.result,
+        num_newton_steps=solution.stats["num_steps"],
+    )

@@ -1,0 +1,55 @@
+"""Input checks: eager where values are concrete, `eqx.error_if` where they are traced.
+
+Every message names the object, the field and the rule, so that a bad robot file or a bad joint
+vector is found without reading the solver.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def is_concrete(*values) -> bool:
+    """True when none of `values` is a JAX tracer (so it can be checked in Python at once)."""
+    leaves = jax.tree_util.tree_leaves(values)
+    return not any(isinstance(leaf, jax.core.Tracer) for leaf in leaves)
+
+
+def as_float_array(value, name: str, shape: tuple[int, ...] | None = None) -> jax.Array:
+    """Convert `value` to a floating JAX array (JAX's default float dtype), checking its shape."""
+    if isinstance(value, jax.Array) and jnp.issubdtype(value.dtype, jnp.floating):
+        array = value
+    else:
+        try:
+            array = jnp.asarray(value, dtype=jnp.result_type(float))
+        except (TypeError, ValueError) as error:
+            raise TypeError(f"{name}: expected an array of real numbers, got {value!r}") from error
+    if shape is not None and array.shape != shape:
+        want = "scalar" if shape == () else f"shape {shape}"
+        raise ValueError(f"{name}: expected {want}, got shape {array.shape}")
+    return array
+
+
+def require(condition, name: str, rule: str, value=None) -> None:
+    """Raise `ValueError("<name>: <rule>")` when a concrete `condition` is false.
+
+    Traced conditions are skipped here; `error_if` repeats the check inside traced code.
+    """
+    if not is_concrete(condition):
+        return
+    if not bool(np.all(np.asarray(condition))):
+        got = "" if value is None or not is_concrete(value) else f" (got {np.asarray(value)})"
+        raise ValueError(f"{name}: {rule}{got}")
+
+
+def require_finite(value, name: str) -> None:
+    require(jnp.all(jnp.isfinite(value)) if is_concrete(value) else True, name,
+            "must be finite (no NaN or infinity)", value)
+
+
+def error_if(x, condition, message: str):
+    """`eqx.error_if` for checks that must also hold under `jit`/`vmap` (raises at run time)."""
+    return eqx.error_if(x, condition, message)
