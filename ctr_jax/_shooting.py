@@ -41,7 +41,7 @@ class ShootingSolver(eqx.Module):
     - `max_newton_steps`: Newton iterations before giving up (then `converged` is False).
     """
 
-    num_steps: int = eqx.field(static=True, default=64)
+    num_steps: int = eqx.field(static=True, default=32)
     integrator: diffrax.AbstractSolver = RK4(scan_kind="lax")
     rtol: float | None = eqx.field(static=True, default=None)
     atol: float | None = eqx.field(static=True, default=None)
@@ -94,6 +94,33 @@ def _shooting_residual(unknowns, args):
     tip = integrate(integrator, _initial_state(unknowns, problem), problem.constants, problem.grid,
                     save_all=False)
     return _tip_residual(tip, problem)
+
+
+def _rigid_guess(problem: _Problem):
+    """Scaled base moments of the torsionally rigid, straight-line estimate of the equilibrium.
+
+    Bending: the loads' moment about the base with the backbone taken straight along z. Torsion:
+    tubes held at their base angles, the unloaded backbone curvature on each step (moment balance
+    with m = 0), and the torque rate EI_i (omega x Rz(alpha_i) u*_i)_z integrated back from each
+    tube's end. A zero guess lets Newton diverge at large relative rotations; this one converges
+    in a few iterations over the whole joint space of the reference robot.
+    """
+    grid = problem.grid
+    stiffness = problem.constants.bending_stiffness[None, :] * grid.present  # (M, N)
+    c, s = jnp.cos(problem.base_rotation), jnp.sin(problem.base_rotation)
+    kx, ky = grid.precurvature[..., 0], grid.precurvature[..., 1]
+    bishop_kx, bishop_ky = c * kx - s * ky, s * kx + c * ky
+    total = jnp.sum(stiffness, axis=1)
+    omega_x = jnp.sum(stiffness * bishop_kx, axis=1) / total
+    omega_y = jnp.sum(stiffness * bishop_ky, axis=1) / total
+    torque_rate = stiffness * (omega_x[:, None] * bishop_ky - omega_y[:, None] * bishop_kx)
+    torsion = -jnp.sum(torque_rate * grid.size[:, None], axis=0)
+    middle = grid.start + 0.5 * grid.size
+    force = grid.force_at_segment_end + grid.force_rate * (grid.segment_end - middle)[:, None]
+    axis = jnp.array([0.0, 0.0, 1.0], force.dtype)
+    bending = problem.tip_moment + jnp.sum(
+        jnp.cross(axis[None, :], force) * grid.size[:, None], axis=0)
+    return jnp.concatenate([bending[:2], torsion]) / problem.moment_scale
 
 
 def _configuration_checks(robot: Robot, joints: Joints, loads: Loads):
@@ -211,7 +238,7 @@ def _solve(robot, joints, loads, solver, guess, samples, throw) -> Equilibrium:
     )
     num_unknowns = robot.num_tubes + 2
     if guess is None:
-        unknowns0 = jnp.zeros(num_unknowns, dtype)
+        unknowns0 = jax.lax.stop_gradient(_rigid_guess(problem))
     else:
         guess = jnp.asarray(guess, dtype)
         if guess.shape != (num_unknowns,):
