@@ -31,9 +31,9 @@ class RodState(eqx.Module):
     - `tube_angles` (N,) rad: theta_i. `torsional_moments` (N,) N m: m_iz = GJ_i u_iz.
     """
 
-    quaternion: Float[Array, "4"]
-    position: Float[Array, "3"]
-    moment: Float[Array, "3"]
+    quaternion: Float[Array, 4]
+    position: Float[Array, 3]
+    moment: Float[Array, 3]
     tube_angles: Float[Array, " N"]
     torsional_moments: Float[Array, " N"]
 
@@ -43,7 +43,7 @@ class RodConstants(eqx.Module):
 
     bending_stiffness: Float[Array, " N"]
     torsional_stiffness: Float[Array, " N"]
-    distributed_moment: Float[Array, "3"]
+    distributed_moment: Float[Array, 3]
 
 
 def bending_curvature(moment_bishop_xy, tube_angles, precurvature, present_stiffness):
