@@ -1,0 +1,43 @@
+"""Shared robots and small utilities for the tests."""
+
+import jax.numpy as jnp
+import numpy as np
+
+import ctr_jax as ctr
+
+REFERENCE_EI = 0.0202
+REFERENCE_GJ = 0.0156
+REFERENCE_KAPPA = 1 / 0.060
+REFERENCE_LENGTH = 0.084
+
+
+def reference_robot() -> ctr.Robot:
+    """The robot of Huang et al. (2017), Table 1 (shared/reference/huang2017-table1.md)."""
+    tube = ctr.Tube(length=REFERENCE_LENGTH, curved_length=REFERENCE_LENGTH, curvature=REFERENCE_KAPPA,
+                    bending_stiffness=REFERENCE_EI, torsional_stiffness=REFERENCE_GJ)
+    return ctr.Robot(tubes=(tube, tube))
+
+
+def three_tube_robot() -> ctr.Robot:
+    """A 3-tube robot with straight-then-curved tubes of different stiffness (staggered when translated)."""
+    return ctr.Robot(tubes=(
+        ctr.Tube(length=0.15, curved_length=0.05, curvature=1 / 0.12, bending_stiffness=0.08,
+                 torsional_stiffness=0.06),
+        ctr.Tube(length=0.20, curved_length=0.07, curvature=1 / 0.09, bending_stiffness=0.03,
+                 torsional_stiffness=0.023),
+        ctr.Tube(length=0.25, curved_length=0.09, curvature=1 / 0.07, bending_stiffness=0.012,
+                 torsional_stiffness=0.009),
+    ))
+
+
+def joints_deg(translation, rotation_deg) -> ctr.Joints:
+    return ctr.Joints(translation=jnp.asarray(translation, float),
+                      rotation=jnp.deg2rad(jnp.asarray(rotation_deg, float)))
+
+
+def solver(num_steps=64, tol=1e-12) -> ctr.ShootingSolver:
+    return ctr.ShootingSolver(num_steps=num_steps, rtol=tol, atol=tol)
+
+
+def np_(x):
+    return np.asarray(x)
