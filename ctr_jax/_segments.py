@@ -65,7 +65,7 @@ def breakpoints(robot: Robot, joints: Joints, loads: Loads) -> Float[Array, " B"
     points = [jnp.zeros((1,), tip.dtype)]
     for i, tube in enumerate(robot.tubes):
         points.append(jnp.clip(joints.translation[i] + tube.section_starts[1:], 0.0, tip))
-    points.append(ends)
+    points.append(jnp.clip(ends, 0.0, tip))
     points.append(jnp.clip(loads.point_force_positions, 0.0, tip))
     return jnp.sort(jnp.concatenate(points))
 

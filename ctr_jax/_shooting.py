@@ -28,6 +28,8 @@ from ._rotation import quaternion_to_matrix, rotation_z
 from ._segments import StepGrid, distal_ends, step_grid
 from ._validation import error_if, is_concrete
 
+# Nesting checks allow this much rounding (m), so that tube ends meant to coincide may differ by an ulp.
+NESTING_TOLERANCE = 1e-9
 _DEFAULT_TOLERANCE = {jnp.dtype("float64"): 1e-10, jnp.dtype("float32"): 2e-5}
 
 
@@ -127,18 +129,19 @@ def _configuration_checks(robot: Robot, joints: Joints, loads: Loads):
     """(condition that must hold, message) pairs that involve joint and load values."""
     beta = joints.translation
     ends = distal_ends(robot, joints)
+    slack = NESTING_TOLERANCE
     checks = [
         (jnp.all(jnp.isfinite(beta)) & jnp.all(jnp.isfinite(joints.rotation)),
          "Joints: translation and rotation must be finite (no NaN or infinity)"),
         (jnp.all(beta <= 0), "Joints.translation: every beta_i must be <= 0"),
-        (jnp.all(beta[:-1] >= beta[1:]),
+        (jnp.all(beta[:-1] >= beta[1:] - slack),
          "Joints.translation: nesting order broken, need beta_outer >= beta_inner (an inner "
          "tube's base cannot be in front of its outer tube's base)"),
         (jnp.all(ends > 0),
          "Joints.translation: a tube's distal end beta_i + L_i lies at or behind s = 0"),
-        (jnp.all(ends[:-1] <= ends[1:]),
+        (jnp.all(ends[:-1] <= ends[1:] + slack),
          "Joints.translation: nesting order broken, every inner tube's distal end beta_i + L_i "
-         "must be at or beyond its outer tube's"),
+         "must be at or beyond its outer tube's (1 nm rounding allowed)"),
         (jnp.all(loads.point_force_positions <= ends[-1]),
          "Loads.point_force_positions: must be <= the robot tip arc length beta_N + L_N"),
     ]

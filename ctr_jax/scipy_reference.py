@@ -289,7 +289,7 @@ def solve_equilibrium(
             raise ValueError("section_curvatures must have shape (len(section_starts), 2)")
     if np.any(beta > 0) or np.any(ends <= 0):
         raise ValueError("need beta_i <= 0 and beta_i + L_i > 0")
-    if np.any(np.diff(beta) > 0) or np.any(np.diff(ends) < 0):
+    if np.any(np.diff(beta) > 1e-9) or np.any(np.diff(ends) < -1e-9):  # 1 nm rounding allowed
         raise ValueError("tubes must be nested: beta non-increasing, distal ends non-decreasing")
     s_tip = ends[-1]
 

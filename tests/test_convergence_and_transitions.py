@@ -1,0 +1,100 @@
+"""Integrator convergence order, and robots with transitions against an independent adaptive solve."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ctr_jax as ctr
+from ctr_jax.scipy_reference import TubeSpec, solve_equilibrium
+from helpers import joints_deg, reference_robot, solver, three_tube_robot
+
+
+def observed_orders(robot, joints, loads, steps):
+    finest = ctr.solve(robot, joints, loads, solver=solver(steps[-1] * 8)).tip_position
+    errors = [np.linalg.norm(np.asarray(ctr.solve(robot, joints, loads, solver=solver(m)).tip_position - finest))
+              for m in steps]
+    return errors, np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+
+
+def test_rk4_tip_error_falls_at_fourth_order():
+    loads = ctr.Loads(tip_force=jnp.array([2.0, 1.0, 0.0]))
+    errors, orders = observed_orders(reference_robot(), joints_deg((0, 0), (-30, 30)), loads, [8, 16, 32, 64])
+    assert np.all(np.abs(orders - 4.0) < 0.15), (errors, orders)
+
+
+def test_fourth_order_holds_with_transitions():
+    # breakpoints at tube ends and curvature starts fall on step boundaries, so the order survives
+    joints = joints_deg((0.0, -0.02, -0.045), (0, 120, -100))
+    loads = ctr.Loads(tip_force=jnp.array([0.2, -0.3, 0.1]))
+    steps = [24, 48, 96, 192]
+    errors, orders = observed_orders(three_tube_robot(), joints, loads, steps)
+    # steps are rounded per segment, so single ratios scatter: fit the slope over the whole range
+    slope = -np.polyfit(np.log(steps), np.log(errors), 1)[0]
+    assert abs(slope - 4.0) < 0.3, (errors, orders, slope)
+
+
+def tube_specs(robot):
+    return [TubeSpec(length=float(t.length), bending_stiffness=float(t.bending_stiffness),
+                     torsional_stiffness=float(t.torsional_stiffness),
+                     section_starts=tuple(np.asarray(t.section_starts).tolist()),
+                     section_curvatures=tuple(map(tuple, np.asarray(t.section_curvatures).tolist())))
+            for t in robot.tubes]
+
+
+THREE_TUBE_CASES = [
+    # translation (m), rotation (deg), tip force (N), tip moment (N m), point force at s (m)
+    ((0.0, -0.02, -0.045), (0, 120, -100), (0.2, -0.3, 0.1), (0.0, 0.0, 0.0), None),
+    ((-0.01, -0.03, -0.08), (30, -60, 170), (0.0, 0.5, -0.4), (0.005, -0.002, 0.003), None),
+    ((0.0, -0.05, -0.07), (-45, 45, 90), (-0.3, 0.0, 0.0), (0.0, 0.0, 0.01), 0.09),
+    ((-0.04, -0.04, -0.04), (10, 10, 200), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), None),
+    # the two inner tubes end together at the tip; a point force exactly at a tube end
+    ((-0.05, -0.1, -0.1), (0, 90, -90), (0.0, 0.2, 0.0), (0.0, 0.0, 0.0), 0.1),
+]
+
+
+@pytest.mark.parametrize("translation, rotation_deg, force, moment, point_at", THREE_TUBE_CASES)
+def test_three_tubes_with_transitions_match_independent_adaptive_solve(translation, rotation_deg, force,
+                                                                        moment, point_at):
+    robot = three_tube_robot()
+    point = dict(point_force_positions=(), point_forces=())
+    if point_at is not None:
+        point = dict(point_force_positions=(point_at,), point_forces=((0.1, 0.2, -0.1),))
+    loads = ctr.Loads(tip_force=jnp.asarray(force, float), tip_moment=jnp.asarray(moment, float),
+                      distributed_force=jnp.array([0.0, -0.5, 0.0]),
+                      point_force_positions=jnp.asarray(point["point_force_positions"], float).reshape(-1),
+                      point_forces=jnp.asarray(point["point_forces"], float).reshape(-1, 3))
+    eq = ctr.solve(robot, joints_deg(translation, rotation_deg), loads, solver=solver(128))
+    assert bool(eq.converged)
+    reference = solve_equilibrium(
+        tubes=tube_specs(robot), translation=translation, rotation=np.deg2rad(rotation_deg),
+        tip_force=force, tip_moment=moment, distributed_force=(0.0, -0.5, 0.0), **point)
+    assert reference.success
+    np.testing.assert_allclose(eq.tip_position, reference.tip_position, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(eq.tip_rotation, reference.tip_rotation, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(eq.tube_twist, reference.twist, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(eq.shooting_unknowns, reference.base_unknowns, rtol=0, atol=1e-9)
+
+
+def test_distributed_moment_and_per_tube_forces_match_independent_solve():
+    robot = three_tube_robot()
+    translation, rotation_deg = (0.0, -0.03, -0.06), (20, -70, 140)
+    tube_force = np.array([[0.0, -1.0, 0.0], [0.0, -0.6, 0.0], [0.0, -0.3, 0.0]])
+    loads = ctr.Loads(tip_force=jnp.array([0.1, 0.0, 0.0]), distributed_moment=jnp.array([0.01, -0.02, 0.03]),
+                      tube_distributed_force=jnp.asarray(tube_force))
+    eq = ctr.solve(robot, joints_deg(translation, rotation_deg), loads, solver=solver(128))
+    reference = solve_equilibrium(
+        tubes=tube_specs(robot), translation=translation, rotation=np.deg2rad(rotation_deg),
+        tip_force=(0.1, 0.0, 0.0), distributed_moment=(0.01, -0.02, 0.03), tube_distributed_force=tube_force)
+    assert bool(eq.converged) and reference.success
+    np.testing.assert_allclose(eq.tip_position, reference.tip_position, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(eq.tube_twist, reference.twist, rtol=0, atol=1e-8)
+
+
+def test_default_solver_accuracy_on_three_tubes():
+    """The default ShootingSolver (32 steps) is within 1e-3 mm of the converged answer here."""
+    robot = three_tube_robot()
+    joints = joints_deg((0.0, -0.02, -0.045), (0, 120, -100))
+    loads = ctr.Loads(tip_force=jnp.array([0.2, -0.3, 0.1]))
+    fine = ctr.solve(robot, joints, loads, solver=solver(256)).tip_position
+    default = ctr.solve(robot, joints, loads).tip_position
+    assert np.linalg.norm(np.asarray(default - fine)) < 1e-6
