@@ -19,6 +19,8 @@ class Equilibrium(eqx.Module):
       (rotation-minimising) frame, columns in world; column 3 is the tangent.
     - `tube_angles` (P, N) rad: each tube's material angle about the tangent relative to the Bishop
       frame (its material frame is `rotations @ Rz(tube_angles)`); frozen beyond the tube's end.
+    - `bending_curvature` (P, 2) 1/m: the backbone's curvature (omega_x, omega_y) in the Bishop
+      frame (R' = R hat(omega), omega_z = 0).
     - `tube_torsion` (P, N) 1/m: u_iz, 0 where the tube is absent. `tube_present` (P, N) bool.
     - `internal_moment`, `internal_force` (P, 3) N m and N: what the distal part of the robot
       exerts on the proximal part across the cross-section at s (world). At s = 0 they are the
@@ -35,6 +37,7 @@ class Equilibrium(eqx.Module):
     positions: Float[Array, "P 3"]
     rotations: Float[Array, "P 3 3"]
     tube_angles: Float[Array, "P N"]
+    bending_curvature: Float[Array, "P 2"]
     tube_torsion: Float[Array, "P N"]
     tube_present: Bool[Array, "P N"]
     internal_moment: Float[Array, "P 3"]

@@ -23,7 +23,7 @@ from ._integrate import RK4, integrate
 from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
-from ._rod import RodConstants, RodState
+from ._rod import RodConstants, RodState, bending_curvature
 from ._rotation import quaternion_to_matrix, rotation_z
 from ._segments import StepGrid, distal_ends, step_grid
 from ._validation import error_if, is_concrete
@@ -290,11 +290,16 @@ def _equilibrium_from_states(states: RodState, grid: StepGrid, problem: _Problem
     rotations = jax.vmap(quaternion_to_matrix)(states.quaternion)
     tip_rotation = rotations[-1] @ rotation_z(states.tube_angles[-1, -1])
     gj = problem.constants.torsional_stiffness
+    moment_bishop = jnp.einsum("pji,pj->pi", rotations, states.moment)
+    stiffness = problem.constants.bending_stiffness[None, :] * present
+    omega_x, omega_y, _, _ = jax.vmap(bending_curvature)(
+        moment_bishop[:, :2], states.tube_angles, grid.precurvature[step_of_sample], stiffness)
     return Equilibrium(
         arc_length=arc_length,
         positions=states.position,
         rotations=rotations,
         tube_angles=states.tube_angles,
+        bending_curvature=jnp.stack([omega_x, omega_y], axis=-1),
         tube_torsion=present * states.torsional_moments / gj[None, :],
         tube_present=present > 0,
         internal_moment=states.moment,

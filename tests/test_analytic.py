@@ -29,6 +29,7 @@ def test_tip_moment_bends_a_straight_tube_into_a_circular_arc():
     expected = np.stack([0 * s, -(1 - np.cos(kappa * s)) / kappa, np.sin(kappa * s) / kappa], axis=1)
     np.testing.assert_allclose(eq.positions, expected, atol=1e-11)
     np.testing.assert_allclose(eq.tube_twist, 0.0, atol=1e-13)
+    np.testing.assert_allclose(eq.bending_curvature, np.broadcast_to([kappa, 0.0], (s.size, 2)), atol=1e-10)
 
 
 @pytest.mark.parametrize("direction", [(1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.6, -0.8, 0.0)])
