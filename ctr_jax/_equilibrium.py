@@ -42,7 +42,7 @@ class Equilibrium(eqx.Module):
     tube_present: Bool[Array, "P N"]
     internal_moment: Float[Array, "P 3"]
     internal_force: Float[Array, "P 3"]
-    tip_position: Float[Array, 3]
+    tip_position: Float[Array, "3"]
     tip_rotation: Float[Array, "3 3"]
     tube_twist: Float[Array, " N"]
     shooting_unknowns: Float[Array, " N+2"]

@@ -1,10 +1,12 @@
-"""Fixed-grid integration of the rod equations with a diffrax Runge-Kutta step inside `lax.scan`.
+"""Fixed-grid integration of the rod equations: an explicit Runge-Kutta tableau inside `lax.scan`.
 
-`diffrax.diffeqsolve` runs a `while_loop`; under `jax.vmap` and forward-mode autodiff a `lax.scan`
-over a grid whose length is static is much cheaper (see shared/STYLE.md), and our grid must put
-steps exactly on the segment breakpoints anyway. So we take diffrax's solver objects (their
-tableaux and step functions) and drive them ourselves. The step after a breakpoint is flagged as
-`made_jump` so that FSAL solvers re-evaluate the vector field there.
+The tableau comes from a diffrax solver (default: classic RK4, defined here as a diffrax solver;
+any `diffrax.AbstractERK` such as `diffrax.Tsit5()` or `diffrax.Bosh3()` works). We do not call
+`diffrax.diffeqsolve` or the solver's own `step`: `diffeqsolve` runs a `while_loop` (costly under
+`jax.vmap`), and the generic `step` loops over stages with buffers, which measured 2.4x slower than
+unrolled stages under forward-mode autodiff in a batch of 2,000 (experiments/benchmark_solve.py
+machine). Our grid has a static number of steps with every segment breakpoint on a step boundary,
+so each step starts with a fresh evaluation of the vector field (no FSAL reuse across a jump).
 """
 
 from __future__ import annotations
@@ -13,7 +15,6 @@ from typing import ClassVar
 
 import diffrax
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from ._rod import RodConstants, RodState, rod_vector_field
@@ -41,33 +42,49 @@ class RK4(diffrax.AbstractERK):
         return 4
 
 
+def _combine(y: RodState, h, weights, rates) -> RodState:
+    """y + h * sum_j weights[j] * rates[j], skipping zero weights (weights are static numbers)."""
+    terms = [(float(w), k) for w, k in zip(weights, rates) if w != 0]
+
+    def leaf(y_leaf, *k_leaves):
+        increment = sum(w * k for (w, _), k in zip(terms, k_leaves))
+        return y_leaf + h * increment
+
+    return jax.tree_util.tree_map(leaf, y, *[k for _, k in terms])
+
+
+def runge_kutta_step(tableau: diffrax.ButcherTableau, s, h, y: RodState, args) -> RodState:
+    """One explicit Runge-Kutta step of size h from arc length s, stages unrolled."""
+    rates = [rod_vector_field(s, y, args)]
+    for stage, (c, a) in enumerate(zip(tableau.c, tableau.a_lower), start=1):
+        y_stage = _combine(y, h, a, rates[:stage])
+        rates.append(rod_vector_field(s + float(c) * h, y_stage, args))
+    return _combine(y, h, tableau.b_sol, rates)
+
+
 def integrate(
-    solver: diffrax.AbstractSolver,
+    integrator: diffrax.AbstractERK,
     y0: RodState,
     constants: RodConstants,
     grid: StepGrid,
     *,
     save_all: bool,
 ):
-    """Integrate from s = 0 over every step of `grid`.
+    """Integrate from s = 0 over every step of `grid` with the tableau of `integrator`.
 
     Returns the state at the tip, or, with `save_all=True`, the states at s = 0 and after every step
     (a `RodState` whose leaves have a leading axis of length M + 1).
     """
-    term = diffrax.ODETerm(rod_vector_field)
-    first_step = jax.tree_util.tree_map(lambda x: x[0], grid)
-    state0 = solver.init(term, grid.start[0], grid.start[0] + grid.size[0], y0,
-                         (constants, first_step))
+    tableau = integrator.tableau
+    if not isinstance(tableau, diffrax.ButcherTableau):
+        raise TypeError("ShootingSolver.integrator: expected an explicit Runge-Kutta diffrax solver "
+                        f"with a single Butcher tableau (e.g. ctr.RK4(), diffrax.Tsit5()), got {integrator}")
 
-    def body(carry, step):
-        y, solver_state = carry
-        y1, _, _, solver_state, _ = solver.step(
-            term, step.start, step.start + step.size, y, (constants, step), solver_state,
-            step.first_in_segment,
-        )
-        return (y1, solver_state), (y1 if save_all else None)
+    def body(y, step):
+        y1 = runge_kutta_step(tableau, step.start, step.size, y, (constants, step))
+        return y1, (y1 if save_all else None)
 
-    (y_tip, _), ys = jax.lax.scan(body, (y0, state0), grid)
+    y_tip, ys = jax.lax.scan(body, y0, grid)
     if not save_all:
         return y_tip
-    return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), y0, ys)
+    return jax.tree_util.tree_map(lambda a, b: jax.numpy.concatenate([a[None], b]), y0, ys)

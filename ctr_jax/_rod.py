@@ -28,13 +28,17 @@ class RodState(eqx.Module):
     - `quaternion` (4,): the Bishop frame R as (w, x, y, z), not necessarily of unit norm.
     - `position` (3,) m, world. `moment` (3,) N m: internal moment m, world (the moment the distal
       part exerts on the proximal part).
-    - `tube_angles` (N,) rad: theta_i. `torsional_moments` (N,) N m: m_iz = GJ_i u_iz.
+    - `tube_angles` (N,) rad: theta_i. `tube_phasors` (N, 2): (cos theta_i, sin theta_i), integrated
+      alongside theta_i so that the vector field needs no trigonometric functions (on the CPU they
+      cost three quarters of an evaluation); their norm drifts from 1 only by the integration error.
+    - `torsional_moments` (N,) N m: m_iz = GJ_i u_iz.
     """
 
-    quaternion: Float[Array, 4]
-    position: Float[Array, 3]
-    moment: Float[Array, 3]
+    quaternion: Float[Array, "4"]
+    position: Float[Array, "3"]
+    moment: Float[Array, "3"]
     tube_angles: Float[Array, " N"]
+    tube_phasors: Float[Array, "N 2"]
     torsional_moments: Float[Array, " N"]
 
 
@@ -43,15 +47,16 @@ class RodConstants(eqx.Module):
 
     bending_stiffness: Float[Array, " N"]
     torsional_stiffness: Float[Array, " N"]
-    distributed_moment: Float[Array, 3]
+    distributed_moment: Float[Array, "3"]
 
 
-def bending_curvature(moment_bishop_xy, tube_angles, precurvature, present_stiffness):
+def bending_curvature(moment_bishop_xy, tube_phasors, precurvature, present_stiffness):
     """Backbone curvature (omega_x, omega_y) (1/m) and the precurvatures in the Bishop frame.
 
-    `present_stiffness` (N,) is EI_i for present tubes and 0 for absent ones.
+    `tube_phasors` (N, 2) are (cos theta_i, sin theta_i); `present_stiffness` (N,) is EI_i for
+    present tubes and 0 for absent ones.
     """
-    c, s = jnp.cos(tube_angles), jnp.sin(tube_angles)
+    c, s = tube_phasors[:, 0], tube_phasors[:, 1]
     kx, ky = precurvature[:, 0], precurvature[:, 1]
     bishop_kx = c * kx - s * ky
     bishop_ky = s * kx + c * ky
@@ -70,17 +75,20 @@ def rod_vector_field(s, y: RodState, args) -> RodState:
     present = step.present
     stiffness = constants.bending_stiffness * present
     omega_x, omega_y, bishop_kx, bishop_ky = bending_curvature(
-        moment_bishop[:2], y.tube_angles, step.precurvature, stiffness
+        moment_bishop[:2], y.tube_phasors, step.precurvature, stiffness
     )
     force = step.force_at_segment_end + step.force_rate * (step.segment_end - s)
     axial_distributed_moment = jnp.dot(tangent, constants.distributed_moment)
     # (u_i x u*_i)_z = (omega x Rz(theta_i) u*_i)_z, since rotations about z keep z-components
     torque_rate = (stiffness * (omega_x * bishop_ky - omega_y * bishop_kx)
                    - step.outermost * axial_distributed_moment)
+    torsion = present * y.torsional_moments / constants.torsional_stiffness
+    phasor_rate = torsion[:, None] * jnp.stack([-y.tube_phasors[:, 1], y.tube_phasors[:, 0]], axis=1)
     return RodState(
         quaternion=quaternion_derivative_bishop(y.quaternion, omega_x, omega_y),
         position=tangent,
         moment=-jnp.cross(tangent, force) - constants.distributed_moment,
-        tube_angles=present * y.torsional_moments / constants.torsional_stiffness,
+        tube_angles=torsion,
+        tube_phasors=phasor_rate,
         torsional_moments=torque_rate,
     )

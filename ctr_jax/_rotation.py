@@ -6,7 +6,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 
-def quaternion_to_matrix(q: Float[Array, 4]) -> Float[Array, "3 3"]:
+def quaternion_to_matrix(q: Float[Array, "4"]) -> Float[Array, "3 3"]:
     """Rotation matrix of the quaternion `q` = (w, x, y, z), which need not be normalised.
 
     The homogeneous form divides by |q|^2, so a Runge-Kutta step that changes |q| slightly does not
@@ -24,8 +24,8 @@ def quaternion_to_matrix(q: Float[Array, 4]) -> Float[Array, "3 3"]:
 
 
 def quaternion_derivative_bishop(
-    q: Float[Array, 4], omega_x: Float[Array, ""], omega_y: Float[Array, ""]
-) -> Float[Array, 4]:
+    q: Float[Array, "4"], omega_x: Float[Array, ""], omega_y: Float[Array, ""]
+) -> Float[Array, "4"]:
     """dq/ds = q * (0, omega) / 2 for a body-frame angular rate omega = (omega_x, omega_y, 0)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
     return 0.5 * jnp.stack(

@@ -22,6 +22,7 @@ from ._equilibrium import Equilibrium
 from ._integrate import RK4, integrate
 from ._joints import Joints
 from ._loads import Loads
+from ._newton import ShootingNewton
 from ._robot import Robot
 from ._rod import RodConstants, RodState, bending_curvature
 from ._rotation import quaternion_to_matrix, rotation_z
@@ -30,24 +31,35 @@ from ._validation import error_if, is_concrete
 
 # Nesting checks allow this much rounding (m), so that tube ends meant to coincide may differ by an ulp.
 NESTING_TOLERANCE = 1e-9
-_DEFAULT_TOLERANCE = {jnp.dtype("float64"): 1e-10, jnp.dtype("float32"): 2e-5}
+_DEFAULT_TOLERANCE = {jnp.dtype("float64"): 1e-8, jnp.dtype("float32"): 1e-4}
+# `converged` also requires the returned boundary residual (scaled) below this multiple of atol.
+_RESIDUAL_FACTOR = 100.0
 
 
 class ShootingSolver(eqx.Module):
     """Settings of the shooting solve.
 
     - `num_steps`: integration steps over [0, tip], spread over the segments (static).
-    - `integrator`: a diffrax explicit Runge-Kutta solver (default: classic RK4, order 4).
-    - `rtol`, `atol`: Newton tolerances on the scaled unknowns and residuals (dimensionless; the
-      reference moment is sum(EI) / tip arc length). None: 1e-10 in float64, 2e-5 in float32.
+    - `integrator`: a diffrax explicit Runge-Kutta solver whose tableau is used (default: classic
+      RK4, order 4; e.g. `diffrax.Tsit5()` for order 5 with 6 stages).
+    - `rtol`, `atol`: Newton stops when its step on the scaled unknowns is below
+      `atol + rtol |unknowns|` (dimensionless; the reference moment is sum(EI) / tip arc length).
+      Newton converges quadratically, so the answer is then much more accurate than this.
+      None: 1e-8 in float64, 1e-4 in float32. `converged` also requires the scaled boundary residual
+      below 100 atol.
     - `max_newton_steps`: Newton iterations before giving up (then `converged` is False).
+    - `max_step`: largest Newton step, relative to 1 + |unknowns| (max norms, scaled unknowns).
+    - `load_steps`: K > 1 ramps the loads: solve at 1/K, 2/K, ... of every load, each solve starting
+      from the previous one (for large loads that do not converge from the default guess).
     """
 
     num_steps: int = eqx.field(static=True, default=32)
-    integrator: diffrax.AbstractSolver = RK4(scan_kind="lax")
+    integrator: diffrax.AbstractERK = RK4()
     rtol: float | None = eqx.field(static=True, default=None)
     atol: float | None = eqx.field(static=True, default=None)
     max_newton_steps: int = eqx.field(static=True, default=30)
+    max_step: float = eqx.field(static=True, default=1.0)
+    load_steps: int = eqx.field(static=True, default=1)
 
     def tolerances(self, dtype) -> tuple[float, float]:
         default = _DEFAULT_TOLERANCE.get(jnp.dtype(dtype), 1e-10)
@@ -72,11 +84,13 @@ def _initial_state(unknowns, problem: _Problem) -> RodState:
     torsion = unknowns[2:] * scale
     twist_behind_base = -problem.base_translation * torsion / problem.constants.torsional_stiffness
     dtype = unknowns.dtype
+    angles = problem.base_rotation + twist_behind_base
     return RodState(
         quaternion=jnp.array([1.0, 0.0, 0.0, 0.0], dtype),
         position=jnp.zeros(3, dtype),
         moment=jnp.concatenate([bending, jnp.sum(torsion)[None]]),
-        tube_angles=problem.base_rotation + twist_behind_base,
+        tube_angles=angles,
+        tube_phasors=jnp.stack([jnp.cos(angles), jnp.sin(angles)], axis=1),
         torsional_moments=torsion,
     )
 
@@ -96,6 +110,34 @@ def _shooting_residual(unknowns, args):
     tip = integrate(integrator, _initial_state(unknowns, problem), problem.constants, problem.grid,
                     save_all=False)
     return _tip_residual(tip, problem)
+
+
+def _scale_loads(problem: _Problem, fraction) -> _Problem:
+    """The same problem with every load multiplied by `fraction`."""
+    grid = problem.grid
+    grid = eqx.tree_at(lambda g: (g.force_rate, g.force_at_segment_end), grid,
+                       (fraction * grid.force_rate, fraction * grid.force_at_segment_end))
+    constants = eqx.tree_at(lambda c: c.distributed_moment, problem.constants,
+                            fraction * problem.constants.distributed_moment)
+    return eqx.tree_at(lambda p: (p.grid, p.constants, p.tip_moment), problem,
+                       (grid, constants, fraction * problem.tip_moment))
+
+
+def _ramp_loads(problem: _Problem, solver: ShootingSolver, newton, unknowns0):
+    """Warm start for the full loads: solve at loads k / K of the full ones, k = 1..K-1, in turn.
+
+    Only the starting point of the final solve comes from here, so no derivative flows through it.
+    """
+    problem = jax.lax.stop_gradient(problem)
+    fractions = jnp.arange(1, solver.load_steps, dtype=unknowns0.dtype) / solver.load_steps
+
+    def stage(unknowns, fraction):
+        solution = optx.root_find(_shooting_residual, newton, unknowns,
+                                  args=(_scale_loads(problem, fraction), solver.integrator),
+                                  max_steps=solver.max_newton_steps, throw=False)
+        return solution.value, None
+
+    return jax.lax.scan(stage, unknowns0, fractions)[0]
 
 
 def _rigid_guess(problem: _Problem):
@@ -248,7 +290,9 @@ def _solve(robot, joints, loads, solver, guess, samples, throw) -> Equilibrium:
             raise ValueError(f"guess: expected shape ({num_unknowns},), got {guess.shape}")
         unknowns0 = jax.lax.stop_gradient(guess) / problem.moment_scale
     rtol, atol = solver.tolerances(dtype)
-    newton = optx.Newton(rtol=rtol, atol=atol)
+    newton = ShootingNewton(rtol=rtol, atol=atol, max_step=solver.max_step)
+    if solver.load_steps > 1:
+        unknowns0 = _ramp_loads(problem, solver, newton, unknowns0)
     solution = optx.root_find(
         _shooting_residual,
         newton,
@@ -262,7 +306,8 @@ def _solve(robot, joints, loads, solver, guess, samples, throw) -> Equilibrium:
     states = integrate(solver.integrator, _initial_state(unknowns, problem), problem.constants,
                        grid, save_all=True)
     residual = _tip_residual(jax.tree_util.tree_map(lambda x: x[-1], states), problem)
-    converged = (solution.result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(residual))
+    converged = ((solution.result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(residual))
+                 & (jnp.max(jnp.abs(residual)) <= _RESIDUAL_FACTOR * atol))
     equilibrium = _equilibrium_from_states(states, grid, problem, unknowns, residual, converged,
                                            solution, samples)
     if throw:
@@ -293,7 +338,7 @@ def _equilibrium_from_states(states: RodState, grid: StepGrid, problem: _Problem
     moment_bishop = jnp.einsum("pji,pj->pi", rotations, states.moment)
     stiffness = problem.constants.bending_stiffness[None, :] * present
     omega_x, omega_y, _, _ = jax.vmap(bending_curvature)(
-        moment_bishop[:, :2], states.tube_angles, grid.precurvature[step_of_sample], stiffness)
+        moment_bishop[:, :2], states.tube_phasors, grid.precurvature[step_of_sample], stiffness)
     return Equilibrium(
         arc_length=arc_length,
         positions=states.position,

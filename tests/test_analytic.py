@@ -83,11 +83,12 @@ def test_elastica_formula_matches_published_table():
     assert abs(deflection - 0.30172) < 2e-5 and abs(along - (1 - 0.05643)) < 2e-5
 
 
-@pytest.mark.parametrize("alpha", [1.0, 3.0, 8.0])
-def test_large_tip_force_matches_the_elastica(alpha):
+@pytest.mark.parametrize("alpha, load_steps", [(1.0, 1), (3.0, 1), (8.0, 4)])
+def test_large_tip_force_matches_the_elastica(alpha, load_steps):
     robot, joints = single(straight_tube())
     force = alpha * EI / L**2
-    eq = ctr.solve(robot, joints, ctr.Loads(tip_force=jnp.array([0.0, force, 0.0])), solver=solver(128))
+    settings = ctr.ShootingSolver(num_steps=128, rtol=1e-12, atol=1e-12, load_steps=load_steps)
+    eq = ctr.solve(robot, joints, ctr.Loads(tip_force=jnp.array([0.0, force, 0.0])), solver=settings)
     assert bool(eq.converged)
     deflection, along = elastica_tip(alpha)
     np.testing.assert_allclose(eq.tip_position, [0.0, deflection * L, along * L], atol=1e-9)
@@ -114,8 +115,8 @@ def test_rotating_all_tubes_rotates_the_shape_rigidly_about_z():
     robot = reference_robot()
     force = np.array([0.3, -0.5, 0.2])
     moment = np.array([0.002, 0.001, -0.003])
-    base = ctr.solve(robot, joints_deg((0, 0), (10, 70)),
-                     ctr.Loads(tip_force=jnp.asarray(force), tip_moment=jnp.asarray(moment)), solver=solver(32))
+    loads = ctr.Loads(tip_force=jnp.asarray(force), tip_moment=jnp.asarray(moment))
+    base = ctr.solve(robot, joints_deg((0, 0), (10, 70)), loads, solver=solver(32))
     for turn_deg in (25.0, -140.0):
         rz = rotation_z(np.deg2rad(turn_deg))
         turned = ctr.solve(robot, joints_deg((0, 0), (10 + turn_deg, 70 + turn_deg)),
@@ -156,7 +157,8 @@ def test_translating_a_tube_back_keeps_its_exposed_shape():
     robot, _ = single(tube)
     reference = ctr.solve(robot, ctr.Joints(jnp.array([0.0]), jnp.array([0.4])), solver=solver(64))
     back = ctr.solve(robot, ctr.Joints(jnp.array([-0.03]), jnp.array([0.4])), solver=solver(64))
-    np.testing.assert_allclose(back.tip_position, np.asarray(reference.tip_position) - [0, 0, 0.03], atol=1e-12)
+    expected = np.asarray(reference.tip_position) - [0, 0, 0.03]
+    np.testing.assert_allclose(back.tip_position, expected, atol=1e-12)
     np.testing.assert_allclose(back.tip_rotation, reference.tip_rotation, atol=1e-12)
 
 
@@ -170,3 +172,14 @@ def test_axial_tip_moment_twists_the_whole_tube_including_the_transmission(trans
     np.testing.assert_allclose(eq.tube_twist, [torque * L / GJ], rtol=1e-12)
     np.testing.assert_allclose(eq.tube_angles[0], [0.2 - translation * torque / GJ], rtol=1e-12)
     np.testing.assert_allclose(eq.tip_position, [0.0, 0.0, L + translation], atol=1e-14)
+
+
+def test_load_ramping_recovers_a_load_that_a_cold_start_fails_on():
+    robot, joints = single(straight_tube())
+    loads = ctr.Loads(tip_force=jnp.array([0.0, 5.0 * EI / L**2, 0.0]))
+    cold = ctr.solve(robot, joints, loads, solver=solver(64))
+    assert not bool(cold.converged)  # failure is reported, not hidden
+    ramped = ctr.solve(robot, joints, loads, solver=ctr.ShootingSolver(num_steps=64, load_steps=2))
+    assert bool(ramped.converged)
+    deflection, along = elastica_tip(5.0)
+    np.testing.assert_allclose(ramped.tip_position, [0.0, deflection * L, along * L], atol=1e-7)

@@ -11,8 +11,8 @@ from helpers import joints_deg, reference_robot, solver, three_tube_robot
 
 def observed_orders(robot, joints, loads, steps):
     finest = ctr.solve(robot, joints, loads, solver=solver(steps[-1] * 8)).tip_position
-    errors = [np.linalg.norm(np.asarray(ctr.solve(robot, joints, loads, solver=solver(m)).tip_position - finest))
-              for m in steps]
+    tips = [ctr.solve(robot, joints, loads, solver=solver(m)).tip_position for m in steps]
+    errors = [np.linalg.norm(np.asarray(tip - finest)) for tip in tips]
     return errors, np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
 
 
