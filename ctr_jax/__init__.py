@@ -2,7 +2,11 @@
 
 import importlib.metadata
 
+from ._derivatives import compliance as compliance
+from ._derivatives import jacobian as jacobian
+from ._derivatives import stiffness as stiffness
 from ._equilibrium import Equilibrium as Equilibrium
+from ._grid import sweep_grid as sweep_grid
 from ._integrate import RK4 as RK4
 from ._joints import Joints as Joints
 from ._loads import STANDARD_GRAVITY as STANDARD_GRAVITY
@@ -12,5 +16,10 @@ from ._robot import Robot as Robot
 from ._robot import Tube as Tube
 from ._shooting import ShootingSolver as ShootingSolver
 from ._shooting import solve as solve
+from ._sweep import COLD as COLD
+from ._sweep import NEIGHBOUR as NEIGHBOUR
+from ._sweep import RAMPED as RAMPED
+from ._sweep import Sweep as Sweep
+from ._sweep import sweep as sweep
 
 __version__ = importlib.metadata.version("ctr_jax")

@@ -25,6 +25,8 @@ class Equilibrium(eqx.Module):
     - `internal_moment`, `internal_force` (P, 3) N m and N: what the distal part of the robot
       exerts on the proximal part across the cross-section at s (world). At s = 0 they are the
       wrench the robot applies to the actuation unit.
+    - `base_force`, `base_moment` (3,) N and N m: the internal wrench at s = 0, i.e. what the robot
+      applies to the actuation unit (available with either `samples` setting).
     - `tip_position` (3,) m. `tip_rotation` (3, 3): material frame of the innermost tube at the
       tip, columns in world. `tube_twist` (N,) rad: material angle of tube i at its distal end minus
       its base rotation alpha_i (transmission part included).
@@ -42,6 +44,8 @@ class Equilibrium(eqx.Module):
     tube_present: Bool[Array, "P N"]
     internal_moment: Float[Array, "P 3"]
     internal_force: Float[Array, "P 3"]
+    base_force: Float[Array, "3"]
+    base_moment: Float[Array, "3"]
     tip_position: Float[Array, "3"]
     tip_rotation: Float[Array, "3 3"]
     tube_twist: Float[Array, " N"]

@@ -57,7 +57,12 @@ class Tube(eqx.Module):
         length = as_float_array(length, "Tube.length", ())
         curved_length = as_float_array(curved_length, "Tube.curved_length", ())
         curvature = as_float_array(curvature, "Tube.curvature", ())
+        # check the length first: the curved-length checks below compare against it, and would
+        # otherwise blame Tube.curved_length for a NaN or non-positive length
+        require_finite(length, "Tube.length")
+        require(length > 0, "Tube.length", "must be > 0 m", length)
         require_finite(curved_length, "Tube.curved_length")
+        require_finite(curvature, "Tube.curvature")
         require(curved_length >= 0, "Tube.curved_length", "must be >= 0", curved_length)
         require(curved_length <= length, "Tube.curved_length",
                 "must not exceed Tube.length (the curved part is part of the tube)", curved_length)

@@ -71,14 +71,23 @@ def breakpoints(robot: Robot, joints: Joints, loads: Loads) -> Float[Array, " B"
 
 
 def _allocate_steps(lengths: Float[Array, " G"], num_steps: int) -> Int[Array, " G"]:
-    """Steps per segment: >= 1 for positive length, the rest by largest remainder; sums to M."""
+    """Steps per segment: >= 1 for positive length, the rest by largest remainder; sums to M.
+
+    The allocation is piecewise constant in the breakpoints, and the discrete solution jumps (by
+    the discretisation error) where it changes. Round joint values often give exact ties between
+    remainders, so remainders are compared with a fixed per-segment bias of up to 0.1 step: that
+    moves the switching points away from round values (by ~0.1 step length), where derivatives
+    and finite differences are taken.
+    """
     positive = (lengths > 0).astype(jnp.int32)
     spare = num_steps - jnp.sum(positive)
     total = jnp.sum(lengths)
     share = spare.astype(lengths.dtype) * lengths / total
     floor = jnp.floor(share)
     deficit = spare - jnp.sum(floor.astype(jnp.int32))
-    rank = jnp.argsort(jnp.argsort(-(share - floor)))
+    golden = 0.6180339887498949
+    bias = 0.1 * ((jnp.arange(lengths.shape[0]) + 1) * golden % 1.0)
+    rank = jnp.argsort(jnp.argsort(-(share - floor + bias)))
     return positive + floor.astype(jnp.int32) + (rank < deficit).astype(jnp.int32)
 
 

@@ -173,8 +173,8 @@ def _configuration_checks(robot: Robot, joints: Joints, loads: Loads):
     ends = distal_ends(robot, joints)
     slack = NESTING_TOLERANCE
     checks = [
-        (jnp.all(jnp.isfinite(beta)) & jnp.all(jnp.isfinite(joints.rotation)),
-         "Joints: translation and rotation must be finite (no NaN or infinity)"),
+        (jnp.all(jnp.isfinite(beta)), "Joints.translation: must be finite (no NaN or infinity)"),
+        (jnp.all(jnp.isfinite(joints.rotation)), "Joints.rotation: must be finite (no NaN or infinity)"),
         (jnp.all(beta <= 0), "Joints.translation: every beta_i must be <= 0"),
         (jnp.all(beta[:-1] >= beta[1:] - slack),
          "Joints.translation: nesting order broken, need beta_outer >= beta_inner (an inner "
@@ -191,6 +191,9 @@ def _configuration_checks(robot: Robot, joints: Joints, loads: Loads):
                  "distributed_force", "distributed_moment"):
         checks.append((jnp.all(jnp.isfinite(getattr(loads, name))),
                        f"Loads.{name}: must be finite (no NaN or infinity)"))
+    if loads.tube_distributed_force is not None:
+        checks.append((jnp.all(jnp.isfinite(loads.tube_distributed_force)),
+                       "Loads.tube_distributed_force: must be finite (no NaN or infinity)"))
     return checks
 
 
@@ -232,7 +235,8 @@ def solve(
     - `robot`, `joints` (arrays of shape (N,)), `loads` (None: unloaded).
     - `solver`: a `ShootingSolver` (steps, integrator, tolerances).
     - `guess`: a previous `Equilibrium` (warm start from its shooting unknowns) or an (N + 2,)
-      array of base moments in N m; None starts from zero moments.
+      array of base moments in N m; None, or a guess with a NaN, starts from the default guess
+      (a torsionally rigid, straight-backbone estimate).
     - `samples`: "backbone" (every step) or "tip" (only the tip: cheaper for large sweeps).
     - `throw`: raise if the Newton solve did not converge (else see `converged`).
 
@@ -288,7 +292,8 @@ def _solve(robot, joints, loads, solver, guess, samples, throw) -> Equilibrium:
         guess = jnp.asarray(guess, dtype)
         if guess.shape != (num_unknowns,):
             raise ValueError(f"guess: expected shape ({num_unknowns},), got {guess.shape}")
-        unknowns0 = jax.lax.stop_gradient(guess) / problem.moment_scale
+        guess = jax.lax.stop_gradient(guess) / problem.moment_scale
+        unknowns0 = jnp.where(jnp.all(jnp.isfinite(guess)), guess, jax.lax.stop_gradient(_rigid_guess(problem)))
     rtol, atol = solver.tolerances(dtype)
     newton = ShootingNewton(rtol=rtol, atol=atol, max_step=solver.max_step)
     if solver.load_steps > 1:
@@ -325,6 +330,8 @@ def _equilibrium_from_states(states: RodState, grid: StepGrid, problem: _Problem
     # the step each sample belongs to: s = 0 opens step 0, every other sample closes a step
     step_of_sample = jnp.concatenate([jnp.zeros(1, jnp.int32),
                                       jnp.arange(grid.start.shape[0], dtype=jnp.int32)])
+    base_force = grid.force_at_segment_end[0] + grid.force_rate[0] * (grid.segment_end[0] - arc_length[0])
+    base_moment = states.moment[0]
     if samples == "tip":
         states = jax.tree_util.tree_map(lambda x: x[-1:], states)
         arc_length, step_of_sample = arc_length[-1:], step_of_sample[-1:]
@@ -349,6 +356,8 @@ def _equilibrium_from_states(states: RodState, grid: StepGrid, problem: _Problem
         tube_present=present > 0,
         internal_moment=states.moment,
         internal_force=force,
+        base_force=base_force,
+        base_moment=base_moment,
         tip_position=states.position[-1],
         tip_rotation=tip_rotation,
         tube_twist=states.tube_angles[-1] - problem.base_rotation,

@@ -1,0 +1,91 @@
+"""Derivatives of the equilibrium's tip pose: joint Jacobian, compliance and stiffness.
+
+All of them differentiate `ctr.solve` in forward mode; the shooting solve itself is differentiated
+implicitly (`optx.ImplicitAdjoint`), so each column costs one linear solve with the shooting
+Jacobian plus one tangent integration, not a pass through Newton's iterations.
+
+Tip pose changes are (delta p, delta phi) in the world frame: delta p (m) is the tip displacement,
+delta phi (rad) the small rotation vector of the tip frame, R_new = exp(hat(delta phi)) R.
+Loads stay fixed in the world frame. Where the solve did not converge, results are NaN.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ._joints import Joints
+from ._loads import Loads
+from ._robot import Robot
+from ._shooting import ShootingSolver, solve
+
+
+def _rotation_vector_rates(rotation, rotation_rates):
+    """delta phi for each column of dR (3, 3, K): vee of the skew part of dR R^T."""
+    spin = jnp.einsum("ijk,lj->ilk", rotation_rates, rotation)
+    return 0.5 * jnp.stack([spin[2, 1] - spin[1, 2], spin[0, 2] - spin[2, 0], spin[1, 0] - spin[0, 1]])
+
+
+def _tip_pose_jacobian(pose_fn, x) -> Float[Array, "6 K"]:
+    def pose(z):
+        eq = pose_fn(z)
+        return (eq.tip_position, eq.tip_rotation), eq
+
+    (dp, d_rotation), eq = jax.jacfwd(pose, has_aux=True)(x)
+    dphi = _rotation_vector_rates(eq.tip_rotation, d_rotation)
+    derivative = jnp.concatenate([dp, dphi], axis=0)
+    return jnp.where(eq.converged, derivative, jnp.nan)
+
+
+def jacobian(
+    robot: Robot, joints: Joints, loads: Loads | None = None, *, solver: ShootingSolver = ShootingSolver()
+) -> Float[Array, "6 2N"]:
+    """Tip Jacobian (6, 2N): columns (delta beta_1..N, delta alpha_1..N) (m, rad) to rows
+    (delta p (m), delta phi (rad)) in the world frame, with the loads fixed in the world frame.
+
+    Batch with `jax.vmap`. NaN where the solve did not converge.
+    """
+    loads = Loads() if loads is None else loads
+    n = robot.num_tubes
+
+    def pose(q):
+        return solve(robot, Joints(q[:n], q[n:]), loads, solver=solver, samples="tip")
+
+    return _tip_pose_jacobian(pose, jnp.concatenate([joints.translation, joints.rotation]))
+
+
+def compliance(
+    robot: Robot, joints: Joints, loads: Loads | None = None, *, solver: ShootingSolver = ShootingSolver()
+) -> Float[Array, "6 6"]:
+    """Tip compliance (6, 6): a change of the tip wrench (delta F (N), delta M (N m)), world frame,
+    to the tip pose change (delta p (m), delta phi (rad)), world frame, at the equilibrium under
+    `loads`. With zero tip moment the matrix is symmetric (Maxwell-Betti reciprocity); the axial
+    translational compliance of a straight robot is zero (inextensible rods).
+
+    Batch with `jax.vmap`. NaN where the solve did not converge.
+    """
+    loads = Loads() if loads is None else loads
+
+    def pose(wrench):
+        changed = eqx.tree_at(lambda l: (l.tip_force, l.tip_moment), loads,
+                              (loads.tip_force + wrench[:3], loads.tip_moment + wrench[3:]))
+        return solve(robot, joints, changed, solver=solver, samples="tip")
+
+    return _tip_pose_jacobian(pose, jnp.zeros(6, loads.tip_force.dtype))
+
+
+def stiffness(
+    robot: Robot, joints: Joints, loads: Loads | None = None, *, solver: ShootingSolver = ShootingSolver(),
+    max_condition: float = 1e12,
+) -> Float[Array, "6 6"]:
+    """Tip stiffness (6, 6): the inverse of `compliance` (wrench change per pose change, world frame).
+
+    Where the compliance is singular (condition number above `max_condition`, e.g. the axial
+    direction of a straight robot), or the solve did not converge, the result is NaN.
+    """
+    matrix = compliance(robot, joints, loads, solver=solver)
+    safe = jnp.where(jnp.all(jnp.isfinite(matrix)), matrix, jnp.eye(6, dtype=matrix.dtype))
+    invertible = jnp.linalg.cond(safe) < max_condition
+    return jnp.where(invertible & jnp.all(jnp.isfinite(matrix)), jnp.linalg.inv(safe), jnp.nan)

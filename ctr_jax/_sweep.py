@@ -1,0 +1,252 @@
+"""Batched equilibria: broadcasting joints and loads, chunks, progress, continuation, sharding.
+
+`sweep` solves one equilibrium per element of the broadcast batch shape of `joints` and `loads`.
+It processes the flattened batch in chunks of a fixed size (one compilation, bounded memory),
+optionally sharded over several devices along the batch axis with `jax.sharding` (SPMD: the same
+code runs on one CPU, several GPUs, or several hosts after `jax.distributed.initialize()`).
+
+Every element reports how it was started (`Sweep.start`): from the default guess (`COLD`), from
+its neighbour's solution along the continuation axis (`NEIGHBOUR`), or by load ramping (`RAMPED`),
+which is retried automatically for elements that did not converge otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from typing import Literal
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from ._equilibrium import Equilibrium
+from ._joints import Joints
+from ._loads import Loads
+from ._robot import Robot
+from ._shooting import ShootingSolver, solve
+
+COLD, NEIGHBOUR, RAMPED = 0, 1, 2
+
+_LOAD_EVENT_NDIM = {"tip_force": 1, "tip_moment": 1, "point_force_positions": 1, "point_forces": 2,
+                    "distributed_force": 1, "distributed_moment": 1, "tube_distributed_force": 2}
+
+
+class Sweep(eqx.Module):
+    """Result of `sweep`: arrays with the broadcast batch shape S in front.
+
+    - `equilibrium`: an `Equilibrium` whose arrays have shape S + (their single-solve shape).
+    - `start` (S,) int: `COLD` (0), `NEIGHBOUR` (1) or `RAMPED` (2): how each element was started.
+    - `seconds`: wall time of the whole sweep (s), compilation included.
+    """
+
+    equilibrium: Equilibrium
+    start: np.ndarray
+    seconds: float = eqx.field(static=True)
+
+    @property
+    def converged(self):
+        return self.equilibrium.converged
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(self.start.shape)
+
+
+def _joint_batch_shape(joints: Joints) -> tuple[int, ...]:
+    return tuple(joints.translation.shape[:-1])
+
+
+def _load_batch_shape(loads: Loads) -> tuple[int, ...]:
+    shapes = set()
+    for name, event in _LOAD_EVENT_NDIM.items():
+        value = getattr(loads, name)
+        if value is not None:
+            shapes.add(tuple(value.shape[: value.ndim - event]))
+    try:
+        return tuple(np.broadcast_shapes(*shapes))
+    except ValueError as error:
+        raise ValueError(f"Loads: the batch dimensions of the fields do not broadcast: {sorted(shapes)}") from error
+
+
+def _flatten(value, batch_shape, event_ndim):
+    event = value.shape[value.ndim - event_ndim:]
+    return jnp.broadcast_to(value, batch_shape + event).reshape((math.prod(batch_shape),) + event)
+
+
+def _flatten_joints(joints: Joints, batch_shape) -> Joints:
+    return Joints(_flatten(joints.translation, batch_shape, 1), _flatten(joints.rotation, batch_shape, 1))
+
+
+def _flatten_loads(loads: Loads, batch_shape) -> Loads:
+    fields = {name: (None if getattr(loads, name) is None
+                     else _flatten(getattr(loads, name), batch_shape, event))
+              for name, event in _LOAD_EVENT_NDIM.items()}
+    return eqx.tree_at(lambda l: tuple(getattr(l, n) for n in fields), loads, tuple(fields.values()),
+                       is_leaf=lambda x: x is None)
+
+
+def _take(tree, index):
+    return jax.tree_util.tree_map(lambda x: x[index], tree)
+
+
+def _sharding(devices):
+    if devices is None:
+        return None, 1
+    mesh = devices if isinstance(devices, Mesh) else Mesh(np.asarray(list(devices)), ("batch",))
+    return NamedSharding(mesh, PartitionSpec(mesh.axis_names[0])), mesh.devices.size
+
+
+def _progress_bar(enabled: bool, total: int):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    class _Rate(TextColumn):
+        def render(self, task):
+            speed = task.finished_speed or task.speed
+            return super().render(task) if speed is None else f"{speed:,.0f} equilibria/s"
+
+    progress = Progress(TextColumn("ctr.sweep"), BarColumn(), MofNCompleteColumn(), _Rate(""),
+                        TimeRemainingColumn(), disable=not enabled, transient=False)
+    return progress, progress.add_task("solve", total=total)
+
+
+def sweep(
+    robot: Robot,
+    joints: Joints,
+    loads: Loads | None = None,
+    *,
+    solver: ShootingSolver = ShootingSolver(),
+    chunk_size: int | None = None,
+    progress: bool = True,
+    devices: Sequence[jax.Device] | Mesh | None = None,
+    continuation_axis: int | None = None,
+    retry_with_load_steps: int = 4,
+    samples: Literal["backbone", "tip"] = "tip",
+) -> Sweep:
+    """Equilibria for every element of the broadcast batch of `joints` and `loads`.
+
+    **Arguments:**
+    - `joints`: arrays of shape S_j + (N,); `loads`: fields of shape S_l + (event shape); the batch
+      shapes broadcast to S.
+    - `chunk_size`: equilibria solved per compiled call (default min(B, 4096)); bounds memory.
+    - `progress`: show a progress bar with equilibria/s (rich; harmless when not on a terminal).
+    - `devices`: a sequence of devices or a `jax.sharding.Mesh`: each chunk is sharded over them
+      along the batch axis.
+    - `continuation_axis`: an axis of S along which each solve starts from its neighbour's solution
+      (the first element of each line starts cold).
+    - `retry_with_load_steps`: elements that did not converge are solved again with this many load
+      ramping stages (0 disables the retry).
+    - `samples`: "tip" (default; light) or "backbone".
+
+    **Returns:** a `Sweep`.
+    """
+    start_time = time.perf_counter()
+    loads = Loads() if loads is None else loads
+    batch_shape = tuple(np.broadcast_shapes(_joint_batch_shape(joints), _load_batch_shape(loads)))
+    total = math.prod(batch_shape)
+    if total == 0:
+        raise ValueError("sweep: the batch is empty")
+    flat_joints = _flatten_joints(joints, batch_shape)
+    flat_loads = _flatten_loads(loads, batch_shape)
+    sharding, num_devices = _sharding(devices)
+    chunk = min(total, chunk_size or 4096)
+    chunk = num_devices * math.ceil(chunk / num_devices)
+
+    def solve_one(j, lo, guess=None):
+        return solve(robot, j, lo, solver=solver, guess=guess, samples=samples)
+
+    solve_batch = jax.jit(jax.vmap(solve_one))
+    bar, task = _progress_bar(progress, total)
+    with bar:
+        if continuation_axis is None:
+            eq = _chunked(solve_batch, (flat_joints, flat_loads), total, chunk, sharding,
+                          lambda n: bar.advance(task, n))
+            start = np.full(total, COLD)
+        else:
+            eq, start = _continuation(solve_one, flat_joints, flat_loads, batch_shape, continuation_axis, chunk,
+                                      sharding, lambda n: bar.advance(task, n))
+        if retry_with_load_steps > 1:
+            eq, start = _retry_ramped(robot, eq, start, flat_joints, flat_loads, solver, retry_with_load_steps,
+                                      samples, chunk, sharding)
+    eq = jax.tree_util.tree_map(lambda x: jnp.asarray(x).reshape(batch_shape + x.shape[1:]), eq)
+    return Sweep(equilibrium=eq, start=start.reshape(batch_shape), seconds=time.perf_counter() - start_time)
+
+
+def _chunked(fn, inputs, total, chunk, sharding, advance):
+    """Apply the batched `fn` to `inputs` (leading axis `total`) chunk by chunk; numpy outputs."""
+    pieces = []
+    for begin in range(0, total, chunk):
+        index = np.minimum(np.arange(begin, begin + chunk), total - 1)  # pad with the last element
+        args = _take(inputs, index)
+        if sharding is not None:
+            args = jax.device_put(args, sharding)
+        out = jax.block_until_ready(fn(*args))
+        count = min(chunk, total - begin)
+        pieces.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:count], out))
+        advance(count)
+    return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *pieces)
+
+
+def _continuation(solve_one, joints, loads, batch_shape, axis, chunk, sharding, advance):
+    """Solve along `axis` of the batch, each element warm-started from the previous one."""
+    axis = axis % len(batch_shape)
+    length = batch_shape[axis]
+    order = np.moveaxis(np.arange(math.prod(batch_shape)).reshape(batch_shape), axis, 0).reshape(length, -1)
+    num_lines = order.shape[1]
+
+    def line_solve(line_joints, line_loads):
+        first = solve_one(_take(line_joints, 0), _take(line_loads, 0))
+
+        def step(previous, inputs):
+            j, lo = inputs
+            # a non-finite guess means the default one (when the neighbour did not converge)
+            eq = solve_one(j, lo, guess=jnp.where(previous.converged, previous.shooting_unknowns, jnp.nan))
+            return eq, eq
+
+        rest = _take((line_joints, line_loads), slice(1, None))
+        _, tail = jax.lax.scan(step, first, rest)
+        return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, tail)
+
+    lines = jax.jit(jax.vmap(line_solve, in_axes=(1, 1), out_axes=1))
+    per_chunk = max(1, chunk // length)
+    pieces = []
+    for begin in range(0, num_lines, per_chunk):
+        index = np.minimum(np.arange(begin, begin + per_chunk), num_lines - 1)
+        args = _take((joints, loads), order[:, index])
+        out = jax.block_until_ready(lines(*args))
+        count = min(per_chunk, num_lines - begin)
+        pieces.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:, :count], out))
+        advance(count * length)
+    stacked = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=1), *pieces)
+    flat = np.empty(order.size, dtype=np.int64)
+    flat[order.reshape(-1)] = np.arange(order.size)
+    eq = jax.tree_util.tree_map(lambda x: x.reshape((order.size,) + x.shape[2:])[flat], stacked)
+    start = np.full(order.size, COLD)
+    previous_converged = np.asarray(eq.converged)[order[:-1]]
+    start[order[1:]] = np.where(previous_converged, NEIGHBOUR, COLD)
+    return eq, start
+
+
+def _retry_ramped(robot, eq, start, joints, loads, solver, load_steps, samples, chunk, sharding):
+    failed = np.flatnonzero(~np.asarray(eq.converged))
+    if failed.size == 0:
+        return eq, start
+    ramped = eqx.tree_at(lambda s: s.load_steps, solver, load_steps)
+    fn = jax.jit(jax.vmap(lambda j, lo: solve(robot, j, lo, solver=ramped, samples=samples)))
+    again = _chunked(fn, _take((joints, loads), failed), failed.size, min(chunk, failed.size), None,
+                     lambda n: None)
+    improved = np.asarray(again.converged)
+    chosen = failed[improved]
+
+    def merge(old, new):
+        old = np.array(old)
+        old[chosen] = np.asarray(new)[improved]
+        return old
+
+    eq = jax.tree_util.tree_map(merge, eq, again)
+    start = start.copy()
+    start[chosen] = RAMPED
+    return eq, start

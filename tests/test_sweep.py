@@ -1,0 +1,106 @@
+"""ctr.sweep and ctr.sweep_grid: equal to single solves, chunking/sharding invariance, continuation."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax.numpy as jnp
+import numpy as np
+import xarray as xr
+
+import ctr_jax as ctr
+from helpers import reference_robot
+
+SOLVER = ctr.ShootingSolver(num_steps=16)
+
+
+def grid_inputs():
+    rotation = jnp.deg2rad(jnp.stack([jnp.zeros(7), jnp.linspace(-120.0, 120.0, 7)], -1))[:, None, :]
+    force = jnp.stack([jnp.zeros(3), jnp.array([-1.0, 0.0, 1.5]), jnp.zeros(3)], -1)
+    return ctr.Joints(jnp.zeros_like(rotation), rotation), ctr.Loads(tip_force=force)
+
+
+def test_sweep_broadcasts_and_equals_single_solves():
+    robot = reference_robot()
+    joints, loads = grid_inputs()
+    result = ctr.sweep(robot, joints, loads, solver=SOLVER, chunk_size=8, progress=True)
+    assert result.shape == (7, 3)
+    assert result.equilibrium.tip_position.shape == (7, 3, 3)
+    assert bool(np.all(result.converged)) and np.all(result.start == ctr.COLD)
+    for i, k in [(0, 0), (3, 1), (6, 2)]:
+        single = ctr.solve(robot, ctr.Joints(joints.translation[i, 0], joints.rotation[i, 0]),
+                           ctr.Loads(tip_force=loads.tip_force[k]), solver=SOLVER)
+        np.testing.assert_allclose(result.equilibrium.tip_position[i, k], single.tip_position, atol=1e-14)
+        np.testing.assert_allclose(result.equilibrium.tube_twist[i, k], single.tube_twist, atol=1e-13)
+    other = ctr.sweep(robot, joints, loads, solver=SOLVER, chunk_size=21, progress=False)
+    np.testing.assert_allclose(other.equilibrium.tip_position, result.equilibrium.tip_position, atol=1e-14)
+
+
+def test_continuation_starts_from_the_neighbour_and_agrees():
+    robot = reference_robot()
+    joints, loads = grid_inputs()
+    cold = ctr.sweep(robot, joints, loads, solver=SOLVER, progress=False)
+    warm = ctr.sweep(robot, joints, loads, solver=SOLVER, continuation_axis=0, progress=False)
+    assert np.all(warm.start[0] == ctr.COLD) and np.all(warm.start[1:] == ctr.NEIGHBOUR)
+    np.testing.assert_allclose(warm.equilibrium.tip_position, cold.equilibrium.tip_position, atol=1e-12)
+
+
+def test_continuation_and_ramping_recover_loads_a_cold_start_fails_on():
+    ei, length = 0.02, 0.1
+    tube = ctr.Tube(length=length, curved_length=0.0, curvature=0.0, bending_stiffness=ei,
+                    torsional_stiffness=0.015)
+    robot = ctr.Robot(tubes=(tube,))
+    forces = jnp.stack([jnp.zeros(6), jnp.linspace(0.0, 5.0, 6) * ei / length**2, jnp.zeros(6)], -1)
+    joints = ctr.Joints(jnp.zeros(1), jnp.zeros(1))
+    loads = ctr.Loads(tip_force=forces)
+    cold = ctr.sweep(robot, joints, loads, solver=SOLVER, retry_with_load_steps=0, progress=False)
+    assert not bool(cold.converged[-1])
+    path = ctr.sweep(robot, joints, loads, solver=SOLVER, continuation_axis=0, retry_with_load_steps=0,
+                     progress=False)
+    assert bool(np.all(path.converged))
+    retried = ctr.sweep(robot, joints, loads, solver=SOLVER, progress=False)
+    assert bool(np.all(retried.converged)) and retried.start[-1] == ctr.RAMPED
+    np.testing.assert_allclose(retried.equilibrium.tip_position, path.equilibrium.tip_position, atol=1e-9)
+
+
+def test_sweep_grid_dataset_round_trips_through_netcdf(tmp_path):
+    robot = reference_robot()
+    axes = {"rotation_deg[1]": np.linspace(-90.0, 90.0, 5), "tip_force[1]": [0.0, 1.0]}
+    data = ctr.sweep_grid(robot, axes, solver=SOLVER, progress=False)
+    assert data["tip_position"].dims == ("rotation_deg_1", "tip_force_1", "xyz")
+    np.testing.assert_allclose(data["rotation_deg_1"], axes["rotation_deg[1]"])
+    single = ctr.solve(robot, ctr.Joints(jnp.zeros(2), jnp.deg2rad(jnp.array([0.0, 45.0]))),
+                       ctr.Loads(tip_force=jnp.array([0.0, 1.0, 0.0])), solver=SOLVER)
+    np.testing.assert_allclose(data["tip_position"].sel(rotation_deg_1=45.0, tip_force_1=1.0), single.tip_position,
+                               atol=1e-14)
+    np.testing.assert_allclose(data["base_moment"].sel(rotation_deg_1=45.0, tip_force_1=1.0), single.base_moment,
+                               atol=1e-14)
+    path = tmp_path / "sweep.nc"
+    data.to_netcdf(path)
+    with xr.open_dataset(path) as loaded:
+        xr.testing.assert_allclose(loaded.load(), data)
+
+
+def test_sharded_sweep_over_four_cpu_devices_changes_nothing():
+    script = textwrap.dedent("""
+        import jax, jax.numpy as jnp, numpy as np
+        jax.config.update("jax_enable_x64", True)
+        import ctr_jax as ctr
+        assert len(jax.devices()) == 4
+        tube = ctr.Tube(length=0.084, curved_length=0.084, curvature=1 / 0.060, bending_stiffness=0.0202,
+                        torsional_stiffness=0.0156)
+        robot = ctr.Robot(tubes=(tube, tube))
+        rotation = jnp.deg2rad(jnp.stack([jnp.zeros(10), jnp.linspace(-100, 100, 10)], -1))
+        joints = ctr.Joints(jnp.zeros_like(rotation), rotation)
+        solver = ctr.ShootingSolver(num_steps=16)
+        one = ctr.sweep(robot, joints, solver=solver, progress=False)
+        four = ctr.sweep(robot, joints, solver=solver, progress=False, devices=jax.devices(), chunk_size=6)
+        assert np.array_equal(np.asarray(one.converged), np.asarray(four.converged))
+        assert np.max(np.abs(np.asarray(one.equilibrium.tip_position - four.equilibrium.tip_position))) < 1e-14
+        print("ok")
+    """)
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    run = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert run.stdout.strip().endswith("ok")
