@@ -69,7 +69,7 @@ def compliance(
     loads = Loads() if loads is None else loads
 
     def pose(wrench):
-        changed = eqx.tree_at(lambda l: (l.tip_force, l.tip_moment), loads,
+        changed = eqx.tree_at(lambda x: (x.tip_force, x.tip_moment), loads,
                               (loads.tip_force + wrench[:3], loads.tip_moment + wrench[3:]))
         return solve(robot, joints, changed, solver=solver, samples="tip")
 

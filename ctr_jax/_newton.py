@@ -6,12 +6,11 @@ and an LU solve measured about 1.4x cheaper under `jax.vmap`. Being an `optx.Abs
 it runs inside `optx.root_find`, so implicit differentiation (`optx.ImplicitAdjoint`), result codes
 and step statistics work as for optimistix's own solvers.
 
-Globalisation: steps are limited to `max_step * (1 + |y|)` (max norms of the scaled unknowns), and
-a backtracking line search halves the step (at most `max_backtracks` times) until the residual's
-norm decreases (Armijo condition on |f|^2). Near the root the full step is accepted at the cost of
-one extra residual evaluation per iteration. Large-deflection cases (an elastica at P L^2/EI = 8
-from a straight-backbone guess) need this: undamped Newton wanders for 15-25 iterations or lands on
-another branch.
+Globalisation: steps are limited to `max_step * (1 + |y|)` (max norms of the scaled unknowns), so
+that a far-off iterate cannot throw the integration into a meaningless region. (A backtracking line
+search on |f| was tried and dropped: it did not rescue the large-deflection elastica cases, which
+need load ramping, and it added a residual evaluation per iteration and a fifth of the compile
+time.)
 
 The solve terminates when the full Newton step is below `atol + rtol |y|`: Newton converges
 quadratically near a regular root, so the accepted iterate is then far more accurate than the
@@ -37,13 +36,12 @@ class _NewtonState(eqx.Module):
 
 
 class ShootingNewton(optx.AbstractRootFinder):
-    """Damped Newton: dense forward-mode Jacobian, step limit, backtracking (y: a 1-D array)."""
+    """Newton's method with a dense forward-mode Jacobian and a step limit (y: a 1-D array)."""
 
     rtol: float
     atol: float
     norm: Callable[[PyTree], Scalar] = optx.max_norm
     max_step: float = 1.0
-    max_backtracks: int = 6
 
     def init(self, fn, y, args, options, f_struct, aux_struct, tags) -> _NewtonState:
         del fn, args, options, f_struct, aux_struct, tags
@@ -61,26 +59,9 @@ class ShootingNewton(optx.AbstractRootFinder):
         newton_step = jnp.linalg.solve(jacobian, residual)
         limit = self.max_step * (1.0 + self.norm(y))
         diff = newton_step * jnp.minimum(1.0, limit / self.norm(newton_step))
-        merit = jnp.sum(residual**2)
-
-        def merit_at(candidate):
-            value = jnp.sum(fn(candidate, args)[0] ** 2)
-            return jnp.where(jnp.isfinite(value), value, jnp.inf)
-
-        def not_decreased(carry):
-            fraction, value, count = carry
-            return (value > (1 - 1e-4 * fraction) * merit) & (count < self.max_backtracks)
-
-        def halve(carry):
-            fraction, _, count = carry
-            fraction = 0.5 * fraction
-            return fraction, merit_at(y - fraction * diff), count + 1
-
-        one = jnp.ones((), y.dtype)
-        fraction, _, _ = jax.lax.while_loop(not_decreased, halve, (one, merit_at(y - diff), 0))
         finite = jnp.all(jnp.isfinite(newton_step))
         new_state = _NewtonState(diff=newton_step, finite=finite, step=state.step + 1)
-        return y - fraction * diff, new_state, aux
+        return y - diff, new_state, aux
 
     def terminate(self, fn, y, args, options, state: _NewtonState, tags):
         del fn, args, options, tags

@@ -19,7 +19,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._rotation import quaternion_derivative_bishop, quaternion_to_matrix
+from ._rotation import quaternion_derivative_bishop, tangent_and_inverse_rotation
 
 
 class RodState(eqx.Module):
@@ -69,9 +69,7 @@ def bending_curvature(moment_bishop_xy, tube_phasors, precurvature, present_stif
 def rod_vector_field(s, y: RodState, args) -> RodState:
     """d(state)/ds for the step described by `args = (RodConstants, one row of StepGrid)`."""
     constants, step = args
-    rotation = quaternion_to_matrix(y.quaternion)
-    tangent = rotation[:, 2]
-    moment_bishop = rotation.T @ y.moment
+    tangent, moment_bishop = tangent_and_inverse_rotation(y.quaternion, y.moment)
     present = step.present
     stiffness = constants.bending_stiffness * present
     omega_x, omega_y, bishop_kx, bishop_ky = bending_curvature(

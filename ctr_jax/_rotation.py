@@ -46,3 +46,19 @@ def rotation_z(angle: Float[Array, "*batch"]) -> Float[Array, "*batch 3 3"]:
         [jnp.stack([c, -s, zero], -1), jnp.stack([s, c, zero], -1), jnp.stack([zero, zero, one], -1)],
         -2,
     )
+
+
+def tangent_and_inverse_rotation(q: Float[Array, "4"], v: Float[Array, "3"]):
+    """(R e3, R^T v) for the rotation of the quaternion q = (w, x, y, z), without forming R.
+
+    With u = (x, y, z) and s = 2 / |q|^2: R^T v = v + s (u x (u x v) - w u x v) and
+    R e3 = e3 + s (w u x e3 + u x (u x e3)). Fewer operations than `quaternion_to_matrix` and a
+    product, which matters in the rod's vector field (it is evaluated and differentiated most).
+    """
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    s = 2.0 / (w * w + x * x + y * y + z * z)
+    tangent = jnp.stack([s * (w * y + x * z), s * (y * z - w * x), 1.0 - s * (x * x + y * y)])
+    u = q[1:]
+    u_cross_v = jnp.cross(u, v)
+    inverse_rotated = v + s * (jnp.cross(u, u_cross_v) - w * u_cross_v)
+    return tangent, inverse_rotated

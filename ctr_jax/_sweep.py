@@ -85,7 +85,7 @@ def _flatten_loads(loads: Loads, batch_shape) -> Loads:
     fields = {name: (None if getattr(loads, name) is None
                      else _flatten(getattr(loads, name), batch_shape, event))
               for name, event in _LOAD_EVENT_NDIM.items()}
-    return eqx.tree_at(lambda l: tuple(getattr(l, n) for n in fields), loads, tuple(fields.values()),
+    return eqx.tree_at(lambda tree: tuple(getattr(tree, n) for n in fields), loads, tuple(fields.values()),
                        is_leaf=lambda x: x is None)
 
 

@@ -102,7 +102,7 @@ def test_compliance_matches_finite_differences_and_is_reciprocal(name, make_robo
 
     @jax.jit
     def solve(wrench):
-        changed = eqx.tree_at(lambda l: (l.tip_force, l.tip_moment), loads,
+        changed = eqx.tree_at(lambda x: (x.tip_force, x.tip_moment), loads,
                               (loads.tip_force + wrench[:3], wrench[3:]))
         return ctr.solve(robot, joints, changed, solver=TIGHT, samples="tip")
 

@@ -1,0 +1,175 @@
+"""Throughput, compile time and memory of batched equilibria (the figures of the README).
+
+Workload (issue 7): the paper's Table 1 robot, random base rotations with relative angle within
++/-120 deg, random tip forces up to 2 N, cold starts; the same with continuation along a grid axis;
+a 3-tube robot with staggered transitions; one solve; the SciPy implementation of the same model
+(`ctr_jax.scipy_reference`) as the baseline, measured in the same run. Compile time and steady
+state are timed separately, outputs blocked with `jax.block_until_ready`.
+
+    python experiments/benchmark.py                   # float64, CPU, all figures
+    python experiments/benchmark.py --devices 2       # shard batches over 2 host devices (cores)
+    python experiments/benchmark.py --batch 1000000 --chunk 262144   # on a GPU
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+REFERENCE = [  # tip force (N), alpha outer/inner (deg), tip (mm)
+    ((0, 0, 0), (-30, 30), (0, -47.2835, 61.9023)),
+    ((0, 1, 0), (-30, 30), (0, -45.0012, 64.1778)),
+    ((0, 5, 0), (-30, 30), (0, -31.4903, 74.2967)),
+    ((0, -5, 0), (-30, 30), (0, -54.7977, 52.7715)),
+    ((1, 0, 0), (-30, 30), (4.7566, -47.1497, 61.7974)),
+    ((5, 0, 0), (-30, 30), (21.9861, -44.3630, 59.5975)),
+    ((0, 0, -1), (0, 90), (32.6364, -32.6364, 62.9299)),
+]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--batch", type=int, default=20000, help="equilibria per throughput figure")
+    parser.add_argument("--chunk", type=int, default=4096, help="equilibria per compiled call")
+    parser.add_argument("--num-steps", type=int, default=8, help="RK4 steps over the robot (fast setting)")
+    parser.add_argument("--tol", type=float, default=1e-6, help="Newton step tolerance (fast setting)")
+    parser.add_argument("--devices", type=int, default=1, help="host devices to shard over (CPU cores)")
+    parser.add_argument("--float32", action="store_true")
+    parser.add_argument("--scipy-count", type=int, default=5)
+    args = parser.parse_args()
+    if args.devices > 1:
+        os.environ["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={args.devices}"
+
+    import jax
+
+    jax.config.update("jax_enable_x64", not args.float32)
+    import jax.numpy as jnp
+    import numpy as np
+
+    import ctr_jax as ctr
+    from ctr_jax.scipy_reference import TubeSpec, solve_equilibrium
+
+    dtype = jnp.float32 if args.float32 else jnp.float64
+    devices = jax.devices()[: args.devices] if args.devices > 1 else None
+    tube = ctr.Tube(length=0.084, curved_length=0.084, curvature=1 / 0.060, bending_stiffness=0.0202,
+                    torsional_stiffness=0.0156)
+    robot = ctr.Robot(tubes=(tube, tube))
+    fast = ctr.ShootingSolver(num_steps=args.num_steps, rtol=args.tol, atol=args.tol)
+    fine = ctr.ShootingSolver(num_steps=256, rtol=1e-12, atol=1e-12)
+    print(f"machine: {platform.machine()} {os.cpu_count()} cores, {jax.devices()[0].device_kind} x "
+          f"{len(devices or jax.devices()[:1])}, jax {jax.__version__}, ctr_jax {ctr.__version__}, "
+          f"{jnp.dtype(dtype).name}; fast setting: {args.num_steps} RK4 steps, Newton tol {args.tol:g}")
+
+    def solve_one(rotation, force, solver=fast):
+        return ctr.solve(robot, ctr.Joints(jnp.zeros(2, dtype), rotation), ctr.Loads(tip_force=force),
+                         solver=solver, samples="tip")
+
+    # one solve, default settings, compile and steady state
+    single = jax.jit(lambda r, f: solve_one(r, f, ctr.ShootingSolver()))
+    r0, f0 = jnp.deg2rad(jnp.asarray([-30.0, 30.0], dtype)), jnp.asarray([0.0, 1.0, 0.0], dtype)
+    start = time.perf_counter()
+    jax.block_until_ready(single(r0, f0))
+    compile_single = time.perf_counter() - start
+    times = []
+    for _ in range(20):
+        start = time.perf_counter()
+        jax.block_until_ready(single(r0, f0))
+        times.append(time.perf_counter() - start)
+    print(f"one solve (default: 32 steps, tol 1e-8): first call {compile_single:.2f} s, "
+          f"steady state {min(times) * 1e3:.3f} ms")
+
+    # accuracy of the fast setting against the reference table
+    worst = 0.0
+    for force, alpha, tip_mm in REFERENCE:
+        eq = jax.jit(solve_one)(jnp.deg2rad(jnp.asarray(alpha, dtype)), jnp.asarray(force, dtype))
+        worst = max(worst, float(np.max(np.abs(np.asarray(eq.tip_position, float) * 1e3 - tip_mm))))
+    print(f"fast setting vs reference table (loads up to 5 N): max tip error {worst:.2e} mm")
+
+    rng = np.random.default_rng(0)
+    base = rng.uniform(-np.pi, np.pi, args.batch)
+    relative = rng.uniform(-np.deg2rad(120), np.deg2rad(120), args.batch)
+    rotations = jnp.asarray(np.stack([base, base + relative], 1), dtype)
+    direction = rng.normal(size=(args.batch, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    forces = jnp.asarray(direction * rng.uniform(0, 2.0, (args.batch, 1)), dtype)
+    joints = ctr.Joints(jnp.zeros_like(rotations), rotations)
+    loads = ctr.Loads(tip_force=forces)
+
+    def run_sweep(**kwargs):
+        # first call compiles; the second, identical, is the steady state
+        first = ctr.sweep(robot, joints, loads, solver=fast, chunk_size=args.chunk, progress=False,
+                          devices=devices, retry_with_load_steps=0, **kwargs)
+        second = ctr.sweep(robot, joints, loads, solver=fast, chunk_size=args.chunk, progress=False,
+                           devices=devices, retry_with_load_steps=0, **kwargs)
+        return first, second
+
+    first, second = run_sweep()
+    reference = jax.jit(jax.vmap(lambda r, f: solve_one(r, f, fine)))(rotations[:500], forces[:500])
+    error = np.max(np.linalg.norm(np.asarray(second.equilibrium.tip_position[:500] - reference.tip_position),
+                                  axis=1)) * 1e3
+    chunk_fn = jax.jit(jax.vmap(solve_one)).lower(rotations[: args.chunk], forces[: args.chunk]).compile()
+    memory = chunk_fn.memory_analysis()
+    per_equilibrium = None if memory is None else (memory.temp_size_in_bytes + memory.output_size_in_bytes
+                                                   + memory.argument_size_in_bytes) / args.chunk
+    print(f"cold batch of {args.batch} in chunks of {args.chunk}: first call {first.seconds:.2f} s, steady "
+          f"state {second.seconds:.3f} s = {args.batch / second.seconds:,.0f} equilibria/s; converged "
+          f"{float(np.mean(second.converged)):.2%}; max tip error vs 256-step solve {error:.2e} mm (500 "
+          f"samples); Newton steps mean {float(np.mean(second.equilibrium.num_newton_steps)):.2f}")
+    cold_rate = args.batch / second.seconds
+    if per_equilibrium is not None:
+        print(f"memory per equilibrium in a chunk (XLA buffers, tip samples): {per_equilibrium / 1024:.1f} KiB")
+
+    # continuation along a grid axis: lines of 64 inner-tube rotations
+    lines = max(1, args.batch // 64)
+    angle = np.deg2rad(np.linspace(-120, 120, 64))
+    outer = rng.uniform(-np.pi, np.pi, lines)
+    grid_rotation = np.stack([np.broadcast_to(outer, (64, lines)), outer[None, :] + angle[:, None]], -1)
+    grid_force = np.broadcast_to(direction[:lines] * rng.uniform(0, 2.0, (lines, 1)), (64, lines, 3))
+    joints = ctr.Joints(jnp.zeros(grid_rotation.shape, dtype), jnp.asarray(grid_rotation, dtype))
+    loads = ctr.Loads(tip_force=jnp.asarray(grid_force, dtype))
+    first, second = run_sweep(continuation_axis=0)
+    count = 64 * lines
+    print(f"continuation along a 64-point axis, {count} equilibria: first call {first.seconds:.2f} s, steady "
+          f"state {second.seconds:.3f} s = {count / second.seconds:,.0f} equilibria/s; converged "
+          f"{float(np.mean(second.converged)):.2%}; Newton steps mean "
+          f"{float(np.mean(second.equilibrium.num_newton_steps)):.2f}")
+    cold = ctr.sweep(robot, joints, loads, solver=fast, chunk_size=args.chunk, progress=False, devices=devices,
+                     retry_with_load_steps=0)
+    print(f"  same grid cold: {count / cold.seconds:,.0f} equilibria/s (compile included)")
+
+    # 3-tube robot with staggered transitions
+    three = ctr.Robot(tubes=(
+        ctr.Tube(length=0.15, curved_length=0.05, curvature=1 / 0.12, bending_stiffness=0.08, torsional_stiffness=0.06),
+        ctr.Tube(length=0.20, curved_length=0.07, curvature=1 / 0.09, bending_stiffness=0.03,
+                 torsional_stiffness=0.023),
+        ctr.Tube(length=0.25, curved_length=0.09, curvature=1 / 0.07, bending_stiffness=0.012,
+                 torsional_stiffness=0.009),
+    ))
+    beta1 = rng.uniform(-0.03, 0.0, args.batch)
+    beta2 = beta1 - rng.uniform(0.0, 0.04, args.batch)
+    beta3 = beta2 - rng.uniform(0.0, 0.04, args.batch)
+    translation = jnp.asarray(np.stack([beta1, beta2, beta3], 1), dtype)
+    rotation3 = jnp.asarray(rng.uniform(-np.pi, np.pi, (args.batch, 3)), dtype)
+    three_fast = ctr.ShootingSolver(num_steps=3 * args.num_steps, rtol=args.tol, atol=args.tol)
+    for label in ("first call", "steady state"):
+        result = ctr.sweep(three, ctr.Joints(translation, rotation3), ctr.Loads(tip_force=forces), solver=three_fast,
+                           chunk_size=args.chunk, progress=False, devices=devices, retry_with_load_steps=0)
+        print(f"3 tubes, staggered ({3 * args.num_steps} steps over 7 segments), {label}: {result.seconds:.2f} s = "
+              f"{args.batch / result.seconds:,.0f} equilibria/s; converged {float(np.mean(result.converged)):.2%}")
+
+    spec = TubeSpec(length=0.084, bending_stiffness=0.0202, torsional_stiffness=0.0156,
+                    section_starts=(0.0, 0.0), section_curvatures=((0.0, 0.0), (1 / 0.060, 0.0)))
+    start = time.perf_counter()
+    for i in range(args.scipy_count):
+        solve_equilibrium(tubes=[spec, spec], translation=[0.0, 0.0], rotation=np.asarray(rotations[i]),
+                          tip_force=np.asarray(forces[i], float), rtol=1e-8, atol=1e-10, root_tol=1e-10)
+    scipy_time = (time.perf_counter() - start) / args.scipy_count
+    print(f"SciPy baseline (solve_ivp DOP853 rtol 1e-8 + scipy.optimize.root), same model: "
+          f"{scipy_time * 1e3:.1f} ms per equilibrium = {1 / scipy_time:.1f} equilibria/s; cold batched JAX is "
+          f"{scipy_time * cold_rate:,.0f}x faster")
+
+
+if __name__ == "__main__":
+    main()
