@@ -12,6 +12,7 @@ which is retried automatically for elements that did not converge otherwise.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Sequence
@@ -200,14 +201,20 @@ def _continuation(solve_one, joints, loads, batch_shape, axis, chunk, sharding, 
     def line_solve(line_joints, line_loads):
         first = solve_one(_take(line_joints, 0), _take(line_loads, 0))
 
-        def step(previous, inputs):
+        def step(carry, inputs):
+            # predictor: linear extrapolation from the two previous solutions (secant), else the
+            # previous one; a non-finite guess means the default one (neighbour not converged)
+            previous, before = carry
             j, lo = inputs
-            # a non-finite guess means the default one (when the neighbour did not converge)
-            eq = solve_one(j, lo, guess=jnp.where(previous.converged, previous.shooting_unknowns, jnp.nan))
-            return eq, eq
+            secant = 2 * previous.shooting_unknowns - before.shooting_unknowns
+            guess = jnp.where(before.converged, secant, previous.shooting_unknowns)
+            guess = jnp.where(previous.converged, guess, jnp.nan)
+            eq = solve_one(j, lo, guess=guess)
+            return (eq, previous), eq
 
         rest = _take((line_joints, line_loads), slice(1, None))
-        _, tail = jax.lax.scan(step, first, rest)
+        not_converged = eqx.tree_at(lambda e: e.converged, first, jnp.zeros((), bool))
+        _, tail = jax.lax.scan(step, (first, not_converged), rest)
         return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, tail)
 
     lines = jax.jit(jax.vmap(line_solve, in_axes=(1, 1), out_axes=1))
@@ -234,7 +241,7 @@ def _retry_ramped(robot, eq, start, joints, loads, solver, load_steps, samples, 
     failed = np.flatnonzero(~np.asarray(eq.converged))
     if failed.size == 0:
         return eq, start
-    ramped = eqx.tree_at(lambda s: s.load_steps, solver, load_steps)
+    ramped = dataclasses.replace(solver, load_steps=load_steps)
     fn = jax.jit(jax.vmap(lambda j, lo: solve(robot, j, lo, solver=ramped, samples=samples)))
     again = _chunked(fn, _take((joints, loads), failed), failed.size, min(chunk, failed.size), None,
                      lambda n: None)
