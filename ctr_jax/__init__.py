@@ -16,6 +16,8 @@ from ._robot import Robot as Robot
 from ._robot import Tube as Tube
 from ._shooting import ShootingSolver as ShootingSolver
 from ._shooting import solve as solve
+from ._stability import Stability as Stability
+from ._stability import stability as stability
 from ._sweep import COLD as COLD
 from ._sweep import NEIGHBOUR as NEIGHBOUR
 from ._sweep import RAMPED as RAMPED

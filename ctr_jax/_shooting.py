@@ -78,6 +78,19 @@ class _Problem(eqx.Module):
     moment_scale: jax.Array  # ()
 
 
+def shooting_problem(robot: Robot, joints: Joints, loads: Loads, solver: ShootingSolver) -> _Problem:
+    """The segmented, scaled boundary-value problem of one configuration."""
+    grid = step_grid(robot, joints, loads, solver.num_steps)
+    return _Problem(
+        constants=RodConstants(robot.bending_stiffness, robot.torsional_stiffness, loads.distributed_moment),
+        grid=grid,
+        base_rotation=joints.rotation,
+        base_translation=joints.translation,
+        tip_moment=loads.tip_moment,
+        moment_scale=jnp.sum(robot.bending_stiffness) / distal_ends(robot, joints)[-1],
+    )
+
+
 def _initial_state(unknowns, problem: _Problem) -> RodState:
     scale = problem.moment_scale
     bending = unknowns[:2] * scale
@@ -273,18 +286,9 @@ def _solve(robot, joints, loads, solver, guess, samples, throw) -> Equilibrium:
         translation = error_if(translation, jnp.logical_not(condition), message)
     joints = Joints(translation, joints.rotation)
 
-    grid = step_grid(robot, joints, loads, solver.num_steps)
+    problem = shooting_problem(robot, joints, loads, solver)
+    grid = problem.grid
     dtype = grid.start.dtype
-    tip_arc_length = distal_ends(robot, joints)[-1]
-    problem = _Problem(
-        constants=RodConstants(robot.bending_stiffness, robot.torsional_stiffness,
-                               loads.distributed_moment),
-        grid=grid,
-        base_rotation=joints.rotation,
-        base_translation=translation,
-        tip_moment=loads.tip_moment,
-        moment_scale=jnp.sum(robot.bending_stiffness) / tip_arc_length,
-    )
     num_unknowns = robot.num_tubes + 2
     if guess is None:
         unknowns0 = jax.lax.stop_gradient(_rigid_guess(problem))

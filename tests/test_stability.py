@@ -1,0 +1,46 @@
+"""Stability (conjugate-point test) against the analytic two-tube threshold and the paper's robot."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ctr_jax as ctr
+from helpers import REFERENCE_EI, REFERENCE_GJ, REFERENCE_KAPPA, joints_deg, reference_robot, solver
+
+CRITICAL_LENGTH = np.pi / 2 / (REFERENCE_KAPPA * np.sqrt(REFERENCE_EI / REFERENCE_GJ))
+
+
+def identical_pair(length):
+    tube = ctr.Tube(length=length, curved_length=length, curvature=REFERENCE_KAPPA,
+                    bending_stiffness=REFERENCE_EI, torsional_stiffness=REFERENCE_GJ)
+    return ctr.Robot(tubes=(tube, tube))
+
+
+@pytest.mark.parametrize("ratio", [0.5, 0.9, 0.99, 1.01, 1.1])
+def test_straight_pair_at_half_turn_loses_stability_at_the_analytic_length(ratio):
+    """Two identical tubes at 180 deg: stable iff L kappa sqrt(EI/GJ) < pi/2; the margin is
+    cos(pi/2 L / L_crit) there (the relative-twist Jacobi field), so it changes sign within 1%."""
+    st = ctr.stability(identical_pair(ratio * CRITICAL_LENGTH), joints_deg((0, 0), (0, 180)), solver=solver(64))
+    np.testing.assert_allclose(st.equilibrium.tip_position[:2], 0.0, atol=1e-14)
+    assert bool(st.stable) == (ratio < 1)
+    np.testing.assert_allclose(st.margin, np.cos(np.pi / 2 * ratio), atol=1e-6)
+
+
+def test_paper_robot_straight_equilibrium_is_unstable_and_bent_ones_are_stable():
+    robot = reference_robot()
+    straight = ctr.stability(robot, joints_deg((0, 0), (0, 180)), solver=solver(64))
+    assert not bool(straight.stable) and float(straight.margin) < 0
+    # continuation from 170 deg lands on a bent branch at 180 deg (shared/reference: tip x = +/-6.4068 mm)
+    near = ctr.solve(robot, joints_deg((0, 0), (0, 170)), solver=solver(64))
+    bent = ctr.solve(robot, joints_deg((0, 0), (0, 180)), solver=solver(64), guess=near)
+    assert bool(bent.converged)
+    np.testing.assert_allclose(np.abs(bent.tip_position[0]) * 1e3, 6.4068, atol=1e-3)
+    np.testing.assert_allclose(bent.tip_position[2] * 1e3, 83.5793, atol=1e-3)
+    st = ctr.stability(robot, joints_deg((0, 0), (0, 180)), solver=solver(64), equilibrium=bent)
+    assert bool(st.stable) and float(st.margin) > 0
+
+
+def test_reference_configuration_is_stable_under_load():
+    st = ctr.stability(reference_robot(), joints_deg((0, 0), (-30, 30)), ctr.Loads(tip_force=jnp.array([0, 1.0, 0])))
+    assert bool(st.stable)
+    np.testing.assert_allclose(st.determinant[0], 1.0, atol=1e-12)
