@@ -16,6 +16,9 @@ from ._robot import Robot as Robot
 from ._robot import Tube as Tube
 from ._shooting import ShootingSolver as ShootingSolver
 from ._shooting import solve as solve
+from ._snapping import PathTrace as PathTrace
+from ._snapping import Snap as Snap
+from ._snapping import trace_path as trace_path
 from ._stability import Stability as Stability
 from ._stability import stability as stability
 from ._sweep import COLD as COLD

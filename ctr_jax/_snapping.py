@@ -1,0 +1,107 @@
+"""Snapping along an actuation path: continuation, stability margin, and the jumps between branches.
+
+Along a path of joint values (e.g. the inner tube rotated from 0 to 360 deg with the outer fixed)
+each equilibrium is solved from its predecessor's (continuation), and its stability margin is
+computed (`ctr.stability`). A robot above the stability threshold reaches a fold where the tracked
+branch loses stability (the margin crosses zero) and ceases to exist; the next solve lands on
+another branch: the robot snaps. `trace_path` reports every such event with the path parameter at
+the fold (the margin's zero, interpolated between samples) and the tip jump.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from ._equilibrium import Equilibrium
+from ._joints import Joints
+from ._loads import Loads
+from ._robot import Robot
+from ._shooting import ShootingSolver, solve
+from ._stability import stability
+
+
+class Snap(eqx.Module):
+    """One snap: `index` of the first sample on the new branch, `parameter` at the fold (the path
+    parameter where the margin reaches zero), and `jump` (3,) m, the tip displacement."""
+
+    index: int = eqx.field(static=True)
+    parameter: float = eqx.field(static=True)
+    jump: np.ndarray
+
+
+class PathTrace(eqx.Module):
+    """Result of `trace_path`: per-sample `equilibrium` (batched, K), `margin` (K,), `stable` (K,),
+    the `parameter` values (K,) and the detected `snaps`."""
+
+    parameter: np.ndarray
+    equilibrium: Equilibrium
+    margin: np.ndarray
+    stable: np.ndarray
+    snaps: tuple[Snap, ...]
+
+
+def trace_path(
+    robot: Robot,
+    joints: Joints,
+    loads: Loads | None = None,
+    *,
+    parameter: Float[Array, " K"] | None = None,
+    solver: ShootingSolver = ShootingSolver(),
+    jump_factor: float = 8.0,
+) -> PathTrace:
+    """Follow the equilibrium along the joint path `joints` (arrays (K, N)) with continuation.
+
+    A snap is reported between samples k-1 and k when the tip moves more than `jump_factor` times
+    the median tip step along the path, or the margin goes from positive to negative.
+    `parameter` (K,) labels the samples (default: 0..K-1).
+    """
+    loads = Loads() if loads is None else loads
+    count = joints.translation.shape[0]
+    parameter = np.arange(count, dtype=float) if parameter is None else np.asarray(parameter, float)
+
+    @jax.jit
+    def follow(path_joints):
+        first = solve(robot, Joints(path_joints.translation[0], path_joints.rotation[0]), loads, solver=solver)
+
+        def step(previous, joint):
+            guess = jnp.where(previous.converged, previous.shooting_unknowns, jnp.nan)
+            eq = solve(robot, Joints(*joint), loads, solver=solver, guess=guess)
+            # past a fold the neighbour's solution may be a poor start: fall back to the default guess
+            # (a real branch: one path is not batched)
+            eq = jax.lax.cond(eq.converged, lambda: eq, lambda: solve(robot, Joints(*joint), loads, solver=solver))
+            return eq, eq
+
+        _, rest = jax.lax.scan(step, first, (path_joints.translation[1:], path_joints.rotation[1:]))
+        path = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, rest)
+        margins = jax.vmap(lambda j, r, eq: stability(robot, Joints(j, r), loads, solver=solver,
+                                                      equilibrium=eq))(path_joints.translation,
+                                                                       path_joints.rotation, path)
+        return path, margins
+
+    path, margins = follow(joints)
+    margin = np.asarray(margins.margin)
+    stable = np.asarray(margins.stable)
+    tip = np.asarray(path.tip_position)
+    steps = np.linalg.norm(np.diff(tip, axis=0), axis=1)
+    typical = np.median(steps) if steps.size else 0.0
+    snaps: list[Snap] = []
+    for k in range(1, count):
+        jumped = steps[k - 1] > jump_factor * max(typical, 1e-12)
+        lost = margin[k - 1] > 0 and margin[k] <= 0
+        if not (jumped or (lost and steps[k - 1] > 2 * typical)):
+            continue
+        # the fold: where the margin of the tracked branch reaches zero, interpolated on that branch
+        before = max(k - 2, 0)
+        m0, m1 = margin[before], margin[k - 1]
+        p0, p1 = parameter[before], parameter[k - 1]
+        fold = p1 if m1 == m0 else float(np.clip(p0 - m0 * (p1 - p0) / (m1 - m0), p1, parameter[k]))
+        if snaps and snaps[-1].index == k - 1:  # one snap spread over two samples
+            snaps[-1] = Snap(index=snaps[-1].index, parameter=snaps[-1].parameter,
+                             jump=tip[k] - tip[snaps[-1].index - 1])
+            continue
+        snaps.append(Snap(index=k, parameter=fold, jump=tip[k] - tip[k - 1]))
+    return PathTrace(parameter=parameter, equilibrium=path, margin=margin, stable=stable, snaps=tuple(snaps))

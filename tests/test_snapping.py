@@ -1,0 +1,42 @@
+"""Snapping along a rotation path: none below the stability threshold, one fold above it."""
+
+import jax.numpy as jnp
+import numpy as np
+
+import ctr_jax as ctr
+from helpers import REFERENCE_EI, REFERENCE_GJ, REFERENCE_KAPPA
+
+CRITICAL_LENGTH = np.pi / 2 / (REFERENCE_KAPPA * np.sqrt(REFERENCE_EI / REFERENCE_GJ))
+ANGLES = np.linspace(0.0, 360.0, 121)
+
+
+def trace(ratio):
+    length = ratio * CRITICAL_LENGTH
+    tube = ctr.Tube(length=length, curved_length=length, curvature=REFERENCE_KAPPA,
+                    bending_stiffness=REFERENCE_EI, torsional_stiffness=REFERENCE_GJ)
+    robot = ctr.Robot(tubes=(tube, tube))
+    rotation = jnp.deg2rad(jnp.stack([jnp.zeros(ANGLES.size), jnp.asarray(ANGLES)], -1))
+    return ctr.trace_path(robot, ctr.Joints(jnp.zeros_like(rotation), rotation), parameter=ANGLES,
+                          solver=ctr.ShootingSolver(num_steps=24))
+
+
+def test_no_snap_below_the_threshold_and_one_fold_above():
+    below = trace(0.8)
+    assert bool(np.all(below.equilibrium.converged)) and np.all(below.stable)
+    assert below.snaps == ()
+    # smooth: the tip never moves much more than its median step
+    steps = np.linalg.norm(np.diff(np.asarray(below.equilibrium.tip_position), axis=0), axis=1)
+    assert steps.max() < 4 * np.median(steps)
+
+    above = trace(1.3)
+    assert bool(np.all(above.equilibrium.converged))
+    assert len(above.snaps) == 1
+    snap = above.snaps[0]
+    assert 180.0 < snap.parameter < 270.0
+    assert np.linalg.norm(snap.jump) > 0.01  # a jump of centimetres across the robot
+    # the tracked branch is stable up to the fold, its margin falling toward zero, and the new one stable
+    assert np.all(above.stable[: snap.index]) and above.stable[snap.index]
+    assert above.margin[snap.index - 1] < 0.4 * above.margin[0]
+    assert np.all(np.diff(above.margin[snap.index - 4: snap.index]) < 0)
+    # a full turn brings the robot back to its starting shape
+    np.testing.assert_allclose(above.equilibrium.tip_position[-1], above.equilibrium.tip_position[0], atol=1e-9)
