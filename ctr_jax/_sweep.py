@@ -28,7 +28,7 @@ from ._equilibrium import Equilibrium
 from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
-from ._shooting import ShootingSolver, solve
+from ._shooting import ShootingSolver, _configuration_checks, solve
 
 COLD, NEIGHBOUR, RAMPED = 0, 1, 2
 
@@ -41,11 +41,14 @@ class Sweep(eqx.Module):
 
     - `equilibrium`: an `Equilibrium` whose arrays have shape S + (their single-solve shape).
     - `start` (S,) int: `COLD` (0), `NEIGHBOUR` (1) or `RAMPED` (2): how each element was started.
+    - `valid` (S,) bool: the element's joints and loads pass `ctr.solve`'s checks; invalid elements
+      are not solved (NaN outputs, `converged` False) instead of stopping the whole sweep.
     - `seconds`: wall time of the whole sweep (s), compilation included.
     """
 
     equilibrium: Equilibrium
     start: np.ndarray
+    valid: np.ndarray
     seconds: float = eqx.field(static=True)
 
     @property
@@ -55,6 +58,20 @@ class Sweep(eqx.Module):
     @property
     def shape(self) -> tuple[int, ...]:
         return tuple(self.start.shape)
+
+
+@eqx.filter_jit
+def _solve_batch(robot, joints, loads, solver, samples):
+    """vmap of `solve` over a chunk; module-level so that repeated sweeps reuse the compilation."""
+    return jax.vmap(lambda j, lo: solve(robot, j, lo, solver=solver, samples=samples))(joints, loads)
+
+
+@eqx.filter_jit
+def _valid_batch(robot, joints, loads):
+    """Per element: do the joint and load values pass `ctr.solve`'s checks?"""
+    def valid(j, lo):
+        return jnp.all(jnp.stack([condition for condition, _ in _configuration_checks(robot, j, lo)]))
+    return jax.vmap(valid)(joints, loads)
 
 
 def _joint_batch_shape(joints: Joints) -> tuple[int, ...]:
@@ -135,7 +152,7 @@ def sweep(
     - `chunk_size`: equilibria solved per compiled call (default min(B, 4096)); bounds memory.
     - `progress`: show a progress bar with equilibria/s (rich; harmless when not on a terminal).
     - `devices`: a sequence of devices or a `jax.sharding.Mesh`: each chunk is sharded over them
-      along the batch axis.
+      along the batch axis (cold sweeps; a continuation sweep runs on the default device).
     - `continuation_axis`: an axis of S along which each solve starts from its neighbour's solution
       (the first element of each line starts cold).
     - `retry_with_load_steps`: elements that did not converge are solved again with this many load
@@ -152,14 +169,20 @@ def sweep(
         raise ValueError("sweep: the batch is empty")
     flat_joints = _flatten_joints(joints, batch_shape)
     flat_loads = _flatten_loads(loads, batch_shape)
+    valid = np.asarray(_valid_batch(robot, flat_joints, flat_loads))
+    if not valid.any():
+        raise ValueError("sweep: no element of the batch passes ctr.solve's checks (call ctr.solve on one "
+                         "element for the reason)")
+    if not valid.all():  # solve a valid stand-in in their place, then blank them out
+        stand_in = np.where(valid, np.arange(total), np.flatnonzero(valid)[0])
+        flat_joints, flat_loads = _take((flat_joints, flat_loads), stand_in)
     sharding, num_devices = _sharding(devices)
     chunk = min(total, chunk_size or 4096)
     chunk = num_devices * math.ceil(chunk / num_devices)
 
-    def solve_one(j, lo, guess=None):
-        return solve(robot, j, lo, solver=solver, guess=guess, samples=samples)
+    def solve_batch(j, lo):
+        return _solve_batch(robot, j, lo, solver, samples)
 
-    solve_batch = jax.jit(jax.vmap(solve_one))
     bar, task = _progress_bar(progress, total)
     with bar:
         if continuation_axis is None:
@@ -167,13 +190,28 @@ def sweep(
                           lambda n: bar.advance(task, n))
             start = np.full(total, COLD)
         else:
-            eq, start = _continuation(solve_one, flat_joints, flat_loads, batch_shape, continuation_axis, chunk,
-                                      sharding, lambda n: bar.advance(task, n))
+            eq, start = _continuation(robot, solver, samples, flat_joints, flat_loads, batch_shape,
+                                      continuation_axis, chunk, lambda n: bar.advance(task, n))
         if retry_with_load_steps > 1:
             eq, start = _retry_ramped(robot, eq, start, flat_joints, flat_loads, solver, retry_with_load_steps,
                                       samples, chunk, sharding)
+    if not valid.all():
+        eq = _blank(eq, ~valid)
     eq = jax.tree_util.tree_map(lambda x: jnp.asarray(x).reshape(batch_shape + x.shape[1:]), eq)
-    return Sweep(equilibrium=eq, start=start.reshape(batch_shape), seconds=time.perf_counter() - start_time)
+    return Sweep(equilibrium=eq, start=start.reshape(batch_shape), valid=valid.reshape(batch_shape),
+                 seconds=time.perf_counter() - start_time)
+
+
+def _blank(eq: Equilibrium, invalid: np.ndarray) -> Equilibrium:
+    """NaN (floats), False (flags) for the invalid elements."""
+    def blank(x):
+        x = np.array(x)
+        if np.issubdtype(x.dtype, np.floating):
+            x[invalid] = np.nan
+        elif x.dtype == bool:
+            x[invalid] = False
+        return x
+    return jax.tree_util.tree_map(blank, eq)
 
 
 def _chunked(fn, inputs, total, chunk, sharding, advance):
@@ -191,19 +229,20 @@ def _chunked(fn, inputs, total, chunk, sharding, advance):
     return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *pieces)
 
 
-def _continuation(solve_one, joints, loads, batch_shape, axis, chunk, sharding, advance):
-    """Solve along `axis` of the batch, each element warm-started from the previous one."""
-    axis = axis % len(batch_shape)
-    length = batch_shape[axis]
-    order = np.moveaxis(np.arange(math.prod(batch_shape)).reshape(batch_shape), axis, 0).reshape(length, -1)
-    num_lines = order.shape[1]
+@eqx.filter_jit
+def _follow_lines(robot, joints, loads, solver, samples):
+    """Solve lines of equilibria (arrays (length, lines, ...)), each element started from a linear
+    extrapolation of its two predecessors; module-level so that repeated sweeps reuse the compilation."""
+
+    def solve_one(j, lo, guess=None):
+        return solve(robot, j, lo, solver=solver, guess=guess, samples=samples)
 
     def line_solve(line_joints, line_loads):
         first = solve_one(_take(line_joints, 0), _take(line_loads, 0))
 
         def step(carry, inputs):
-            # predictor: linear extrapolation from the two previous solutions (secant), else the
-            # previous one; a non-finite guess means the default one (neighbour not converged)
+            # predictor: secant through the two previous solutions, else the previous one; a
+            # non-finite guess means the default one (when the neighbour did not converge)
             previous, before = carry
             j, lo = inputs
             secant = 2 * previous.shooting_unknowns - before.shooting_unknowns
@@ -217,13 +256,21 @@ def _continuation(solve_one, joints, loads, batch_shape, axis, chunk, sharding, 
         _, tail = jax.lax.scan(step, (first, not_converged), rest)
         return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, tail)
 
-    lines = jax.jit(jax.vmap(line_solve, in_axes=(1, 1), out_axes=1))
+    return jax.vmap(line_solve, in_axes=(1, 1), out_axes=1)(joints, loads)
+
+
+def _continuation(robot, solver, samples, joints, loads, batch_shape, axis, chunk, advance):
+    """Solve along `axis` of the batch, each element warm-started from its predecessors."""
+    axis = axis % len(batch_shape)
+    length = batch_shape[axis]
+    order = np.moveaxis(np.arange(math.prod(batch_shape)).reshape(batch_shape), axis, 0).reshape(length, -1)
+    num_lines = order.shape[1]
     per_chunk = max(1, chunk // length)
     pieces = []
     for begin in range(0, num_lines, per_chunk):
         index = np.minimum(np.arange(begin, begin + per_chunk), num_lines - 1)
-        args = _take((joints, loads), order[:, index])
-        out = jax.block_until_ready(lines(*args))
+        line_joints, line_loads = _take((joints, loads), order[:, index])
+        out = jax.block_until_ready(_follow_lines(robot, line_joints, line_loads, solver, samples))
         count = min(per_chunk, num_lines - begin)
         pieces.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:, :count], out))
         advance(count * length)
@@ -242,7 +289,10 @@ def _retry_ramped(robot, eq, start, joints, loads, solver, load_steps, samples, 
     if failed.size == 0:
         return eq, start
     ramped = dataclasses.replace(solver, load_steps=load_steps)
-    fn = jax.jit(jax.vmap(lambda j, lo: solve(robot, j, lo, solver=ramped, samples=samples)))
+
+    def fn(j, lo):
+        return _solve_batch(robot, j, lo, ramped, samples)
+
     again = _chunked(fn, _take((joints, loads), failed), failed.size, min(chunk, failed.size), None,
                      lambda n: None)
     improved = np.asarray(again.converged)

@@ -37,6 +37,21 @@ def test_sweep_broadcasts_and_equals_single_solves():
     np.testing.assert_allclose(other.equilibrium.tip_position, result.equilibrium.tip_position, atol=1e-14)
 
 
+def test_invalid_elements_are_flagged_not_fatal():
+    robot = ctr.Robot(tubes=(ctr.Tube(length=0.05, curved_length=0.05, curvature=10.0, bending_stiffness=0.02,
+                                      torsional_stiffness=0.015),
+                             ctr.Tube(length=0.08, curved_length=0.03, curvature=20.0, bending_stiffness=0.01,
+                                      torsional_stiffness=0.008)))
+    # the middle element breaks the nesting order (outer base behind the inner one)
+    joints = ctr.Joints(jnp.array([[0.0, -0.01], [-0.02, -0.01], [-0.01, -0.02]]), jnp.zeros((3, 2)))
+    result = ctr.sweep(robot, joints, solver=SOLVER, progress=False)
+    assert result.valid.tolist() == [True, False, True]
+    assert result.converged.tolist() == [True, False, True]
+    assert np.all(np.isnan(np.asarray(result.equilibrium.tip_position[1])))
+    single = ctr.solve(robot, ctr.Joints(joints.translation[2], joints.rotation[2]), solver=SOLVER)
+    np.testing.assert_allclose(result.equilibrium.tip_position[2], single.tip_position, atol=1e-14)
+
+
 def test_continuation_starts_from_the_neighbour_and_agrees():
     robot = reference_robot()
     joints, loads = grid_inputs()
