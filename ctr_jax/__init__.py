@@ -14,6 +14,12 @@ from ._loads import Loads as Loads
 from ._loads import gravity_force as gravity_force
 from ._robot import Robot as Robot
 from ._robot import Tube as Tube
+from ._robot_file import RobotFile as RobotFile
+from ._robot_file import RobotFileError as RobotFileError
+from ._robot_file import list_presets as list_presets
+from ._robot_file import load_robot as load_robot
+from ._robot_file import load_robot_file as load_robot_file
+from ._robot_file import save_robot as save_robot
 from ._shooting import ShootingSolver as ShootingSolver
 from ._shooting import solve as solve
 from ._snapping import PathTrace as PathTrace
@@ -28,3 +34,13 @@ from ._sweep import Sweep as Sweep
 from ._sweep import sweep as sweep
 
 __version__ = importlib.metadata.version("ctr_jax")
+
+_PLOTTING = ("plot_backbone", "plot_tube_profiles", "plot_workspace", "plot_sweep")
+
+
+def __getattr__(name):  # the plotting functions import matplotlib on first use, not at `import ctr_jax`
+    if name in _PLOTTING:
+        from . import _plot
+
+        return getattr(_plot, name)
+    raise AttributeError(f"module 'ctr_jax' has no attribute {name!r}")

@@ -1,0 +1,934 @@
+"""The `ctr-jax` command line (typer): solve one equilibrium, sweep joints and loads, plot, demo.
+
+    ctr-jax solve huang2017 --rotation-deg -30,30 --tip-force 0,5,0 --json
+    ctr-jax sweep huang2017 --grid "rotation_deg[1]=-180:180:73" --out results.nc
+    ctr-jax plot results.nc --color tube_twist_deg[1] --out workspace.png
+    ctr-jax demo --out demo/
+
+The process runs JAX in float64 (`jax_enable_x64`). Inputs and JSON outputs are in SI units (m, rad, N,
+N m); the human-readable output shows mm and degrees. Bad input ends with a one-line `Error: ...` on
+stderr and exit code 1 (2 for command-line usage errors); an equilibrium that did not converge gives
+exit code 3 after its output.
+"""
+
+from __future__ import annotations
+
+import datetime
+import functools
+import json
+import math
+import os
+import re
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+__all__ = ["app", "main"]
+
+EXIT_ERROR = 1
+EXIT_NOT_CONVERGED = 3
+_DEFAULT_CHUNK = 256
+
+app = typer.Typer(
+    name="ctr-jax",
+    help=(
+        "Equilibria of concentric-tube robots under loads (ctr_jax). ROBOT is a TOML robot file or a preset "
+        "name (see `ctr-jax presets`). SI units on input and in JSON/netCDF output (m, rad, N, N m); the "
+        "tables show mm and degrees. This command runs JAX in float64 (jax_enable_x64)."
+    ),
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        from importlib.metadata import version
+
+        typer.echo(f"ctr_jax {version('ctr_jax')}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(
+    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                          help="Print the version and exit.")] = False,
+) -> None:
+    """Equilibria of concentric-tube robots under loads; float64 throughout (jax_enable_x64)."""
+    _enable_float64()
+
+
+def main() -> None:
+    """Entry point of the `ctr-jax` script."""
+    app()
+
+
+def _enable_float64() -> None:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+
+
+# ------------------------------------------------------------------------------------- error boundary
+
+class CLIError(Exception):
+    """A user error with a one-line message (becomes `Error: <message>`, exit code 1)."""
+
+
+def _one_line(error: BaseException) -> str:
+    text = str(error)
+    match = re.search(r"EquinoxRuntimeError: (.+)", text)
+    if match:
+        return match.group(1).strip()
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    if isinstance(error, KeyError) and lines:
+        return lines[0].strip("'\"")
+    return lines[0] if lines else type(error).__name__
+
+
+def _cli_errors(command: Callable) -> Callable:
+    """Turn user errors raised by a command into `Error: <one line>` on stderr and exit code 1.
+
+    Set CTR_JAX_DEBUG=1 to get the traceback instead.
+    """
+
+    @functools.wraps(command)
+    def wrapper(*args, **kwargs):
+        try:
+            return command(*args, **kwargs)
+        except (typer.Exit, typer.Abort, KeyboardInterrupt):
+            raise
+        except Exception as error:  # the CLI boundary: no tracebacks for users
+            if os.environ.get("CTR_JAX_DEBUG"):
+                raise
+            known = (CLIError, ValueError, TypeError, OSError, KeyError, IndexError, RuntimeError)
+            prefix = "" if isinstance(error, known) else f"internal error ({type(error).__name__}): "
+            hint = "" if isinstance(error, known) else " (set CTR_JAX_DEBUG=1 for the traceback)"
+            typer.echo(f"Error: {prefix}{_one_line(error)}{hint}", err=True)
+            raise typer.Exit(EXIT_ERROR) from None
+
+    return wrapper
+
+
+# ----------------------------------------------------------------------------------- parsing inputs
+
+def _numbers(text: str, option: str, count: int | None = None, what: str = "") -> list[float]:
+    """Comma-separated finite numbers, e.g. `0,5,0`; `count` of them when given."""
+    parts = [p.strip() for p in text.replace(";", ",").split(",")]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise CLIError(f"{option}: expected comma-separated numbers{what}, got {text!r}") from None
+    if count is not None and len(values) != count:
+        raise CLIError(f"{option}: expected {count} comma-separated numbers{what}, got {len(values)} "
+                       f"({text!r})")
+    if not all(math.isfinite(v) for v in values):
+        raise CLIError(f"{option}: numbers must be finite, got {text!r}")
+    return values
+
+
+class _Setup:
+    """Robot, joints, loads and solver assembled from the common options of `solve` and `sweep`."""
+
+    def __init__(self, robot_source, joint_set, translation, rotation_deg, load_set, tip_force, tip_moment,
+                 gravity, num_steps, *, check_joints=True):
+        import jax.numpy as jnp
+
+        import ctr_jax._robot_file as files
+        from ctr_jax._joints import Joints
+        from ctr_jax._loads import Loads, gravity_force
+        from ctr_jax._shooting import ShootingSolver
+
+        self.file = files.load_robot_file(robot_source)
+        robot = self.file.robot
+        n = robot.num_tubes
+        per_tube = f" (one per tube, outermost first: {', '.join(self.file.tube_names)})"
+        if joint_set is None:
+            joints = self.file.default_joints()
+            self.joint_set = next(iter(self.file.joints), None)
+        else:
+            if joint_set not in self.file.joints:
+                raise CLIError(f"--joints: no joint set {joint_set!r} in {self.file.source} "
+                               f"(joint sets: {', '.join(self.file.joints) or 'none'})")
+            joints, self.joint_set = self.file.joints[joint_set], joint_set
+        beta = jnp.asarray(_numbers(translation, "--translation", n, per_tube) if translation is not None
+                           else joints.translation, float)
+        alpha = (jnp.deg2rad(jnp.asarray(_numbers(rotation_deg, "--rotation-deg", n, per_tube), float))
+                 if rotation_deg is not None else jnp.asarray(joints.rotation, float))
+        self.joints = Joints(translation=beta, rotation=alpha)
+
+        if load_set is None:
+            loads, self.load_set = Loads(), None
+        else:
+            if load_set not in self.file.loads:
+                raise CLIError(f"--loads: no load set {load_set!r} in {self.file.source} "
+                               f"(load sets: {', '.join(self.file.loads) or 'none'})")
+            loads, self.load_set = self.file.loads[load_set], load_set
+        changes: dict[str, Any] = {}
+        if tip_force is not None:
+            changes["tip_force"] = jnp.asarray(_numbers(tip_force, "--tip-force", 3, " FX,FY,FZ in N"), float)
+        if tip_moment is not None:
+            changes["tip_moment"] = jnp.asarray(_numbers(tip_moment, "--tip-moment", 3, " MX,MY,MZ in N m"),
+                                                float)
+        if gravity:
+            try:
+                weight = gravity_force(robot)
+            except ValueError as error:
+                raise CLIError(f"--gravity: {error}") from None
+            if loads.tube_distributed_force is not None:
+                weight = weight + loads.tube_distributed_force
+            changes["tube_distributed_force"] = weight
+        self.gravity = gravity
+        self.loads = _replace_loads(loads, **changes)
+        if num_steps < 1:
+            raise CLIError(f"--num-steps: must be >= 1, got {num_steps}")
+        self.solver = ShootingSolver(num_steps=num_steps)
+        if check_joints:  # a sweep checks every grid point instead
+            files.check_configuration(robot, self.joints, self.loads, "joints and loads")
+
+    @property
+    def robot(self):
+        return self.file.robot
+
+
+def _replace_loads(loads, **changes):
+    """A copy of `loads` with some fields replaced (arrays, float)."""
+    from ctr_jax._loads import Loads
+
+    fields = dict(tip_force=loads.tip_force, tip_moment=loads.tip_moment,
+                  point_force_positions=loads.point_force_positions, point_forces=loads.point_forces,
+                  distributed_force=loads.distributed_force, distributed_moment=loads.distributed_moment,
+                  tube_distributed_force=loads.tube_distributed_force)
+    fields.update(changes)
+    return Loads(**fields)
+
+
+RobotArg = Annotated[str, typer.Argument(help="Robot file (TOML) or preset name (see `ctr-jax presets`).",
+                                         show_default=False)]
+JointsOpt = Annotated[str | None, typer.Option(
+    "--joints", "-j", help="Named joint set of the robot file (default: its first one, else all zero).")]
+TranslationOpt = Annotated[str | None, typer.Option(
+    "--translation", help="Base translations beta_i in m, comma-separated, outermost tube first, each <= 0 "
+    "(overrides the joint set's).")]
+RotationOpt = Annotated[str | None, typer.Option(
+    "--rotation-deg", help="Base rotations alpha_i in degrees, comma-separated, outermost tube first "
+    "(overrides the joint set's).")]
+LoadsOpt = Annotated[str | None, typer.Option(
+    "--loads", "-l", help="Named load set of the robot file (default: no loads).")]
+TipForceOpt = Annotated[str | None, typer.Option(
+    "--tip-force", help="Tip force FX,FY,FZ in N, world frame (overrides the load set's).")]
+TipMomentOpt = Annotated[str | None, typer.Option(
+    "--tip-moment", help="Tip moment MX,MY,MZ in N m, world frame (overrides the load set's).")]
+GravityOpt = Annotated[bool, typer.Option(
+    "--gravity", help="Add the tubes' weight, standard gravity along -z (base pointing up); needs the "
+    "tubes' densities.")]
+StepsOpt = Annotated[int, typer.Option("--num-steps", help="Integration steps along the robot.")]
+
+
+# ------------------------------------------------------------------------------------------- solve
+
+@app.command()
+@_cli_errors
+def solve(
+    robot: RobotArg,
+    joints: JointsOpt = None,
+    translation: TranslationOpt = None,
+    rotation_deg: RotationOpt = None,
+    loads: LoadsOpt = None,
+    tip_force: TipForceOpt = None,
+    tip_moment: TipMomentOpt = None,
+    gravity: GravityOpt = False,
+    num_steps: StepsOpt = 32,
+    json_output: Annotated[bool, typer.Option(
+        "--json", help="Print one JSON object (SI units: tip_position in m, angles in rad) instead of tables."
+    )] = False,
+    plot: Annotated[Path | None, typer.Option(
+        "--plot", help="Write the 3-D backbone figure to this file (.png, .pdf, .svg).")] = None,
+    plot_profiles: Annotated[Path | None, typer.Option(
+        "--plot-profiles", help="Write the tube angles and torsion along the arc length to this file."
+    )] = None,
+) -> None:
+    """Solve one equilibrium: tip pose, convergence, twist and the base wrench.
+
+    Example: ctr-jax solve huang2017 --rotation-deg -30,30 --tip-force 0,5,0
+
+    The base wrench is the internal force and moment at s = 0 (what the robot exerts on the actuation
+    unit), world frame. Exit code 3 when the Newton solve did not converge. Runs in float64.
+    """
+    import numpy as np
+
+    from ctr_jax._shooting import solve as solve_equilibrium
+
+    setup = _Setup(robot, joints, translation, rotation_deg, loads, tip_force, tip_moment, gravity, num_steps)
+    eq = solve_equilibrium(setup.robot, setup.joints, setup.loads, solver=setup.solver)
+    result = _solve_summary(setup, eq)
+    if json_output:
+        typer.echo(json.dumps(result))
+    else:
+        _print_solve(setup, result)
+    if plot is not None or plot_profiles is not None:
+        from ctr_jax._plot import plot_backbone, plot_tube_profiles, save_figure
+
+        label = _load_label(setup.loads)
+        if plot is not None:
+            save_figure(plot_backbone(eq, setup.robot, loads=setup.loads, tube_names=setup.file.tube_names,
+                                      title=f"{setup.file.name}: {label}"), plot)
+            _note(f"wrote {plot}", json_output)
+        if plot_profiles is not None:
+            save_figure(plot_tube_profiles(eq, tube_names=setup.file.tube_names,
+                                           title=f"{setup.file.name}: tube angles and torsion, {label}"),
+                        plot_profiles)
+            _note(f"wrote {plot_profiles}", json_output)
+    if not bool(np.asarray(eq.converged)):
+        typer.echo("Error: the equilibrium solve did not converge (results above are not an equilibrium); "
+                   "try other joints, smaller loads or --num-steps", err=True)
+        raise typer.Exit(EXIT_NOT_CONVERGED)
+
+
+def _note(message: str, quiet_stdout: bool) -> None:
+    """Status lines go to stderr when stdout carries JSON."""
+    typer.echo(message, err=quiet_stdout)
+
+
+def _load_label(loads) -> str:
+    """Short description of a `Loads`, e.g. `F = (0, 5, 0) N`."""
+    import numpy as np
+
+    parts = []
+    force = np.asarray(loads.tip_force)
+    if np.any(force):
+        parts.append("F = (" + ", ".join(f"{v:g}" for v in force) + ") N")
+    moment = np.asarray(loads.tip_moment)
+    if np.any(moment):
+        parts.append("M = (" + ", ".join(f"{v:g}" for v in moment) + ") N m")
+    if loads.num_point_forces:
+        parts.append(f"{loads.num_point_forces} point force(s)")
+    distributed = (loads.tube_distributed_force is not None or np.any(np.asarray(loads.distributed_force))
+                   or np.any(np.asarray(loads.distributed_moment)))
+    if distributed:
+        parts.append("distributed loads")
+    return ", ".join(parts) if parts else "unloaded"
+
+
+def _solve_summary(setup: _Setup, eq) -> dict[str, Any]:
+    """The JSON object of `ctr-jax solve` (SI units)."""
+    import numpy as np
+
+    def listed(x):
+        return np.asarray(x, float).tolist()
+
+    rotation = np.asarray(eq.tip_rotation, float)
+    return {
+        "robot": setup.file.name,
+        "source": setup.file.source,
+        "tube_names": list(setup.file.tube_names),
+        "joint_set": setup.joint_set,
+        "load_set": setup.load_set,
+        "translation": listed(setup.joints.translation),
+        "rotation": listed(setup.joints.rotation),
+        "rotation_deg": listed(np.rad2deg(np.asarray(setup.joints.rotation))),
+        "tip_force": listed(setup.loads.tip_force),
+        "tip_moment": listed(setup.loads.tip_moment),
+        "gravity": setup.gravity,
+        "converged": bool(np.asarray(eq.converged)),
+        "num_newton_steps": int(np.asarray(eq.num_newton_steps)),
+        "max_boundary_residual": float(np.max(np.abs(np.asarray(eq.boundary_residual)))),
+        "tip_position": listed(eq.tip_position),
+        "tip_rotation": rotation.tolist(),
+        "tip_tangent": rotation[:, 2].tolist(),
+        "tube_twist": listed(eq.tube_twist),
+        "tube_twist_deg": listed(np.rad2deg(np.asarray(eq.tube_twist))),
+        "base_force": listed(eq.internal_force[0]),
+        "base_moment": listed(eq.internal_moment[0]),
+        "units": {"translation": "m", "rotation": "rad", "tip_force": "N", "tip_moment": "N m",
+                  "tip_position": "m", "tip_rotation": "columns: the inner tube's material axes in world",
+                  "tube_twist": "rad", "base_force": "N", "base_moment": "N m",
+                  "max_boundary_residual": "N m"},
+    }
+
+
+def _print_solve(setup: _Setup, result: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console(highlight=False, markup=False)
+
+    def vec(values, scale=1.0, digits=4):
+        return "(" + ", ".join(f"{v * scale:.{digits}f}" for v in values) + ")"
+
+    names = result["tube_names"]
+    table = Table(title=f"{result['robot']} ({len(names)} tubes, {result['source']})", show_header=False,
+                  title_justify="left")
+    table.add_column(style="bold")
+    table.add_column()
+    joints = f" (set {result['joint_set']})" if result["joint_set"] else ""
+    table.add_row("translation [mm]" + joints, vec(result["translation"], 1e3, 3))
+    table.add_row("rotation [deg]", vec(result["rotation_deg"], 1.0, 3))
+    load_set = f" (set {result['load_set']})" if result["load_set"] else ""
+    table.add_row("loads" + load_set, _load_label(setup.loads))
+    status = "yes" if result["converged"] else "NO"
+    table.add_row("converged", f"{status} ({result['num_newton_steps']} Newton steps, max boundary residual "
+                               f"{result['max_boundary_residual']:.1e} N m)")
+    table.add_row("tip position [mm]", vec(result["tip_position"], 1e3))
+    table.add_row("tip tangent", vec(result["tip_tangent"], 1.0, 5))
+    rows = result["tip_rotation"]
+    table.add_row("tip rotation (rows)", "\n".join(vec(row, 1.0, 5) for row in rows))
+    table.add_row("twist [deg]", ", ".join(f"{n} {t:+.3f}" for n, t in zip(names, result["tube_twist_deg"])))
+    table.add_row("base force [N]", vec(result["base_force"], 1.0, 5))
+    table.add_row("base moment [N m]", vec(result["base_moment"], 1.0, 6))
+    console.print(table)
+
+
+# ------------------------------------------------------------------------------------------- sweep
+
+_VECTOR_AXES = {"x": 0, "y": 1, "z": 2}
+_GRID_UNITS = {"translation": "m", "rotation": "rad", "rotation_deg": "deg", "tip_force": "N",
+               "tip_moment": "N m"}
+_GRID_MEANING = {"translation": "base translation", "rotation": "base rotation",
+                 "rotation_deg": "base rotation", "tip_force": "tip force", "tip_moment": "tip moment"}
+
+
+class GridAxis:
+    """One swept variable: `name[index]=values` with values `start:stop:count` (inclusive) or `a,b,c`."""
+
+    def __init__(self, spec: str, tube_names: Sequence[str]):
+        match = re.fullmatch(r"\s*(\w+)\s*\[\s*([\w-]+)\s*\]\s*=\s*(.+?)\s*", spec)
+        if not match:
+            raise CLIError(f"--grid: expected NAME[INDEX]=START:STOP:COUNT or NAME[INDEX]=A,B,C (e.g. "
+                           f"'rotation_deg[1]=-180:180:73'), got {spec!r}")
+        kind, index, values = match.groups()
+        if kind not in _GRID_UNITS:
+            raise CLIError(f"--grid: unknown variable {kind!r} in {spec!r} (choose from: "
+                           f"{', '.join(_GRID_UNITS)})")
+        self.kind = kind
+        if kind in ("tip_force", "tip_moment"):
+            size, names = 3, list(_VECTOR_AXES)
+        else:
+            size, names = len(tube_names), list(tube_names)
+        if index in names:
+            self.index = names.index(index)
+        else:
+            try:
+                self.index = int(index)
+            except ValueError:
+                self.index = -1
+        if not 0 <= self.index < size:
+            raise CLIError(f"--grid: index {index!r} of {kind} in {spec!r} must be 0..{size - 1} or one of "
+                           f"{', '.join(names)}")
+        if ":" in values:
+            parts = values.split(":")
+            if len(parts) != 3:
+                raise CLIError(f"--grid: expected START:STOP:COUNT in {spec!r}")
+            start, stop = _numbers(parts[0], "--grid"), _numbers(parts[1], "--grid")
+            try:
+                count = int(parts[2])
+            except ValueError:
+                raise CLIError(f"--grid: COUNT must be an integer in {spec!r}") from None
+            if count < 1:
+                raise CLIError(f"--grid: COUNT must be >= 1 in {spec!r}")
+            import numpy as np
+
+            self.values = np.linspace(start[0], stop[0], count)
+        else:
+            import numpy as np
+
+            self.values = np.asarray(_numbers(values, "--grid"), float)
+        suffix = "xyz"[self.index] if kind in ("tip_force", "tip_moment") else str(self.index)
+        self.name = f"{kind}_{suffix}"
+        self.units = _GRID_UNITS[kind]
+        what = _GRID_MEANING[kind]
+        owner = (f"{'xyz'[self.index]} component" if kind in ("tip_force", "tip_moment")
+                 else f"tube {self.index} ({tube_names[self.index]})")
+        self.long_name = f"{what}, {owner}"
+
+
+def _next_power_of_two(n: int) -> int:
+    return 1 << max(n - 1, 0).bit_length()
+
+
+def _batch_size(total: int, chunk_size: int) -> int:
+    """Configurations per compiled batch: `chunk_size`, or the next power of two above a smaller total (so
+    that few batch shapes, hence few compilations, occur)."""
+    return max(1, min(int(chunk_size), _next_power_of_two(total)))
+
+
+@functools.cache
+def _chunk_solver():
+    """`jit(vmap(solve))` over joints and tip loads (one compilation per batch size and robot structure,
+    cached across calls): `(robot, base_loads, solver, translation (B, N), rotation (B, N), tip_force
+    (B, 3), tip_moment (B, 3)) -> Equilibrium` with a leading batch dimension."""
+    import equinox as eqx
+    import jax
+
+    from ctr_jax._joints import Joints
+    from ctr_jax._shooting import solve as solve_equilibrium
+
+    def one(robot, base_loads, solver, translation, rotation, tip_force, tip_moment):
+        loads = eqx.tree_at(lambda x: (x.tip_force, x.tip_moment), base_loads, (tip_force, tip_moment))
+        return solve_equilibrium(robot, Joints(translation, rotation), loads, solver=solver)
+
+    return eqx.filter_jit(jax.vmap(one, in_axes=(None, None, None, 0, 0, 0, 0)))
+
+
+def _solve_chunks(robot, base_loads, solver, arrays, batch: int, extract: Callable, progress=None):
+    """Solve the M configurations `arrays = (translation, rotation, tip_force, tip_moment)` in batches of
+    `batch` (the last one padded by repeating its last point); `extract(equilibria)` picks what to keep
+    of every batch. Returns the kept PyTree with numpy leaves of leading size M."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    total = arrays[0].shape[0]
+    solver_fn = _chunk_solver()
+    pieces = []
+    for start in range(0, total, batch):
+        count = min(batch, total - start)
+        index = np.minimum(np.arange(start, start + batch), total - 1)
+        equilibria = solver_fn(robot, base_loads, solver, *(jnp.asarray(a[index]) for a in arrays))
+        pieces.append(jax.tree_util.tree_map(lambda x, n=count: np.asarray(x)[:n], extract(equilibria)))
+        if progress is not None:
+            progress(count)
+    return jax.tree_util.tree_map(lambda *x: np.concatenate(x), *pieces)
+
+
+def _sweep_fields(eq) -> dict[str, Any]:
+    return {"tip_position": eq.tip_position, "tip_rotation": eq.tip_rotation, "tube_twist": eq.tube_twist,
+            "converged": eq.converged, "num_newton_steps": eq.num_newton_steps,
+            "base_force": eq.internal_force[:, 0], "base_moment": eq.internal_moment[:, 0]}
+
+
+@functools.cache
+def _validity_checker():
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    from ctr_jax._joints import Joints
+    from ctr_jax._shooting import _configuration_checks
+
+    def one(robot, loads, translation, rotation):
+        checks = _configuration_checks(robot, Joints(translation, rotation), loads)
+        return jnp.stack([jnp.asarray(condition) for condition, _ in checks])
+
+    return eqx.filter_jit(jax.vmap(one, in_axes=(None, None, 0, 0)))
+
+
+def _configuration_messages(robot, loads) -> list[str]:
+    import jax.numpy as jnp
+
+    from ctr_jax._joints import Joints
+    from ctr_jax._shooting import _configuration_checks
+
+    zeros = jnp.zeros(robot.num_tubes)
+    return [message for _, message in _configuration_checks(robot, Joints(zeros, zeros), loads)]
+
+
+def solve_grid(robot, base_loads, solver, translation, rotation, tip_force, tip_moment, *,
+               chunk_size=_DEFAULT_CHUNK,
+               progress: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """Batched equilibria of M configurations, in chunks of `jit(vmap(ctr.solve))`.
+
+    **Arguments:**
+    - `robot`, `base_loads` (its tip force and moment are replaced per point), `solver`.
+    - `translation`, `rotation`: (M, N) m and rad; `tip_force`, `tip_moment`: (M, 3) N and N m.
+    - `chunk_size`: configurations per compiled batch (the last chunk is padded).
+    - `progress`: called with the number of configurations finished after every chunk.
+
+    Points whose joints break the solver's rules (nesting, tube ends) are not solved: `valid` is False,
+    `converged` False and the outputs NaN there; `invalid_reason` names the first broken rule.
+
+    **Returns:** numpy arrays: `tip_position` (M, 3) m, `tip_rotation` (M, 3, 3), `tube_twist` (M, N) rad,
+    `converged` (M,), `valid` (M,), `num_newton_steps` (M,), `base_force` (M, 3) N, `base_moment` (M, 3) N m.
+    """
+    import jax.numpy as jnp
+    import numpy as np
+
+    arrays = [np.asarray(a, float) for a in (translation, rotation, tip_force, tip_moment)]
+    total = arrays[0].shape[0]
+    checks = np.asarray(_validity_checker()(robot, base_loads, jnp.asarray(arrays[0]),
+                                            jnp.asarray(arrays[1])))
+    valid = np.all(checks, axis=1)
+    reason = None
+    if not np.all(valid):
+        messages = _configuration_messages(robot, base_loads)
+        first = int(np.argmin(valid))
+        reason = messages[int(np.argmin(checks[first]))]
+        if not np.any(valid):
+            raise CLIError(f"no grid point has valid joints: {reason}")
+        fallback = int(np.argmax(valid))
+        for array in arrays[:2]:
+            array[~valid] = array[fallback]
+    result = _solve_chunks(robot, base_loads, solver, arrays, _batch_size(total, chunk_size), _sweep_fields,
+                           progress)
+    for key, value in result.items():
+        if value.dtype.kind == "f":
+            value[~valid] = np.nan
+    result["converged"] = result["converged"] & valid
+    result["valid"] = valid
+    result["invalid_reason"] = reason
+    return result
+
+
+def sweep_dataset(setup: _Setup, axes: Sequence[GridAxis], *, chunk_size: int = _DEFAULT_CHUNK,
+                  show_progress: bool = True):
+    """Solve the outer product of the grid axes around the setup's joints and loads: an `xarray.Dataset`.
+
+    Coordinates: one dimension per swept variable (in the order given), plus `xyz`, `frame_axis` and `tube`.
+    Variables: `tip_position` (..., xyz) m, `tip_rotation` (..., xyz, frame_axis), `tube_twist`
+    (..., tube) rad, `converged`, `valid`, `num_newton_steps`, `base_force` (..., xyz) N, `base_moment`
+    (..., xyz) N m, and the full joint values `translation`, `rotation` (..., tube) m and rad.
+    """
+    import numpy as np
+    import xarray as xr
+
+    from ctr_jax._robot_file import robot_to_toml
+
+    names = [axis.name for axis in axes]
+    duplicates = {n for n in names if names.count(n) > 1}
+    if duplicates:
+        raise CLIError(f"--grid: {', '.join(sorted(duplicates))} swept twice")
+    if any(a.kind == "rotation" for a in axes) and any(a.kind == "rotation_deg" and a.index == b.index
+                                                      for a in axes for b in axes if b.kind == "rotation"):
+        raise CLIError("--grid: the same tube's rotation swept in rad and in deg")
+    shape = tuple(axis.values.size for axis in axes)
+    total = int(np.prod(shape))
+    mesh = np.meshgrid(*[axis.values for axis in axes], indexing="ij")
+    n = setup.robot.num_tubes
+    columns = {
+        "translation": np.tile(np.asarray(setup.joints.translation, float), (total, 1)),
+        "rotation": np.tile(np.asarray(setup.joints.rotation, float), (total, 1)),
+        "tip_force": np.tile(np.asarray(setup.loads.tip_force, float), (total, 1)),
+        "tip_moment": np.tile(np.asarray(setup.loads.tip_moment, float), (total, 1)),
+    }
+    for axis, values in zip(axes, mesh):
+        flat = values.reshape(-1)
+        if axis.kind == "rotation_deg":
+            columns["rotation"][:, axis.index] = np.deg2rad(flat)
+        else:
+            columns[axis.kind][:, axis.index] = flat
+
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    started = time.perf_counter()
+    with Progress(TextColumn("solving"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=Console(stderr=True), disable=not show_progress, transient=False) as bar:
+        task = bar.add_task("sweep", total=total)
+        out = solve_grid(setup.robot, setup.loads, setup.solver, columns["translation"], columns["rotation"],
+                         columns["tip_force"], columns["tip_moment"], chunk_size=chunk_size,
+                         progress=lambda done: bar.advance(task, done))
+    elapsed = time.perf_counter() - started
+
+    dims = tuple(names)
+    coords: dict[str, Any] = {
+        axis.name: (axis.name, axis.values, {"units": axis.units, "long_name": axis.long_name})
+        for axis in axes}
+    coords.update(xyz=("xyz", ["x", "y", "z"]), frame_axis=("frame_axis", ["x", "y", "z"]),
+                  tube=("tube", list(setup.file.tube_names)))
+
+    variables = {}
+    specs = [
+        ("tip_position", ("xyz",), {"units": "m", "long_name": "tip position, world frame"}),
+        ("tip_rotation", ("xyz", "frame_axis"), {"units": "1", "long_name": "tip rotation: columns are the "
+                                                 "inner tube's material axes in the world frame"}),
+        ("tube_twist", ("tube",), {"units": "rad", "long_name": "twist: material angle at the distal end "
+                                   "minus the base rotation"}),
+        ("converged", (), {"long_name": "Newton solve converged (and the joints are valid)"}),
+        ("valid", (), {"long_name": "joint values satisfy the nesting rules (else not solved)"}),
+        ("num_newton_steps", (), {"long_name": "Newton iterations"}),
+        ("base_force", ("xyz",), {"units": "N", "long_name": "internal force at s = 0 (on the actuation "
+                                  "unit)"}),
+        ("base_moment", ("xyz",), {"units": "N m", "long_name": "internal moment at s = 0 (on the actuation "
+                                   "unit)"}),
+    ]
+    for key, extra, attrs in specs:
+        variables[key] = (dims + extra, out[key].reshape(shape + out[key].shape[1:]), attrs)
+    variables["translation"] = (dims + ("tube",), columns["translation"].reshape(shape + (n,)),
+                                {"units": "m", "long_name": "base translation beta_i of each tube"})
+    variables["rotation"] = (dims + ("tube",), columns["rotation"].reshape(shape + (n,)),
+                             {"units": "rad", "long_name": "base rotation alpha_i of each tube"})
+    from importlib.metadata import version
+
+    attrs = {
+        "title": f"ctr_jax sweep of {setup.file.name}",
+        "robot_name": setup.file.name,
+        "robot_source": setup.file.source,
+        "robot_toml": robot_to_toml(setup.robot, name=setup.file.name, description=setup.file.description,
+                                    tube_names=setup.file.tube_names),
+        "fixed_translation_m": np.asarray(setup.joints.translation, float),
+        "fixed_rotation_rad": np.asarray(setup.joints.rotation, float),
+        "loads": _load_label(setup.loads),
+        "load_set": setup.load_set or "",
+        "num_steps": setup.solver.num_steps,
+        "ctr_jax_version": version("ctr_jax"),
+        "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "solve_seconds": round(elapsed, 3),
+        "conventions": "SI units; world frame at the base, z along the base tangent; tubes outermost first",
+    }
+    if out["invalid_reason"]:
+        attrs["invalid_points"] = f"{int(np.sum(~out['valid']))} not solved: {out['invalid_reason']}"
+    dataset = xr.Dataset({k: xr.Variable(*v) for k, v in variables.items()}, coords=coords, attrs=attrs)
+    return dataset
+
+
+@app.command()
+@_cli_errors
+def sweep(
+    robot: RobotArg,
+    grid: Annotated[list[str], typer.Option(
+        "--grid", "-g", help="A swept variable NAME[INDEX]=START:STOP:COUNT (inclusive) or "
+        "NAME[INDEX]=A,B,C; NAME is translation (m), rotation_deg (deg), rotation (rad) with a tube index "
+        "or name, or tip_force (N), tip_moment (N m) with 0-2 or x, y, z. Repeat for a grid (outer product).",
+        show_default=False)],
+    out: Annotated[Path, typer.Option("--out", "-o", help="netCDF file to write (e.g. results.nc).",
+                                      show_default=False)],
+    joints: JointsOpt = None,
+    translation: TranslationOpt = None,
+    rotation_deg: RotationOpt = None,
+    loads: LoadsOpt = None,
+    tip_force: TipForceOpt = None,
+    tip_moment: TipMomentOpt = None,
+    gravity: GravityOpt = False,
+    num_steps: StepsOpt = 32,
+    chunk_size: Annotated[int, typer.Option("--chunk-size", help="Configurations per compiled batch.")
+                          ] = _DEFAULT_CHUNK,
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar on stderr.")
+                        ] = True,
+) -> None:
+    """Sweep joint values and tip loads over a grid and save the equilibria as netCDF (xarray).
+
+    Example: ctr-jax sweep huang2017 --grid "rotation_deg[1]=-180:180:73" --grid "tip_force[y]=0:2:3"
+    --out results.nc
+
+    Values not swept come from the joint and load options (as in `solve`). The dataset has one dimension
+    per --grid (coordinates = the swept values) and the variables tip_position (m, with an xyz dimension),
+    tip_rotation, tube_twist (rad), converged, valid, num_newton_steps, base_force (N), base_moment (N m).
+    Points whose joints break the nesting rules are not solved (valid = False). Runs in float64.
+    """
+    import numpy as np
+
+    if chunk_size < 1:
+        raise CLIError(f"--chunk-size: must be >= 1, got {chunk_size}")
+    setup = _Setup(robot, joints, translation, rotation_deg, loads, tip_force, tip_moment, gravity, num_steps,
+                   check_joints=False)
+    axes = [GridAxis(spec, setup.file.tube_names) for spec in grid]
+    if out.suffix.lower() not in (".nc", ".nc4", ".netcdf"):
+        raise CLIError(f"--out: expected a netCDF file name ending in .nc, got {str(out)!r}")
+    dataset = sweep_dataset(setup, axes, chunk_size=chunk_size, show_progress=progress)
+    _write_netcdf(dataset, out)
+    converged = int(np.sum(dataset["converged"].values))
+    total = int(dataset["converged"].size)
+    typer.echo(f"wrote {out}: {total} points ({' x '.join(str(a.values.size) for a in axes)}), "
+               f"{converged} converged, {dataset.attrs['solve_seconds']:.1f} s")
+    if "invalid_points" in dataset.attrs:
+        typer.echo(f"warning: {dataset.attrs['invalid_points']}", err=True)
+
+
+def _write_netcdf(dataset, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    encoding = {name: {"zlib": True, "complevel": 4} for name in dataset.data_vars
+                if dataset[name].dtype.kind == "f"}
+    dataset.to_netcdf(path, encoding=encoding)
+
+
+# -------------------------------------------------------------------------------------------- plot
+
+@app.command("plot")
+@_cli_errors
+def plot_command(
+    results: Annotated[Path, typer.Argument(help="netCDF file written by `ctr-jax sweep`.",
+                                            show_default=False)],
+    color: Annotated[str | None, typer.Option(
+        "--color", "-c", help="Variable to colour by: a swept coordinate (e.g. rotation_deg_1) or a "
+        "variable, with [i] to pick an entry (tube_twist[1], tip_position[z]) and _deg for degrees "
+        "(tube_twist_deg[1]). Default: the last swept coordinate.")] = None,
+    out: Annotated[Path | None, typer.Option(
+        "--out", "-o", help="Figure file (.png, .pdf, .svg); default: RESULTS with the suffix .png.")] = None,
+    title: Annotated[str | None, typer.Option("--title", help="Figure title.")] = None,
+) -> None:
+    """Workspace scatter of a sweep: tip positions (3-D, top and side views) coloured by a variable."""
+    import xarray as xr
+
+    from ctr_jax._plot import plot_sweep, save_figure
+
+    if not results.is_file():
+        raise CLIError(f"{results}: no such file")
+    try:
+        with xr.open_dataset(results) as opened:
+            dataset = opened.load()
+    except (OSError, ValueError) as error:
+        raise CLIError(f"{results}: cannot read as netCDF ({_one_line(error)})") from None
+    out = results.with_suffix(".png") if out is None else out
+    save_figure(plot_sweep(dataset, color, title=title), out)
+    typer.echo(f"wrote {out}")
+
+
+# -------------------------------------------------------------------------------------------- demo
+
+_DEMO_CASES = {"unloaded": "F = 0", "fy_1N": "F = (0, 1, 0) N", "fy_5N": "F = (0, 5, 0) N",
+               "fy_minus_5N": "F = (0, -5, 0) N", "fx_1N": "F = (1, 0, 0) N", "fx_5N": "F = (5, 0, 0) N"}
+# tip positions (mm, given to 1e-4 mm) of the reference equilibria at outer -30 / inner +30 deg
+# (shared/reference/huang2017-table1.md: three independent solvers agree to better than 1e-4 mm)
+_DEMO_REFERENCE = {"unloaded": (0, -47.2835, 61.9023), "fy_1N": (0, -45.0012, 64.1778),
+                   "fy_5N": (0, -31.4903, 74.2967), "fy_minus_5N": (0, -54.7977, 52.7715),
+                   "fx_1N": (4.7566, -47.1497, 61.7974), "fx_5N": (21.9861, -44.3630, 59.5975)}
+_DEMO_FORCES = {"unloaded": "0", "fy_1N": "(0, 1, 0)", "fy_5N": "(0, 5, 0)", "fy_minus_5N": "(0, -5, 0)",
+                "fx_1N": "(1, 0, 0)", "fx_5N": "(5, 0, 0)"}
+_DEMO_PROFILES = {"y": ("unloaded", "fy_1N", "fy_5N", "fy_minus_5N"), "x": ("unloaded", "fx_1N", "fx_5N")}
+
+
+@app.command(short_help="Run the main job on the paper's robot and loads; write tables, figures, a sweep.")
+@_cli_errors
+def demo(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the figures and the sweep.")] = Path(
+        "ctr_jax_demo"),
+    grid_size: Annotated[int, typer.Option("--grid-size", help="Rotations per tube in the workspace sweep.")
+                         ] = 25,
+) -> None:
+    """The paper's robot (Huang et al. 2017, Table 1) under its tip loads: tables, figures and a sweep.
+
+    Writes to --out: backbones.png (3-D conformations with the force arrows), tube_profiles_y.png and
+    tube_profiles_x.png (tube angles and torsion along the arc length under y and x tip forces, as the
+    paper's Figs. 6-7), workspace.nc and workspace.png (both base rotations swept, unloaded).
+    """
+    import numpy as np
+    from rich.console import Console
+    from rich.table import Table
+
+    from ctr_jax._loads import Loads
+    from ctr_jax._plot import plot_backbone, plot_sweep, plot_tube_profiles, save_figure, unbatch
+
+    if grid_size < 2:
+        raise CLIError(f"--grid-size: must be >= 2, got {grid_size}")
+    started = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    setup = _Setup("huang2017", "reference", None, None, None, None, None, False, 32)
+    robot, names = setup.robot, setup.file.tube_names
+    console = Console(highlight=False, markup=False)
+    table = Table(title="Huang et al. (2017) Table 1 robot, outer -30 deg / inner +30 deg",
+                  title_justify="left")
+    for column in ("F [N]", "x [mm]", "y [mm]", "z [mm]", "twist outer [deg]", "twist inner [deg]",
+                   "converged"):
+        table.add_column(column, justify="right")
+    # the load cases go through the sweep's compiled batch (same batch size): one compilation in all
+    keys = list(_DEMO_CASES)
+    case_loads = {key: setup.file.loads[key] for key in keys}
+    batch = _batch_size(grid_size**2, _DEFAULT_CHUNK)
+    arrays = (np.tile(np.asarray(setup.joints.translation), (len(keys), 1)),
+              np.tile(np.asarray(setup.joints.rotation), (len(keys), 1)),
+              np.stack([np.asarray(case_loads[k].tip_force) for k in keys]),
+              np.stack([np.asarray(case_loads[k].tip_moment) for k in keys]))
+    batched = _solve_chunks(robot, Loads(), setup.solver, arrays, batch, lambda eqs: eqs)
+    equilibria = dict(zip(keys, unbatch(batched)))
+    deviations = []
+    for key in keys:
+        eq = equilibria[key]
+        tip, twist = np.asarray(eq.tip_position) * 1e3, np.rad2deg(np.asarray(eq.tube_twist))
+        deviations.append(float(np.max(np.abs(tip - np.asarray(_DEMO_REFERENCE[key])))))
+        tip = np.where(np.abs(tip) < 5e-5, 0.0, tip)  # no "-0.0000"
+        table.add_row(_DEMO_FORCES[key], *(f"{v:.4f}" for v in tip), *(f"{v:+.3f}" for v in twist),
+                      "yes" if bool(eq.converged) else "NO")
+    console.print(table)
+    console.print(f"Largest deviation from the reference tip positions (three independent solvers, "
+                  f"values given to 1e-4 mm): {max(deviations):.1e} mm")
+
+    written = []
+
+    def write(fig, name):
+        save_figure(fig, out / name)
+        written.append(out / name)
+
+    shown = ("unloaded", "fy_5N", "fy_minus_5N", "fx_5N")
+    write(plot_backbone([equilibria[k] for k in shown], robot, loads=[case_loads[k] for k in shown],
+                        labels=[_DEMO_CASES[k] for k in shown], tube_names=names,
+                        title="Huang et al. (2017) robot under tip forces (outer -30 / inner +30 deg)"),
+          "backbones.png")
+    for axis, keys in _DEMO_PROFILES.items():
+        title = (f"Tube angles and torsion under tip forces along {axis} (cf. the paper's Fig. "
+                 f"{6 if axis == 'y' else 7})")
+        write(plot_tube_profiles([equilibria[k] for k in keys], labels=[_DEMO_CASES[k] for k in keys],
+                                 tube_names=names, title=title), f"tube_profiles_{axis}.png")
+    span = f"-180:180:{grid_size}"
+    axes = [GridAxis(f"rotation_deg[0]={span}", names), GridAxis(f"rotation_deg[1]={span}", names)]
+    sweep_setup = _Setup("huang2017", "reference", None, None, "unloaded", None, None, False, 32)
+    dataset = sweep_dataset(sweep_setup, axes, chunk_size=_DEFAULT_CHUNK, show_progress=True)
+    _write_netcdf(dataset, out / "workspace.nc")
+    written.append(out / "workspace.nc")
+    write(plot_sweep(dataset, "tube_twist_deg[1]", title="Workspace of the Huang et al. (2017) robot, "
+                     "unloaded, both base rotations swept"), "workspace.png")
+    console.print(f"workspace: {int(dataset['converged'].sum())} of {dataset['converged'].size} converged")
+    for path in written:
+        console.print(f"wrote {path}")
+    console.print(f"demo done in {time.perf_counter() - started:.1f} s")
+
+
+# ---------------------------------------------------------------------------------- presets, info
+
+@app.command()
+@_cli_errors
+def presets(
+    name: Annotated[str | None, typer.Argument(help="A preset to print (its TOML) or copy.")] = None,
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Copy the preset's TOML to this file.")
+                   ] = None,
+) -> None:
+    """List the robot presets shipped with ctr_jax, print one, or copy it to a file to edit."""
+    import ctr_jax._robot_file as files
+
+    if name is None:
+        if out is not None:
+            raise CLIError("--out: name the preset to copy, e.g. `ctr-jax presets huang2017 --out "
+                           "my_robot.toml`")
+        for preset in files.list_presets():
+            info = files.load_robot_file(preset)
+            typer.echo(f"{preset:14} {info.robot.num_tubes} tubes  {info.description}")
+        return
+    text = files.preset_path(name).read_text(encoding="utf-8")
+    if out is None:
+        typer.echo(text, nl=False)
+    else:
+        out.write_text(text, encoding="utf-8")
+        typer.echo(f"wrote {out}")
+
+
+@app.command()
+@_cli_errors
+def info(robot: RobotArg) -> None:
+    """Check a robot file and show its tubes (lengths, precurvature, stiffness), joint sets and load sets."""
+    import numpy as np
+    from rich.console import Console
+    from rich.table import Table
+
+    import ctr_jax._robot_file as files
+
+    content = files.load_robot_file(robot)
+    console = Console(highlight=False, markup=False)
+    table = Table(title=f"{content.name}: {content.description or content.source}", title_justify="left")
+    for column in ("tube", "L [mm]", "precurvature (from base) [mm: 1/m]", "EI [N m^2]", "GJ [N m^2]",
+                   "OD / ID [mm]", "kg/m"):
+        table.add_column(column)
+    for tube, name in zip(content.robot.tubes, content.tube_names):
+        starts, kappa = np.asarray(tube.section_starts) * 1e3, np.asarray(tube.section_curvatures)
+        sections = ", ".join(f"{s:g}: {k[0]:g}" + (f"/{k[1]:g}" if k[1] else "")
+                             for s, k in zip(starts, kappa))
+        od, id_ = float(tube.outer_diameter) * 1e3, float(tube.inner_diameter) * 1e3
+        table.add_row(name, f"{float(tube.length) * 1e3:g}", sections, f"{float(tube.bending_stiffness):.4g}",
+                      f"{float(tube.torsional_stiffness):.4g}",
+                      "-" if math.isnan(od) else f"{od:g} / {id_:g}", f"{float(tube.linear_density):.4g}")
+    console.print(table)
+    for set_name, joint_set in content.joints.items():
+        console.print(f"joints {set_name}: translation "
+                      f"{np.round(np.asarray(joint_set.translation) * 1e3, 3).tolist()} mm, rotation "
+                      f"{np.round(np.rad2deg(np.asarray(joint_set.rotation)), 3).tolist()} deg")
+    for set_name, load_set in content.loads.items():
+        console.print(f"loads {set_name}: {_load_label(load_set)}")
+    console.print(f"presets: {', '.join(files.list_presets())}", style="dim")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

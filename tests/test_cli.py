@@ -1,0 +1,224 @@
+"""The `ctr-jax` command line through typer's test runner: reference values, netCDF sweeps, plots, errors."""
+
+import json
+
+import numpy as np
+import pytest
+import xarray as xr
+from typer.testing import CliRunner
+
+from ctr_jax._cli import app
+from ctr_jax._robot_file import load_robot, parse_robot_toml
+
+try:  # click < 8.2 mixes stderr into stdout unless told otherwise
+    runner = CliRunner(mix_stderr=False)
+except TypeError:
+    runner = CliRunner()
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+# shared/reference/huang2017-table1.md: (joint set, load set or --tip-force, tip [mm], twist [deg])
+REFERENCE = [
+    ("reference", ["--tip-force", "0,0,0"], (0, -47.2835, 61.9023), (17.856, -17.856)),
+    ("reference", ["--tip-force", "0,5,0"], (0, -31.4903, 74.2967), (16.032, -16.032)),
+    ("reference", ["--loads", "fy_minus_5N"], (0, -54.7977, 52.7715), (18.615, -18.615)),
+    ("reference", ["--loads", "fx_5N"], (21.9861, -44.3630, 59.5975), (30.048, -5.543)),
+    ("outer0_inner90", ["--loads", "fz_minus_1N"], (32.6364, -32.6364, 62.9299), (26.400, -26.400)),
+]
+
+
+def invoke(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+@pytest.mark.parametrize("joint_set, load_args, tip_mm, twist_deg", REFERENCE)
+def test_solve_json_matches_the_reference_table(joint_set, load_args, tip_mm, twist_deg):
+    result = invoke("solve", "huang2017", "--joints", joint_set, *load_args, "--json")
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.stdout)
+    assert data["converged"] is True
+    np.testing.assert_allclose(np.asarray(data["tip_position"]) * 1e3, tip_mm, rtol=0, atol=1e-3)
+    np.testing.assert_allclose(data["tube_twist_deg"], twist_deg, rtol=0, atol=6e-4)
+    np.testing.assert_allclose(np.rad2deg(data["tube_twist"]), data["tube_twist_deg"], rtol=1e-12)
+    # base wrench: the tip force is carried to the base, with its moment about the base
+    force = np.asarray(data["tip_force"])
+    np.testing.assert_allclose(data["base_force"], force, atol=1e-12)
+    np.testing.assert_allclose(data["base_moment"], np.cross(data["tip_position"], force), atol=1e-8)
+    rotation = np.asarray(data["tip_rotation"])
+    np.testing.assert_allclose(rotation.T @ rotation, np.eye(3), atol=1e-12)
+    assert data["units"]["tip_position"] == "m"
+
+
+def test_solve_explicit_joints_and_readable_output(tmp_path):
+    plot, profiles = tmp_path / "backbone.png", tmp_path / "profiles.png"
+    result = invoke("solve", "huang2017", "--translation", "0,0", "--rotation-deg", "-30,30", "--tip-force",
+                    "0,5,0", "--plot", plot, "--plot-profiles", profiles)
+    assert result.exit_code == 0, result.output
+    assert "tip position [mm]" in result.stdout and "(0.0000, -31.4903, 74.2967)" in result.stdout
+    assert "converged" in result.stdout and "base moment [N m]" in result.stdout
+    for path in (plot, profiles):
+        assert path.read_bytes().startswith(PNG_SIGNATURE) and path.stat().st_size > 10_000
+
+
+def test_solve_a_robot_file(tmp_path):
+    path = tmp_path / "robot.toml"
+    path.write_text("""
+[[tubes]]
+length = 0.084
+curved_length = 0.084
+curvature = 16.666666666666668
+bending_stiffness = 0.0202
+torsional_stiffness = 0.0156
+[[tubes]]
+length = 0.084
+curved_length = 0.084
+curvature = 16.666666666666668
+bending_stiffness = 0.0202
+torsional_stiffness = 0.0156
+[joints.paper]
+rotation_deg = [-30.0, 30.0]
+""")
+    result = invoke("solve", path, "--tip-force", "1,0,0", "--json")
+    assert result.exit_code == 0, result.output
+    np.testing.assert_allclose(np.asarray(json.loads(result.stdout)["tip_position"]) * 1e3,
+                               (4.7566, -47.1497, 61.7974), atol=1e-3)
+
+
+def test_sweep_writes_a_labelled_netcdf_and_plot_reads_it(tmp_path):
+    out = tmp_path / "results.nc"
+    result = invoke("sweep", "huang2017", "--rotation-deg", "-30,0", "--grid",
+                    "rotation_deg[inner]=-90:150:9", "--grid", "tip_force[y]=0,2.5,5", "--out", out)
+    assert result.exit_code == 0, result.output
+    assert "27 points (9 x 3), 27 converged" in result.stdout
+    with xr.open_dataset(out) as opened:
+        ds = opened.load()
+    assert ds["tip_position"].dims == ("rotation_deg_1", "tip_force_y", "xyz")
+    assert ds["tip_rotation"].dims == ("rotation_deg_1", "tip_force_y", "xyz", "frame_axis")
+    assert ds["tube_twist"].dims == ("rotation_deg_1", "tip_force_y", "tube")
+    np.testing.assert_allclose(ds["rotation_deg_1"], np.linspace(-90, 150, 9))
+    np.testing.assert_allclose(ds["tip_force_y"], [0, 2.5, 5])
+    assert list(ds["xyz"].values) == ["x", "y", "z"] and list(ds["tube"].values) == ["outer", "inner"]
+    assert ds["tip_position"].attrs["units"] == "m" and ds["rotation_deg_1"].attrs["units"] == "deg"
+    assert bool(ds["converged"].all()) and bool(ds["valid"].all())
+    tip = ds["tip_position"].sel(rotation_deg_1=30.0, tip_force_y=5.0).values * 1e3
+    np.testing.assert_allclose(tip, (0, -31.4903, 74.2967), atol=1e-3)
+    tip = ds["tip_position"].sel(rotation_deg_1=30.0, tip_force_y=0.0).values * 1e3
+    np.testing.assert_allclose(tip, (0, -47.2835, 61.9023), atol=1e-3)
+    rotation = ds["rotation"].sel(rotation_deg_1=30.0, tip_force_y=0.0)
+    np.testing.assert_allclose(np.rad2deg(rotation), [-30, 30])
+    # the file carries its robot
+    assert parse_robot_toml(ds.attrs["robot_toml"]).robot.num_tubes == 2
+
+    figure = tmp_path / "workspace.png"
+    result = invoke("plot", out, "--color", "tube_twist_deg[1]", "--out", figure)
+    assert result.exit_code == 0, result.output
+    assert figure.read_bytes().startswith(PNG_SIGNATURE)
+    result = invoke("plot", out, "--color", "nonsense")
+    assert result.exit_code == 1
+    assert result.stderr.startswith("Error: --color: no variable 'nonsense'")
+    assert result.stderr.count("\n") == 1
+
+
+def test_demo_writes_its_figures(tmp_path):
+    result = invoke("demo", "--out", tmp_path / "demo", "--grid-size", 5)
+    assert result.exit_code == 0, result.output
+    assert "-31.4903" in result.stdout and "workspace: 25 of 25 converged" in result.stdout
+    for name in ("backbones.png", "tube_profiles_y.png", "tube_profiles_x.png", "workspace.png"):
+        path = tmp_path / "demo" / name
+        assert path.read_bytes().startswith(PNG_SIGNATURE) and path.stat().st_size > 10_000, name
+    with xr.open_dataset(tmp_path / "demo" / "workspace.nc") as ds:
+        assert ds["converged"].shape == (5, 5)
+
+
+def test_presets_and_info(tmp_path):
+    result = invoke("presets")
+    assert result.exit_code == 0 and "huang2017" in result.stdout and "nitinol3" in result.stdout
+    copy = tmp_path / "mine.toml"
+    assert invoke("presets", "comet_nylon", "--out", copy).exit_code == 0
+    assert load_robot(copy).num_tubes == 3
+    result = invoke("info", copy)
+    assert result.exit_code == 0 and "joints home" in result.stdout
+
+
+def test_every_command_has_help():
+    for command in ([], ["solve"], ["sweep"], ["plot"], ["demo"], ["presets"], ["info"]):
+        result = invoke(*command, "--help")
+        assert result.exit_code == 0 and "Usage:" in result.stdout, command
+    assert "float64" in invoke("--help").stdout and "float64" in invoke("solve", "--help").stdout
+
+
+BAD_ROBOT = "[[tubes]]\nlength = 0.1\ncurved_length = 0.05\ncurvature = 'abc'\nbending_stiffness = 0.02\n" \
+            "torsional_stiffness = 0.015\n"
+
+
+@pytest.mark.parametrize("args, message", [
+    (["solve", "no_such_robot"], "Error: no_such_robot: no such robot file, and no preset of that name"),
+    (["solve", "huang2017", "--tip-force", "1,2"], "Error: --tip-force: expected 3 comma-separated numbers"),
+    (["solve", "huang2017", "--tip-force", "a,b,c"], "Error: --tip-force: expected comma-separated numbers"),
+    (["solve", "huang2017", "--rotation-deg", "1,2,3"], "Error: --rotation-deg: expected 2 comma-separated"),
+    (["solve", "huang2017", "--translation", "0.01,0"], "Error: Joints.translation: every beta_i must be "),
+    (["solve", "huang2017", "--translation", "-0.01,0"], "Error: joints and loads: Joints.translation: "
+                                                         "nesting order broken"),
+    (["solve", "huang2017", "--joints", "nope"], "Error: --joints: no joint set 'nope' in preset huang2017"),
+    (["solve", "huang2017", "--loads", "nope"], "Error: --loads: no load set 'nope'"),
+    (["solve", "huang2017", "--gravity"], "Error: --gravity: Tube.linear_density: must be > 0"),
+    (["solve", "huang2017", "--num-steps", "0"], "Error: --num-steps: must be >= 1"),
+    (["solve", "BAD"], "Error: BAD: tubes[0].curvature: must be a number (got 'abc')"),
+    (["sweep", "huang2017", "--grid", "rotation_deg[7]=0:1:2", "--out", "x.nc"], "Error: --grid: index '7'"),
+    (["sweep", "huang2017", "--grid", "spin[0]=0:1:2", "--out", "x.nc"], "Error: --grid: unknown variable"),
+    (["sweep", "huang2017", "--grid", "rotation_deg[0]=0:1", "--out", "x.nc"], "Error: --grid: expected "
+                                                                                "START:STOP:COUNT"),
+    (["sweep", "huang2017", "--grid", "rotation_deg[0]=0:1:2", "--out", "x.txt"], "Error: --out: expected a "
+                                                                                   "netCDF file name"),
+    (["plot", "missing.nc"], "Error: missing.nc: no such file"),
+    (["plot", "NOT_NETCDF"], "Error: NOT_NETCDF: cannot read as netCDF"),
+    (["presets", "nope"], "Error: no preset named 'nope'"),
+])
+def test_bad_input_gives_a_one_line_error(tmp_path, monkeypatch, args, message):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "BAD").write_text(BAD_ROBOT)
+    (tmp_path / "NOT_NETCDF").write_text("hello")
+    result = invoke(*args)
+    assert result.exit_code == 1, result.output
+    assert result.stderr.startswith(message), result.stderr
+    assert result.stderr.count("\n") == 1 and "Traceback" not in result.output
+    assert not (tmp_path / "x.nc").exists()
+
+
+@pytest.mark.parametrize("args", [["solve"], ["solve", "huang2017", "--bogus"], ["sweep", "huang2017"]])
+def test_usage_errors_exit_2_without_traceback(args):
+    result = invoke(*args)
+    assert result.exit_code == 2 and "Traceback" not in result.output
+    assert "Error" in result.stderr
+
+
+def test_sweep_marks_invalid_joints_and_solves_the_rest(tmp_path):
+    out = tmp_path / "translation.nc"
+    # translation[1] = -10 mm puts the inner tube's end behind the outer tube's: not a valid configuration
+    result = invoke("sweep", "huang2017", "--grid", "translation[inner]=-0.01,0", "--grid",
+                    "rotation_deg[1]=-90:90:9", "--out", out, "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert result.stderr.startswith("warning: 9 not solved: Joints.translation: nesting order broken")
+    with xr.open_dataset(out) as ds:
+        valid = ds["valid"].values
+        np.testing.assert_array_equal(valid, np.array([[False] * 9, [True] * 9]))
+        assert bool(ds["converged"][1].all()) and not bool(ds["converged"][0].any())
+        assert np.isnan(ds["tip_position"][0]).all() and np.isfinite(ds["tip_position"][1]).all()
+        assert ds["translation_1"].attrs["units"] == "m"
+
+
+def test_solve_that_does_not_converge_exits_3(monkeypatch):
+    import equinox as eqx
+
+    import ctr_jax._shooting as shooting
+
+    real_solve = shooting.solve
+
+    def failing_solve(*args, **kwargs):
+        eq = real_solve(*args, **kwargs)
+        return eqx.tree_at(lambda e: e.converged, eq, np.asarray(False))
+
+    monkeypatch.setattr(shooting, "solve", failing_solve)
+    result = invoke("solve", "huang2017", "--json")
+    assert result.exit_code == 3
+    assert json.loads(result.stdout)["converged"] is False
+    assert result.stderr.startswith("Error: the equilibrium solve did not converge")
