@@ -44,6 +44,26 @@ class PathTrace(eqx.Module):
     snaps: tuple[Snap, ...]
 
 
+@eqx.filter_jit
+def _follow(robot, path_joints, loads, solver):
+    """Continuation along the path, then the stability of every sample (module-level: compiled once)."""
+    first = solve(robot, Joints(path_joints.translation[0], path_joints.rotation[0]), loads, solver=solver)
+
+    def step(previous, joint):
+        guess = jnp.where(previous.converged, previous.shooting_unknowns, jnp.nan)
+        eq = solve(robot, Joints(*joint), loads, solver=solver, guess=guess)
+        # past a fold the neighbour's solution may be a poor start: fall back to the default guess
+        # (a real branch: one path is not batched)
+        eq = jax.lax.cond(eq.converged, lambda: eq, lambda: solve(robot, Joints(*joint), loads, solver=solver))
+        return eq, eq
+
+    _, rest = jax.lax.scan(step, first, (path_joints.translation[1:], path_joints.rotation[1:]))
+    path = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, rest)
+    margins = jax.vmap(lambda j, r, eq: stability(robot, Joints(j, r), loads, solver=solver, equilibrium=eq))(
+        path_joints.translation, path_joints.rotation, path)
+    return path, margins
+
+
 def trace_path(
     robot: Robot,
     joints: Joints,
@@ -63,26 +83,7 @@ def trace_path(
     count = joints.translation.shape[0]
     parameter = np.arange(count, dtype=float) if parameter is None else np.asarray(parameter, float)
 
-    @jax.jit
-    def follow(path_joints):
-        first = solve(robot, Joints(path_joints.translation[0], path_joints.rotation[0]), loads, solver=solver)
-
-        def step(previous, joint):
-            guess = jnp.where(previous.converged, previous.shooting_unknowns, jnp.nan)
-            eq = solve(robot, Joints(*joint), loads, solver=solver, guess=guess)
-            # past a fold the neighbour's solution may be a poor start: fall back to the default guess
-            # (a real branch: one path is not batched)
-            eq = jax.lax.cond(eq.converged, lambda: eq, lambda: solve(robot, Joints(*joint), loads, solver=solver))
-            return eq, eq
-
-        _, rest = jax.lax.scan(step, first, (path_joints.translation[1:], path_joints.rotation[1:]))
-        path = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, rest)
-        margins = jax.vmap(lambda j, r, eq: stability(robot, Joints(j, r), loads, solver=solver,
-                                                      equilibrium=eq))(path_joints.translation,
-                                                                       path_joints.rotation, path)
-        return path, margins
-
-    path, margins = follow(joints)
+    path, margins = _follow(robot, joints, loads, solver)
     margin = np.asarray(margins.margin)
     stable = np.asarray(margins.stable)
     tip = np.asarray(path.tip_position)
