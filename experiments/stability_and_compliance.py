@@ -117,7 +117,7 @@ def main() -> None:
     ax = fig.add_subplot(projection="3d")
     u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 24), np.linspace(0, np.pi, 12))
     sphere = np.stack([np.cos(u) * np.sin(v), np.sin(u) * np.sin(v), np.cos(v)], -1)
-    force = 0.05  # N: ellipsoid = displacements under all tip forces of this size
+    force = 0.3  # N: ellipsoid = displacements under all tip forces of this size
     for tip, c in zip(tips, translational):
         ellipsoid = (sphere @ (0.5 * (c + c.T)).T) * force + tip
         ax.plot_surface(*(ellipsoid * 1e3).transpose(2, 0, 1), alpha=0.35, color="tab:blue", linewidth=0)
