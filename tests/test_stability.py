@@ -44,3 +44,23 @@ def test_reference_configuration_is_stable_under_load():
     st = ctr.stability(reference_robot(), joints_deg((0, 0), (-30, 30)), ctr.Loads(tip_force=jnp.array([0, 1.0, 0])))
     assert bool(st.stable)
     np.testing.assert_allclose(st.determinant[0], 1.0, atol=1e-12)
+
+
+def test_conjugate_point_test_agrees_with_the_energy_hessian():
+    """Two independent criteria: shooting from the default guess finds an unstable equilibrium of this
+    3-tube robot (negative margin); the minimum-energy method finds a stable one (positive definite
+    Hessian), and the conjugate-point test classifies that one as stable too."""
+    from helpers import three_tube_robot
+
+    robot = three_tube_robot()
+    joints = joints_deg((0.0, -0.02, -0.045), (0, 120, -100))
+    loads = ctr.Loads(tip_force=jnp.array([0.2, -0.3, 0.1]))
+    settings = solver(64)
+    unstable = ctr.stability(robot, joints, loads, solver=settings)
+    assert bool(unstable.equilibrium.converged) and not bool(unstable.stable)
+    minimum = ctr.solve_energy(robot, joints, loads, num_nodes=65)
+    assert bool(minimum.stable) and float(minimum.min_hessian_eigenvalue) > 0
+    polished = ctr.solve(robot, joints, loads, solver=settings, guess=minimum.equilibrium)
+    stable = ctr.stability(robot, joints, loads, solver=settings, equilibrium=polished)
+    assert bool(stable.stable)
+    np.testing.assert_allclose(polished.tip_position, minimum.equilibrium.tip_position, atol=2e-6)
