@@ -149,7 +149,8 @@ def sweep(
     **Arguments:**
     - `joints`: arrays of shape S_j + (N,); `loads`: fields of shape S_l + (event shape); the batch
       shapes broadcast to S.
-    - `chunk_size`: equilibria solved per compiled call (default min(B, 4096)); bounds memory.
+    - `chunk_size`: equilibria solved side by side per compiled call (default min(B, 4096)); bounds
+      memory. With continuation it counts lines (each line runs sequentially inside the call).
     - `progress`: show a progress bar with equilibria/s (rich; harmless when not on a terminal).
     - `devices`: a sequence of devices or a `jax.sharding.Mesh`: each chunk is sharded over them
       along the batch axis (cold sweeps; a continuation sweep runs on the default device).
@@ -265,7 +266,7 @@ def _continuation(robot, solver, samples, joints, loads, batch_shape, axis, chun
     length = batch_shape[axis]
     order = np.moveaxis(np.arange(math.prod(batch_shape)).reshape(batch_shape), axis, 0).reshape(length, -1)
     num_lines = order.shape[1]
-    per_chunk = max(1, chunk // length)
+    per_chunk = chunk  # lines solved side by side: the width of the vmap, which bounds the memory
     pieces = []
     for begin in range(0, num_lines, per_chunk):
         index = np.minimum(np.arange(begin, begin + per_chunk), num_lines - 1)

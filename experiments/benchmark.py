@@ -152,12 +152,14 @@ def main() -> None:
     beta3 = beta2 - rng.uniform(0.0, 0.04, args.batch)
     translation = jnp.asarray(np.stack([beta1, beta2, beta3], 1), dtype)
     rotation3 = jnp.asarray(rng.uniform(-np.pi, np.pi, (args.batch, 3)), dtype)
-    three_fast = ctr.ShootingSolver(num_steps=3 * args.num_steps, rtol=args.tol, atol=args.tol)
+    # a batch waits for its slowest element: cap Newton at 12 steps and retry the few failures with load ramping
+    three_fast = ctr.ShootingSolver(num_steps=3 * args.num_steps, rtol=args.tol, atol=args.tol, max_newton_steps=12)
     for label in ("first call", "steady state"):
         result = ctr.sweep(three, ctr.Joints(translation, rotation3), ctr.Loads(tip_force=forces), solver=three_fast,
-                           chunk_size=args.chunk, progress=False, devices=devices, retry_with_load_steps=0)
+                           chunk_size=args.chunk, progress=False, devices=devices)
         print(f"3 tubes, staggered ({3 * args.num_steps} steps over 7 segments), {label}: {result.seconds:.2f} s = "
-              f"{args.batch / result.seconds:,.0f} equilibria/s; converged {float(np.mean(result.converged)):.2%}")
+              f"{args.batch / result.seconds:,.0f} equilibria/s; converged {float(np.mean(result.converged)):.2%} "
+              f"({int(np.sum(result.start == ctr.RAMPED))} after load-ramping retries)")
 
     spec = TubeSpec(length=0.084, bending_stiffness=0.0202, torsional_stiffness=0.0156,
                     section_starts=(0.0, 0.0), section_curvatures=((0.0, 0.0), (1 / 0.060, 0.0)))
