@@ -80,6 +80,24 @@ def main() -> None:
     print(f"one solve (default: 32 steps, tol 1e-8): first call {compile_single:.2f} s, "
           f"steady state {min(times) * 1e3:.3f} ms")
 
+    # cost of the compliance (6 implicit tangents) against one solve, batched, default settings
+    default = ctr.ShootingSolver()
+    rot_batch = jnp.deg2rad(jnp.asarray(np.random.default_rng(5).uniform(-60, 60, (1000, 2)), dtype))
+    joints_batch = ctr.Joints(jnp.zeros_like(rot_batch), rot_batch)
+    loads_one = ctr.Loads(tip_force=jnp.asarray([0.0, 1.0, 0.0], dtype))
+    timings = {}
+    for name, fn in [("solve", lambda j: ctr.solve(robot, j, loads_one, solver=default, samples="tip").tip_position),
+                     ("compliance", lambda j: ctr.compliance(robot, j, loads_one, solver=default)),
+                     ("jacobian", lambda j: ctr.jacobian(robot, j, loads_one, solver=default))]:
+        batched_fn = jax.jit(jax.vmap(fn))
+        jax.block_until_ready(batched_fn(joints_batch))
+        start = time.perf_counter()
+        jax.block_until_ready(batched_fn(joints_batch))
+        timings[name] = time.perf_counter() - start
+    print(f"batch of 1000, default settings: solve {timings['solve']:.3f} s ({1000 / timings['solve']:,.0f}/s), "
+          f"compliance {timings['compliance']:.3f} s = {timings['compliance'] / timings['solve']:.2f} solves, "
+          f"jacobian {timings['jacobian']:.3f} s = {timings['jacobian'] / timings['solve']:.2f} solves")
+
     # accuracy of the fast setting against the reference table
     worst = 0.0
     for force, alpha, tip_mm in REFERENCE:
