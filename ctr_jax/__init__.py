@@ -2,6 +2,11 @@
 
 import importlib.metadata
 
+from ._calibration import Calibration as Calibration
+from ._calibration import calibrate as calibrate
+from ._calibration import predict_tip_positions as predict_tip_positions
+from ._comet_data import load_comet_dataset as load_comet_dataset
+from ._comet_data import load_comet_session as load_comet_session
 from ._derivatives import compliance as compliance
 from ._derivatives import jacobian as jacobian
 from ._derivatives import stiffness as stiffness

@@ -1,0 +1,340 @@
+"""Calibrate the COMET lab's nylon three-tube robot on its NDI tip recordings; test on held-out sessions.
+
+    .venv/bin/python experiments/calibrate_comet.py --data ../shared/datasets/comet-ctr-ndi --out out/comet
+
+What it does (details and the figures measured: experiments/calibrate_comet.md):
+- loads the nine sessions (`ctr_jax._comet_data`), maps the lab's joints to ours (distal end of tube i
+  at e + rho_i, e = 50 mm exposed at q = 0; alpha_i = theta_i);
+- for two models, the Kirchhoff-rod model with torsion ("torsion") and a torsionally rigid one
+  ("bending_only", GJ = 1000 EI), fits the shared tube parameters (curvatures, bending stiffnesses,
+  for "torsion" one GJ/EI shared by the three nylon tubes, base-rotation offsets of tubes 2 and 3,
+  the direction of gravity in the robot frame) plus one registration per session on the October
+  sessions and the in-plane sessions of November (`ctr_jax._calibration.calibrate`);
+- every equilibrium is followed along the recorded sequence of configurations (continuation with a
+  few intermediate joint values between consecutive configurations, from the zero guess at q = 0 at
+  the start of every session), which picks the branch the robot reached where it has several;
+- held out: 2Tube_rotation/2023-11-20_03-33-12 and 3Tube_rotation/2023-11-20_01-51-26 (and, reported
+  apart, the other November rotation session, 2Tube_rotation/2023-11-21_01-41-07, which is in neither
+  set): the fitted model predicts the whole session; only the registration is fitted, on the first
+  half of its configurations, and the RMS tip error is reported on the second half;
+- writes `calibration.json` and `tips.png` (measured vs predicted tip positions) to --out.
+
+The recordings are not part of the repository (no license): --data is the folder of the dataset.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import equinox as eqx  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import ctr_jax as ctr  # noqa: E402
+from ctr_jax._calibration import calibrate, rigid_registration  # noqa: E402
+from ctr_jax._comet_data import CometSession, comet_joints, load_comet_dataset  # noqa: E402
+
+HOLDOUT = ("2Tube_rotation/2023-11-20_03-33-12", "3Tube_rotation/2023-11-20_01-51-26")
+EXTRA = ("2Tube_rotation/2023-11-21_01-41-07",)  # November, rotations: neither trained on nor held out
+EXPOSED_LENGTH = 0.050  # m, e: the flush tube ends at q = 0 lie at s = e (the curved length)
+YOUNGS_MODULUS = 1935e6  # Pa, nylon-12 (lab scripts)
+SHEAR_MODULUS = YOUNGS_MODULUS / 4  # Pa, the lab scripts' choice: GJ / EI = 2 G / E = 0.5
+DENSITY = 1010.0  # kg/m^3
+# (length, outer diameter, inner diameter) m, outer tube first; 50 mm curved distal part each
+GEOMETRY = ((0.140, 3.30e-3, 2.792e-3), (0.220, 2.64e-3, 2.132e-3), (0.300, 1.98e-3, 1.472e-3))
+START_CURVATURES = (13.64, 12.73, 16.65)  # 1/m, image-measured (Nov 2023), the starting values
+PATH_BLOCK = 64  # configurations: sequences are padded to a multiple of this
+RIGID_RATIO = 1000.0  # GJ / EI of the bending-only model
+# EI stays at its nominal value: fitted, it dropped to 1/35 (torsion) and 1/275 (bending only) of
+# nominal with standard errors above 100%, the tubes' weight then bending them by centimetres to absorb
+# unmodelled errors, and the held-out errors grew (experiments/calibrate_comet.md)
+# The tip tool's offset from the tip: in full for the middle tube (it rotates in the 2-tube sessions),
+# only along the tip tangent for the inner tube (never rotated in training: the other components were
+# undetermined, +-13 mm, and spoilt the held-out 3-tube rotation session)
+SHARED = ("curvature", "rotation_offset[1]", "rotation_offset[2]", "tip_offset[1]", "tip_offset_z[2]",
+          "gravity_direction")
+MODELS = {"torsion": SHARED + ("torsion_ratio[0,1,2]",), "bending_only": SHARED}
+
+
+def nominal_robot(torsion_ratio=None) -> ctr.Robot:
+    """The three nylon tubes, SI units; `torsion_ratio` replaces GJ by ratio * EI."""
+    tubes = [ctr.Tube.from_geometry(length, 0.050, kappa, od, id_, YOUNGS_MODULUS, shear_modulus=SHEAR_MODULUS,
+                                    density=DENSITY)
+             for (length, od, id_), kappa in zip(GEOMETRY, START_CURVATURES)]
+    if torsion_ratio is not None:
+        tubes = [eqx.tree_at(lambda t: t.torsional_stiffness, t, torsion_ratio * t.bending_stiffness) for t in tubes]
+    return ctr.Robot(tubes)
+
+
+class Setting(eqx.Module):
+    """A model state: robot, joint offsets (N,) (m, rad) added to the lab's joints, gravity (3,) m/s^2
+    (robot frame), tool offsets (N, 3) m (row i: the tip tool's origin in tube i's tip frame when tube
+    i is the innermost one)."""
+
+    robot: ctr.Robot
+    translation_offset: jax.Array
+    rotation_offset: jax.Array
+    gravity: jax.Array
+    tip_offset: jax.Array
+
+
+@eqx.filter_jit
+def follow_path(robot, translation, rotation, restart, gravity, tool, solver, substeps: int):
+    """Equilibria along a recorded sequence (T configurations, joints (T, N)), each reached from its
+    predecessor through `substeps` joint values on the straight line between them, every solve started
+    from the previous one (zero guess where `restart` (T,) is True, or after a failure).
+
+    **Returns:** tool positions (T, 3) m (the tip plus `tool` (3,) m in the tip frame; robot frame),
+    shooting unknowns (T, N + 2) N m, converged (T,).
+    """
+    n = robot.num_tubes
+    loads = ctr.Loads(tube_distributed_force=robot.linear_density[:, None] * gravity[None, :])
+    zero = jnp.zeros(n + 2, translation.dtype)
+    fractions = jnp.arange(1, substeps + 1, dtype=translation.dtype) / substeps
+
+    def configuration(carry, x):
+        previous_t, previous_r, guess = carry
+        target_t, target_r, fresh = x
+        previous_t = jnp.where(fresh, target_t, previous_t)
+        previous_r = jnp.where(fresh, target_r, previous_r)
+        guess = jnp.where(fresh, zero, guess)
+
+        def substep(guess, fraction):
+            joints = ctr.Joints(previous_t + fraction * (target_t - previous_t),
+                                previous_r + fraction * (target_r - previous_r))
+            eq = ctr.solve(robot, joints, loads, solver=solver, samples="tip", guess=guess)
+            tip = eq.tip_position + eq.tip_rotation @ tool
+            return jnp.where(eq.converged, eq.shooting_unknowns, zero), (tip, eq.converged)
+
+        guess, (tips, converged) = jax.lax.scan(substep, guess, fractions)
+        return (target_t, target_r, guess), (tips[-1], guess, converged[-1])
+
+    init = (translation[0], rotation[0], zero)
+    _, (tips, unknowns, converged) = jax.lax.scan(configuration, init, (translation, rotation, restart))
+    return tips, unknowns, converged
+
+
+@eqx.filter_jit
+def cold_solves(robot, translation, rotation, gravity, tool, solver, zero_guess: bool):
+    """Tool positions (K, 3) m of independent solves from the zero guess or from `ctr.solve`'s default
+    guess (NaN where they fail)."""
+    loads = ctr.Loads(tube_distributed_force=robot.linear_density[:, None] * gravity[None, :])
+    guess = jnp.zeros(robot.num_tubes + 2) if zero_guess else None
+
+    def one(t, r):
+        eq = ctr.solve(robot, ctr.Joints(t, r), loads, solver=solver, samples="tip", guess=guess)
+        return jnp.where(eq.converged, eq.tip_position + eq.tip_rotation @ tool, jnp.nan)
+
+    return jax.vmap(one)(translation, rotation)
+
+
+def session_path(sessions: list[CometSession], setting: Setting, num_tubes: int, solver, substeps):
+    """Follow the recorded sequences of `sessions` (same number of tubes) one after the other.
+
+    **Returns:** tips (K, 3) m, unknowns (K, N + 2), converged (K,) for the kept configurations."""
+    robot = ctr.Robot(setting.robot.tubes[:num_tubes])
+    rho = np.concatenate([s.sequence_rho[:, :num_tubes] for s in sessions])
+    theta = np.concatenate([s.sequence_theta[:, :num_tubes] for s in sessions])
+    restart = np.concatenate([np.arange(len(s.sequence_rho)) == 0 for s in sessions])
+    # pad to a multiple of PATH_BLOCK with restarts at q = 0 (one compilation for every length)
+    pad = -len(rho) % PATH_BLOCK
+    rho = np.concatenate([rho, np.zeros((pad, num_tubes))])
+    theta = np.concatenate([theta, np.zeros((pad, num_tubes))])
+    restart = np.concatenate([restart, np.ones(pad, bool)])
+    joints = comet_joints(rho, theta, robot, EXPOSED_LENGTH)
+    tips, unknowns, converged = follow_path(
+        robot, joints.translation + setting.translation_offset[:num_tubes],
+        joints.rotation + setting.rotation_offset[:num_tubes], jnp.asarray(restart), setting.gravity,
+        setting.tip_offset[num_tubes - 1], solver, substeps)
+    offsets = np.cumsum([0] + [len(s.sequence_rho) for s in sessions])[:-1]
+    kept = np.concatenate([offset + s.index for offset, s in zip(offsets, sessions)])
+    return np.asarray(tips)[kept], np.asarray(unknowns)[kept], np.asarray(converged)[kept]
+
+
+def lab_joints(sessions: list[CometSession], robot: ctr.Robot, num_tubes: int, setting: Setting) -> ctr.Joints:
+    """Joints (K, N) of the kept configurations, with the setting's joint offsets added."""
+    sub = ctr.Robot(robot.tubes[:num_tubes])
+    joints = comet_joints(np.concatenate([s.rho[:, :num_tubes] for s in sessions]),
+                          np.concatenate([s.theta[:, :num_tubes] for s in sessions]), sub, EXPOSED_LENGTH)
+    return ctr.Joints(joints.translation + setting.translation_offset[:num_tubes],
+                      joints.rotation + setting.rotation_offset[:num_tubes])
+
+
+def fit(train: list[CometSession], setting: Setting, fit_names, solver, substeps, max_steps):
+    """One calibration round from `setting`: continuation at the current values for the starting
+    equilibria, then `calibrate` on the 2-tube and 3-tube sessions together. Returns (cal, new setting)."""
+    groups = [[s for s in train if s.num_tubes == 2], [s for s in train if s.num_tubes == 3]]
+    joints, guesses, measured, labels = [], [], [], []
+    for n, group in zip((2, 3), groups):
+        joints.append(lab_joints(group, setting.robot, n, setting))
+        guesses.append(session_path(group, setting, n, solver, substeps)[1])
+        measured.append(np.concatenate([s.tip_positions for s in group]))
+        labels.append(np.concatenate([np.full(s.num_configurations, train.index(s)) for s in group]))
+    cal = calibrate(setting.robot, joints, jnp.asarray(np.concatenate(measured)), fit=fit_names,
+                    gravity=setting.gravity, registration=True, sessions=np.concatenate(labels), solver=solver,
+                    guesses=[jnp.asarray(g) for g in guesses], tip_offset=setting.tip_offset, max_steps=max_steps)
+    new = Setting(cal.robot, setting.translation_offset + cal.parameters["translation_offset"],
+                  setting.rotation_offset + cal.parameters["rotation_offset"], cal.parameters["gravity"],
+                  cal.parameters["tip_offset"])
+    order = np.concatenate([np.concatenate(labels)])
+    return cal, new, order, groups
+
+
+def evaluate(session: CometSession, setting: Setting, solver, substeps):
+    """Predict the whole session by continuation, fit the registration on the first half of its
+    configurations (exact rigid fit), and return RMS errors (m) on both halves and the predictions."""
+    tips, _, converged = session_path([session], setting, session.num_tubes, solver, substeps)
+    half = session.num_configurations // 2
+    first = np.arange(session.num_configurations) < half
+    rotation, translation = rigid_registration(jnp.asarray(np.where(converged[:, None], tips, np.nan)[first]),
+                                               jnp.asarray(session.tip_positions[first]))
+    predicted = tips @ np.asarray(rotation).T + np.asarray(translation)
+    error = np.linalg.norm(predicted - session.tip_positions, axis=1)
+    error = np.where(converged, error, np.nan)
+    rms = lambda e: float(np.sqrt(np.nanmean(e**2)))  # noqa: E731
+    # diagnostic only (not a prediction: it looks at the measurement): the error of the equilibria that
+    # independent solves from the zero and the default guess find, where the robot has several
+    n = session.num_tubes
+    joints = lab_joints([session], setting.robot, n, setting)
+    others = [np.asarray(cold_solves(ctr.Robot(setting.robot.tubes[:n]), joints.translation, joints.rotation,
+                                     setting.gravity, setting.tip_offset[n - 1], solver, zero))
+              for zero in (True, False)]
+    other_errors = [np.linalg.norm(o @ np.asarray(rotation).T + np.asarray(translation) - session.tip_positions,
+                                   axis=1) for o in others]
+    best = np.nanmin(np.stack([error] + other_errors), axis=0)
+    return {"first_half_rms": rms(error[first]), "second_half_rms": rms(error[~first]),
+            "best_branch_second_half_rms": rms(best[~first]), "num_failed": int(np.sum(~converged)),
+            "predicted": predicted, "error": error, "best_branch_error": best, "half": half}
+
+
+def summary(cal, setting: Setting, train, fit_names, seconds):
+    p = {key: np.asarray(value).tolist() for key, value in cal.parameters.items()}
+    sigma = {key: np.asarray(value).tolist() for key, value in cal.standard_errors.items()
+             if not key.startswith("registration")}
+    p["rotation_offset"] = np.asarray(setting.rotation_offset).tolist()
+    p["translation_offset"] = np.asarray(setting.translation_offset).tolist()
+    p["rotation_offset_deg"] = np.rad2deg(np.asarray(setting.rotation_offset)).tolist()
+    p["gravity_direction"] = (np.asarray(setting.gravity) / np.linalg.norm(np.asarray(setting.gravity))).tolist()
+    return {"fit": list(fit_names), "parameters": p, "standard_errors": sigma,
+            "train_rms_mm": 1e3 * float(cal.rms), "train_max_error_mm": 1e3 * float(cal.max_error),
+            "train_used": int(np.sum(cal.used)), "train_measurements": int(cal.used.shape[0]),
+            "converged": bool(cal.converged), "least_squares_steps": int(cal.num_steps), "seconds": seconds}
+
+
+def plot(path, panels):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, len(panels), figsize=(4.2 * len(panels), 7.5), squeeze=False)
+    for column, (title, measured, predicted) in enumerate(panels):
+        for row, (i, j, label) in enumerate(((0, 2, ("x", "z")), (1, 2, ("y", "z")))):
+            ax = axes[row, column]
+            for name, marker in (("torsion", "o"), ("bending_only", "x")):
+                p = predicted[name]
+                for a, b in zip(measured, p):
+                    ax.plot([1e3 * a[i], 1e3 * b[i]], [1e3 * a[j], 1e3 * b[j]], color="0.7", lw=0.6)
+                ax.plot(1e3 * p[:, i], 1e3 * p[:, j], marker, ms=4, mfc="none", label=f"model: {name}")
+            ax.plot(1e3 * measured[:, i], 1e3 * measured[:, j], ".k", ms=5, label="measured")
+            ax.set_xlabel(f"{label[0]} (mm, home frame)")
+            ax.set_ylabel(f"{label[1]} (mm, home frame)")
+            ax.set_aspect("equal", adjustable="datalim")
+            if row == 0:
+                ax.set_title(title, fontsize=9)
+    axes[0, 0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", required=True, type=Path, help="folder of the comet-ctr-ndi dataset")
+    parser.add_argument("--out", required=True, type=Path, help="output folder")
+    parser.add_argument("--num-steps", type=int, default=16, help="RK4 steps per equilibrium")
+    parser.add_argument("--substeps", type=int, default=4, help="joint values between recorded configurations")
+    parser.add_argument("--rounds", type=int, default=2, help="continuation + fit rounds")
+    parser.add_argument("--max-steps", type=int, default=60, help="least-squares iterations per round")
+    parser.add_argument("--gravity", type=float, nargs=3, default=(0.0, -ctr.STANDARD_GRAVITY, 0.0),
+                        help="starting gravity in the robot frame, m/s^2 (its direction is fitted)")
+    parser.add_argument("--models", nargs="+", default=list(MODELS), choices=list(MODELS))
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    start_time = time.perf_counter()
+
+    sessions = load_comet_dataset(args.data)
+    train = [s for name, s in sessions.items()
+             if name not in HOLDOUT + EXTRA and ("2023-10-" in name or "inPlane" in name)]
+    solver = ctr.ShootingSolver(num_steps=args.num_steps, max_newton_steps=40)
+    report = {"holdout_sessions": list(HOLDOUT), "extra_sessions": list(EXTRA),
+              "train_sessions": [s.name for s in train], "num_steps": args.num_steps, "substeps": args.substeps,
+              "exposed_length_m": EXPOSED_LENGTH, "models": {}}
+    predictions = {}
+    for model in args.models:
+        model_start = time.perf_counter()
+        robot = nominal_robot(RIGID_RATIO if model == "bending_only" else None)
+        setting = Setting(robot, jnp.zeros(3), jnp.zeros(3), jnp.asarray(args.gravity), jnp.zeros((3, 3)))
+        rounds = []
+        for round_index in range(args.rounds):
+            round_start = time.perf_counter()
+            cal, setting, order, _ = fit(train, setting, MODELS[model], solver, args.substeps, args.max_steps)
+            rounds.append({"train_rms_mm": 1e3 * float(cal.rms), "steps": int(cal.num_steps),
+                           "used": int(np.sum(cal.used)), "seconds": time.perf_counter() - round_start})
+            print(f"[{model}] round {round_index + 1}: train RMS {1e3 * float(cal.rms):.3f} mm, "
+                  f"{int(np.sum(cal.used))}/{cal.used.shape[0]} used, {int(cal.num_steps)} steps, "
+                  f"{time.perf_counter() - round_start:.1f} s", flush=True)
+        result = summary(cal, setting, train, MODELS[model], None)
+        result["rounds"] = rounds
+        per_session = {}
+        labels = order
+        squared = np.sum(np.asarray(cal.residuals) ** 2, axis=1)
+        for index, s in enumerate(train):
+            mask = (labels == index) & np.asarray(cal.solve_converged)
+            per_session[s.name] = {"rms_mm": 1e3 * float(np.sqrt(np.mean(squared[mask]))), "part": "train",
+                                   "configurations": int(np.sum(labels == index)), "used": int(np.sum(mask))}
+        held = {}
+        for name in HOLDOUT + EXTRA:
+            e = evaluate(sessions[name], setting, solver, args.substeps)
+            held[name] = e
+            per_session[name] = {"rms_mm": 1e3 * e["second_half_rms"], "part": "holdout" if name in HOLDOUT
+                                 else "extra", "registration_half_rms_mm": 1e3 * e["first_half_rms"],
+                                 "configurations": sessions[name].num_configurations,
+                                 "registration_configurations": e["half"], "failed": e["num_failed"],
+                                 "best_branch_rms_mm": 1e3 * e["best_branch_second_half_rms"],
+                                 "errors_mm": (1e3 * e["error"]).round(3).tolist(),
+                                 "best_branch_errors_mm": (1e3 * e["best_branch_error"]).round(3).tolist()}
+            print(f"[{model}] {name}: RMS {1e3 * e['second_half_rms']:.3f} mm on the second half "
+                  f"(registration half {1e3 * e['first_half_rms']:.3f} mm)", flush=True)
+        errors = np.concatenate([held[name]["error"][held[name]["half"]:] for name in HOLDOUT])
+        result["holdout_rms_mm"] = 1e3 * float(np.sqrt(np.nanmean(errors**2)))
+        result["per_session_rms_mm"] = {name: v["rms_mm"] for name, v in per_session.items()}
+        result["sessions"] = per_session
+        result["seconds"] = time.perf_counter() - model_start
+        report["models"][model] = result
+        predictions[model] = {name: held[name]["predicted"] for name in HOLDOUT}
+
+    main_model = "torsion" if "torsion" in report["models"] else args.models[0]
+    for key in ("train_rms_mm", "holdout_rms_mm", "per_session_rms_mm", "parameters"):
+        report[key] = report["models"][main_model][key]
+    report["main_model"] = main_model
+    report["seconds"] = time.perf_counter() - start_time
+    (args.out / "calibration.json").write_text(json.dumps(report, indent=1) + "\n")
+    if set(MODELS) <= set(predictions):
+        plot(args.out / "tips.png",
+             [(f"{name} (held out; registration on the first {held[name]['half']})",
+               sessions[name].tip_positions, {m: predictions[m][name] for m in MODELS}) for name in HOLDOUT])
+    print(json.dumps({k: report[k] for k in ("train_rms_mm", "holdout_rms_mm")}
+                     | {m: {"train": r["train_rms_mm"], "holdout": r["holdout_rms_mm"]}
+                        for m, r in report["models"].items()}, indent=1))
+    print(f"total {report['seconds']:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,169 @@
+"""Calibration from measured tip positions, and the loader for the COMET lab's NDI recordings.
+
+The data under tests/data/comet_synthetic are synthetic recordings in the lab's CSV format, generated
+from the model by tests/data/comet_synthetic/make_synthetic.py (truth in truth.json): a nylon
+three-tube robot under gravity, a known registration, 0.1 mm noise per configuration.
+"""
+
+import json
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ctr_jax as ctr
+from ctr_jax._calibration import calibrate, rigid_registration
+from ctr_jax._comet_data import comet_joints, load_comet_dataset, load_comet_session
+
+DATA = Path(__file__).parent / "data" / "comet_synthetic"
+TRUTH = json.loads((DATA / "truth.json").read_text())
+THREE_TUBES = "3Tube_rotation/2000-01-01_00-00-00"
+TWO_TUBES = "2Tube_rotation/2000-01-02_00-00-00"
+
+
+def nylon_robot(curvatures) -> ctr.Robot:
+    """The generator's robot (COMET geometry, nylon-12) with the given precurvatures (1/m)."""
+    geometry = ((0.140, 3.30e-3, 2.792e-3), (0.220, 2.64e-3, 2.132e-3), (0.300, 1.98e-3, 1.472e-3))
+    return ctr.Robot([ctr.Tube.from_geometry(length, 0.05, kappa, od, id_, 1935e6, shear_modulus=1935e6 / 4,
+                                             density=1010.0)
+                      for (length, od, id_), kappa in zip(geometry, curvatures)])
+
+
+def rotation_angle_deg(a, b) -> float:
+    cosine = (np.trace(np.asarray(a).T @ np.asarray(b)) - 1) / 2
+    return float(np.rad2deg(np.arccos(np.clip(cosine, -1, 1))))
+
+
+# --------------------------------------------------------------------------------------------- loader
+
+
+def test_loader_reads_synthetic_sessions():
+    sessions = load_comet_dataset(DATA)
+    assert sorted(sessions) == sorted(TRUTH["sessions"])
+    for name, session in sessions.items():
+        truth = TRUTH["sessions"][name]
+        assert session.name == name
+        assert session.num_tubes == (3 if name == THREE_TUBES else 2)
+        assert session.skipped == tuple(truth["skipped"])  # every frame PartiallyOutOfVolume: dropped
+        assert session.num_configurations == len(truth["tip_positions"])
+        assert sorted(set(session.index) | set(session.skipped)) == list(range(len(session.sequence_rho)))
+        np.testing.assert_array_equal(session.sequence_rho[session.index], session.rho)
+        assert np.all(session.num_frames == 20)
+        np.testing.assert_allclose(session.rho, truth["rho"], atol=1e-12)  # mm -> m
+        np.testing.assert_allclose(session.theta, truth["theta"], atol=1e-12)  # deg -> rad
+        # tip in the home frame, averaged over 20 frames of 0.02 mm noise (std of the mean 4.5 um)
+        np.testing.assert_allclose(session.tip_positions, truth["tip_positions"], atol=2e-5)
+        assert 1e-5 < np.median(session.tip_spread) < 6e-5
+        assert session.gcode[0] == "G0 X0 Y0 Z0 A0 B0 C0\\n"
+    two = sessions[TWO_TUBES]
+    np.testing.assert_array_equal(two.rho[:, 2], two.rho[:, 1])
+
+
+def test_loader_rejects_malformed_files(tmp_path):
+    lines = (DATA / TWO_TUBES).with_suffix(".csv").read_text().splitlines()
+    folder = tmp_path / "3Tube_x"
+    folder.mkdir()
+    short = folder / "short.csv"
+    short.write_text("\n".join(lines[:19]) + "\n")
+    with pytest.raises(ValueError, match="not a multiple of 20"):
+        load_comet_session(short)
+    columns = folder / "columns.csv"
+    columns.write_text("\n".join([lines[0].rsplit(",", 3)[0]] + lines[1:20]) + "\n")
+    with pytest.raises(ValueError, match="row 1 has 23 columns"):
+        load_comet_session(columns)
+    mixed = folder / "mixed.csv"
+    mixed.write_text("\n".join(lines[:19] + [lines[20]]) + "\n")  # a row of the next configuration
+    with pytest.raises(ValueError, match="different joint values"):
+        load_comet_session(mixed)
+    with pytest.raises(FileNotFoundError):
+        load_comet_dataset(tmp_path / "nothing")
+
+
+def test_lab_joints_map_to_flush_ends():
+    robot = nylon_robot(TRUTH["curvatures"])
+    rho = np.array([[0.0, 0.0, 0.0], [0.010, 0.030, 0.045]])
+    theta = np.deg2rad([[0.0, 0.0, 0.0], [10.0, -20.0, 30.0]])
+    joints = comet_joints(rho, theta, robot, exposed_length=0.05)
+    ends = np.asarray(joints.translation) + np.asarray(robot.lengths)
+    np.testing.assert_allclose(ends, 0.05 + rho, atol=1e-15)  # tube i's distal end at e + rho_i
+    np.testing.assert_array_equal(np.asarray(joints.rotation), theta)
+    with pytest.raises(ValueError, match="beta_i would be > 0"):
+        comet_joints(np.array([[0.095, 0.095, 0.095]]), np.zeros((1, 3)), robot, exposed_length=0.05)
+
+
+# ---------------------------------------------------------------------------------------- calibration
+
+
+def test_calibration_recovers_curvatures_and_registration():
+    """80 configurations, 0.1 mm noise, curvatures started 15% off, registration unknown."""
+    session = load_comet_session(DATA / f"{THREE_TUBES}.csv")
+    truth = TRUTH["sessions"][THREE_TUBES]
+    true_curvatures = np.array(TRUTH["curvatures"])
+    start = nylon_robot(true_curvatures * np.array([1.15, 0.85, 1.15]))
+    joints = session.joints(start, TRUTH["exposed_length"])
+    m = session.num_configurations
+    assert m == 80
+    cal = calibrate(start, joints, jnp.asarray(session.tip_positions), fit=("curvature",),
+                    gravity=jnp.asarray(TRUTH["gravity"]), registration=True,
+                    guesses=jnp.zeros((m, 5)), solver=ctr.ShootingSolver(num_steps=16))
+    assert bool(cal.converged)
+    # a measurement whose equilibrium is not found at the starting values is left out, visibly
+    assert np.sum(~np.asarray(cal.used)) <= 2
+    np.testing.assert_array_equal(cal.solve_converged, cal.used)
+    assert np.all(np.isnan(np.asarray(cal.residuals)[~np.asarray(cal.used)]))
+    fitted = np.asarray(cal.parameters["curvature"])
+    np.testing.assert_allclose(fitted, true_curvatures, rtol=0.01)
+    np.testing.assert_allclose([t.section_curvatures[-1, 0] for t in cal.robot.tubes], fitted)
+    # residual at the noise level: E|r|^2 = 3 sigma^2 (1 - P / 3M), sigma = 0.1 mm, P = 9
+    expected = np.sqrt(3 * TRUTH["noise"] ** 2 * (1 - 9 / (3 * m)))
+    assert 0.75 * expected < float(cal.rms) < 1.25 * expected
+    assert float(cal.max_error) < 5 * expected
+    np.testing.assert_allclose(np.linalg.norm(np.asarray(cal.residuals), axis=1) ** 2,
+                               np.sum((np.asarray(cal.predictions) - session.tip_positions) ** 2, axis=1))
+    assert rotation_angle_deg(cal.registration_rotation[0], truth["registration_rotation"]) < 0.2
+    np.testing.assert_allclose(cal.registration_translation[0], truth["registration_translation"], atol=3e-4)
+    # the covariance is consistent with the actual errors and says the fit is tight
+    sigma = np.asarray(cal.standard_errors["curvature"])
+    assert np.all(sigma > 0) and np.all(sigma < 0.01 * true_curvatures)
+    assert np.all(np.abs(fitted - true_curvatures) < 4 * sigma), (fitted, sigma, float(cal.rms))
+    assert cal.covariance.shape == (9, 9) and cal.parameter_names[-1] == "log curvature[2]"
+    np.testing.assert_allclose(cal.covariance, cal.covariance.T, atol=1e-18)
+
+
+def test_rigid_registration_is_exact_for_a_rigid_motion():
+    rng = np.random.default_rng(3)
+    points = rng.normal(size=(8, 3))
+    w = np.array([0.3, -0.2, 0.9])
+    angle = np.linalg.norm(w)
+    k = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]]) / angle
+    rotation = np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+    targets = points @ rotation.T + np.array([1.0, -2.0, 0.5])
+    targets[5] = np.nan  # ignored
+    r, t = rigid_registration(jnp.asarray(points), jnp.asarray(targets))
+    np.testing.assert_allclose(r, rotation, atol=1e-12)
+    np.testing.assert_allclose(t, [1.0, -2.0, 0.5], atol=1e-12)
+
+
+def test_calibrate_rejects_bad_arguments():
+    robot = nylon_robot(TRUTH["curvatures"])
+    joints = ctr.Joints(jnp.full((4, 3), -0.1), jnp.zeros((4, 3)))
+    tips = jnp.zeros((4, 3))
+    with pytest.raises(ValueError, match="unknown parameter 'stiffness'"):
+        calibrate(robot, joints, tips, fit=("stiffness",))
+    with pytest.raises(ValueError, match="tube index out of range"):
+        calibrate(robot, joints, tips, fit=("curvature[3]",))
+    with pytest.raises(ValueError, match="named twice"):
+        calibrate(robot, joints, tips, fit=("curvature", "curvature[1]"))
+    with pytest.raises(ValueError, match="needs gravity="):
+        calibrate(robot, joints, tips, fit=("gravity_direction",))
+    with pytest.raises(ValueError, match=r"measured_tip_positions: expected shape \(4, 3\)"):
+        calibrate(robot, joints, tips[:3])
+    with pytest.raises(ValueError, match="weights"):
+        calibrate(robot, joints, tips, weights=-np.ones(4))
+    with pytest.raises(ValueError, match="sessions"):
+        calibrate(robot, joints, tips, sessions=np.zeros(3, int))
+    with pytest.raises(ValueError, match="guesses"):
+        calibrate(robot, joints, tips, guesses=jnp.zeros((4, 4)))
+    with pytest.raises(ValueError, match="4 tubes, but the robot has 3"):
+        calibrate(robot, ctr.Joints(jnp.full((4, 4), -0.1), jnp.zeros((4, 4))), tips)
