@@ -4,9 +4,10 @@ A nonlinear least-squares problem over M measured configurations,
 
     minimise  sum_k w_k |R_s(k) p_k(theta) + t_s(k) - m_k|^2,
 
-where p_k(theta) is the model's tip position (robot/world frame) at joints q_k for robot parameters
-theta, m_k the measured tip position (measurement frame), and (R_s, t_s) the rigid registration robot
-frame -> measurement frame of measurement k's session s(k) (identity when `registration=False`). It is
+where p_k(theta) is the model's tip position (robot/world frame; or a point fixed in the tip frame,
+`"tip_offset"`) at joints q_k for robot parameters theta, m_k the measured tip position (measurement
+frame), and (R_s, t_s) the rigid registration robot frame -> measurement frame of measurement k's
+session s(k) (identity when `registration=False`). It is
 solved with optimistix (Levenberg-Marquardt by default). The Jacobian of the tip positions with
 respect to the robot parameters comes from `ctr.solve`'s implicit differentiation (`jax.jacfwd`
 through the shooting solve, vmapped over the M configurations); it is formed once per iteration and

@@ -209,7 +209,13 @@ def evaluate(session: CometSession, setting: Setting, solver, substeps):
     other_errors = [np.linalg.norm(o @ np.asarray(rotation).T + np.asarray(translation) - session.tip_positions,
                                    axis=1) for o in others]
     best = np.nanmin(np.stack([error] + other_errors), axis=0)
+    # diagnostic: the registration fitted on every configuration (in-sample), the model's error floor
+    rotation_all, translation_all = rigid_registration(jnp.asarray(np.where(converged[:, None], tips, np.nan)),
+                                                       jnp.asarray(session.tip_positions))
+    in_sample = np.linalg.norm(tips @ np.asarray(rotation_all).T + np.asarray(translation_all)
+                               - session.tip_positions, axis=1)
     return {"first_half_rms": rms(error[first]), "second_half_rms": rms(error[~first]),
+            "in_sample_rms": rms(np.where(converged, in_sample, np.nan)),
             "best_branch_second_half_rms": rms(best[~first]), "num_failed": int(np.sum(~converged)),
             "predicted": predicted, "error": error, "best_branch_error": best, "half": half}
 
@@ -229,21 +235,25 @@ def summary(cal, setting: Setting, train, fit_names, seconds):
 
 
 def plot(path, panels):
+    """Measured vs predicted tool positions (home frame, mm), x-z and y-z views, one column per session;
+    grey: the registration half, black: the predicted half."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(2, len(panels), figsize=(4.2 * len(panels), 7.5), squeeze=False)
-    for column, (title, measured, predicted) in enumerate(panels):
+    fig, axes = plt.subplots(2, len(panels), figsize=(5.0 * len(panels), 8.5), squeeze=False)
+    for column, (title, measured, predicted, half) in enumerate(panels):
         for row, (i, j, label) in enumerate(((0, 2, ("x", "z")), (1, 2, ("y", "z")))):
             ax = axes[row, column]
-            for name, marker in (("torsion", "o"), ("bending_only", "x")):
+            for name, marker, colour in (("torsion", "o", "tab:blue"), ("bending_only", "x", "tab:orange")):
                 p = predicted[name]
                 for a, b in zip(measured, p):
-                    ax.plot([1e3 * a[i], 1e3 * b[i]], [1e3 * a[j], 1e3 * b[j]], color="0.7", lw=0.6)
-                ax.plot(1e3 * p[:, i], 1e3 * p[:, j], marker, ms=4, mfc="none", label=f"model: {name}")
-            ax.plot(1e3 * measured[:, i], 1e3 * measured[:, j], ".k", ms=5, label="measured")
+                    ax.plot([1e3 * a[i], 1e3 * b[i]], [1e3 * a[j], 1e3 * b[j]], color=colour, lw=0.6, alpha=0.6)
+                ax.plot(1e3 * p[:, i], 1e3 * p[:, j], marker, color=colour, ms=4, mfc="none", label=f"model: {name}")
+            ax.plot(1e3 * measured[:half, i], 1e3 * measured[:half, j], ".", color="0.6", ms=6,
+                    label="measured, registration half")
+            ax.plot(1e3 * measured[half:, i], 1e3 * measured[half:, j], ".k", ms=6, label="measured, predicted half")
             ax.set_xlabel(f"{label[0]} (mm, home frame)")
             ax.set_ylabel(f"{label[1]} (mm, home frame)")
             ax.set_aspect("equal", adjustable="datalim")
@@ -308,10 +318,12 @@ def main():
                                  "configurations": sessions[name].num_configurations,
                                  "registration_configurations": e["half"], "failed": e["num_failed"],
                                  "best_branch_rms_mm": 1e3 * e["best_branch_second_half_rms"],
+                                 "in_sample_registration_rms_mm": 1e3 * e["in_sample_rms"],
                                  "errors_mm": (1e3 * e["error"]).round(3).tolist(),
                                  "best_branch_errors_mm": (1e3 * e["best_branch_error"]).round(3).tolist()}
             print(f"[{model}] {name}: RMS {1e3 * e['second_half_rms']:.3f} mm on the second half "
-                  f"(registration half {1e3 * e['first_half_rms']:.3f} mm)", flush=True)
+                  f"(registration half {1e3 * e['first_half_rms']:.3f} mm, registration on all "
+                  f"{1e3 * e['in_sample_rms']:.3f} mm)", flush=True)
         errors = np.concatenate([held[name]["error"][held[name]["half"]:] for name in HOLDOUT])
         result["holdout_rms_mm"] = 1e3 * float(np.sqrt(np.nanmean(errors**2)))
         result["per_session_rms_mm"] = {name: v["rms_mm"] for name, v in per_session.items()}
@@ -328,8 +340,9 @@ def main():
     (args.out / "calibration.json").write_text(json.dumps(report, indent=1) + "\n")
     if set(MODELS) <= set(predictions):
         plot(args.out / "tips.png",
-             [(f"{name} (held out; registration on the first {held[name]['half']})",
-               sessions[name].tip_positions, {m: predictions[m][name] for m in MODELS}) for name in HOLDOUT])
+             [(f"{name}\nheld out: registration on the first {held[name]['half']} configurations",
+               sessions[name].tip_positions, {m: predictions[m][name] for m in MODELS}, held[name]["half"])
+              for name in HOLDOUT])
     print(json.dumps({k: report[k] for k in ("train_rms_mm", "holdout_rms_mm")}
                      | {m: {"train": r["train_rms_mm"], "holdout": r["holdout_rms_mm"]}
                         for m, r in report["models"].items()}, indent=1))

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import ctr_jax as ctr
-from ctr_jax._calibration import calibrate, rigid_registration
+from ctr_jax._calibration import _parse_fit, calibrate, predict_tip_positions, rigid_registration
 from ctr_jax._comet_data import comet_joints, load_comet_dataset, load_comet_session
 
 DATA = Path(__file__).parent / "data" / "comet_synthetic"
@@ -129,6 +129,10 @@ def test_calibration_recovers_curvatures_and_registration():
     assert np.all(np.abs(fitted - true_curvatures) < 4 * sigma), (fitted, sigma, float(cal.rms))
     assert cal.covariance.shape == (9, 9) and cal.parameter_names[-1] == "log curvature[2]"
     np.testing.assert_allclose(cal.covariance, cal.covariance.T, atol=1e-18)
+    # the fitted model predicts the same tips again (registration and gravity included)
+    predicted = predict_tip_positions(cal, joints, guesses=jnp.zeros((m, 5)), solver=ctr.ShootingSolver(num_steps=16))
+    used = np.asarray(cal.used)
+    np.testing.assert_allclose(np.asarray(predicted)[used], np.asarray(cal.predictions)[used], atol=1e-9)
 
 
 def test_rigid_registration_is_exact_for_a_rigid_motion():
@@ -143,6 +147,14 @@ def test_rigid_registration_is_exact_for_a_rigid_motion():
     r, t = rigid_registration(jnp.asarray(points), jnp.asarray(targets))
     np.testing.assert_allclose(r, rotation, atol=1e-12)
     np.testing.assert_allclose(t, [1.0, -2.0, 0.5], atol=1e-12)
+
+
+def test_fit_names():
+    robot = nylon_robot(TRUTH["curvatures"])
+    spec = _parse_fit(("torsion_ratio[0,1,2]", "tip_offset[1]", "tip_offset_z[2]", "rotation_offset"), robot, False)
+    assert spec.names() == ("log torsion_ratio[0,1,2]", "tip_offset_x[1]", "tip_offset_y[1]", "tip_offset_z[1]",
+                            "tip_offset_z[2]", "rotation_offset[0]", "rotation_offset[1]", "rotation_offset[2]")
+    assert _parse_fit(("gravity_direction",), robot, True).size == 2
 
 
 def test_calibrate_rejects_bad_arguments():
