@@ -61,7 +61,9 @@ class ShootingNewton(optx.AbstractRootFinder):
         diff = newton_step * jnp.minimum(1.0, limit / self.norm(newton_step))
         finite = jnp.all(jnp.isfinite(newton_step))
         new_state = _NewtonState(diff=newton_step, finite=finite, step=state.step + 1)
-        return y - diff, new_state, aux
+        # on divergence keep the last finite iterate: the solve stops and reports failure, and implicit
+        # differentiation downstream sees finite values (NaN there makes lineax raise, not flag)
+        return jnp.where(finite, y - diff, y), new_state, aux
 
     def terminate(self, fn, y, args, options, state: _NewtonState, tags):
         del fn, args, options, tags

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from ctr_jax.scipy_reference import TubeSpec, solve_equilibrium
+from helpers import REFERENCE
 
 # Two identical tubes, fully overlapped, both bases at s = 0, curved over the whole length.
 KAPPA = 1.0 / 0.060
@@ -15,16 +16,6 @@ TUBE = TubeSpec(
     section_curvatures=((0.0, 0.0), (KAPPA, 0.0)),
 )
 
-# (tip force [N], alpha outer/inner [deg], tip [mm], twist outer/inner [deg])
-REFERENCE = [
-    ((0, 0, 0), (-30, 30), (0, -47.2835, 61.9023), (17.856, -17.856)),
-    ((0, 1, 0), (-30, 30), (0, -45.0012, 64.1778), (17.607, -17.607)),
-    ((0, 5, 0), (-30, 30), (0, -31.4903, 74.2967), (16.032, -16.032)),
-    ((0, -5, 0), (-30, 30), (0, -54.7977, 52.7715), (18.615, -18.615)),
-    ((1, 0, 0), (-30, 30), (4.7566, -47.1497, 61.7974), (20.483, -15.225)),
-    ((5, 0, 0), (-30, 30), (21.9861, -44.3630, 59.5975), (30.048, -5.543)),
-    ((0, 0, -1), (0, 90), (32.6364, -32.6364, 62.9299), (26.400, -26.400)),
-]
 
 
 @pytest.mark.parametrize("force, alpha_deg, tip_mm, twist_deg", REFERENCE)
