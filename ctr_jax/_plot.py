@@ -129,6 +129,15 @@ def _force_arrows(eq: Equilibrium, loads: Loads) -> list[tuple[np.ndarray, np.nd
     return arrows
 
 
+def _prepare_equilibria(equilibria, labels, tube_names):
+    """Checked list of equilibria, one label each, tube names, and the number of tubes."""
+    equilibria = _as_list(equilibria)
+    for index, eq in enumerate(equilibria):
+        _check_backbone(eq, index)
+    num_tubes = np.shape(equilibria[0].tube_present)[-1]
+    return equilibria, _labels(labels, len(equilibria), "case {}"), _tube_names(tube_names, num_tubes), num_tubes
+
+
 def plot_backbone(
     equilibria: Equilibrium | Sequence[Equilibrium],
     robot: Robot | None = None,
@@ -155,13 +164,8 @@ def plot_backbone(
     equilibrium gets a colour per tube, several get a colour per equilibrium (lighter for outer tubes).
     Axes in mm with equal scales. **Returns:** the `Figure`.
     """
-    equilibria = _as_list(equilibria)
-    for index, eq in enumerate(equilibria):
-        _check_backbone(eq, index)
+    equilibria, labels, names, num_tubes = _prepare_equilibria(equilibria, labels, tube_names)
     count = len(equilibria)
-    num_tubes = np.shape(equilibria[0].tube_present)[-1]
-    labels = _labels(labels, count, "case {}")
-    names = _tube_names(tube_names, num_tubes)
     widths = _tube_widths(num_tubes)
     if loads is None or isinstance(loads, Loads):
         loads = [loads] * count
@@ -237,13 +241,8 @@ def plot_tube_profiles(
     relative to the backbone's Bishop frame. Bottom: `eq.tube_torsion` u_z (1/m = rad/m). Each tube is
     drawn only where it is present. **Returns:** the `Figure`.
     """
-    equilibria = _as_list(equilibria)
-    for index, eq in enumerate(equilibria):
-        _check_backbone(eq, index)
+    equilibria, labels, names, num_tubes = _prepare_equilibria(equilibria, labels, tube_names)
     count = len(equilibria)
-    num_tubes = np.shape(equilibria[0].tube_present)[-1]
-    labels = _labels(labels, count, "case {}")
-    names = _tube_names(tube_names, num_tubes)
     fig = Figure(figsize=(8.0, 6.5), layout="constrained")
     angle_ax, torsion_ax = fig.subplots(2, 1, sharex=True)
     for case, eq in enumerate(equilibria):
