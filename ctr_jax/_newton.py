@@ -76,3 +76,67 @@ class ShootingNewton(optx.AbstractRootFinder):
     def postprocess(self, fn, y, aux, args, options, state, tags, result) -> tuple[Any, Any, dict]:
         del fn, args, options, state, tags, result
         return y, aux, {}
+
+
+class _BroydenState(eqx.Module):
+    jacobian: Array  # (n, n) current approximation of d residual / d y
+    residual: Array  # (n,) the residual at the current iterate
+    diff: Array
+    finite: Bool[Array, ""]
+
+
+class ShootingBroyden(optx.AbstractRootFinder):
+    """Broyden's ("good") quasi-Newton method, started from an exact forward-mode Jacobian.
+
+    Each iteration costs one residual evaluation (an integration) instead of Newton's integration
+    with N + 2 tangents (about 7 residuals measured under `jax.vmap`), at the price of superlinear
+    instead of quadratic convergence. `options={"jacobian": J}` starts from a given Jacobian (the
+    neighbour's, along a continuation) and skips even the first exact one. Same step limit and
+    stopping rule as `ShootingNewton`; the final approximation is `state.jacobian`.
+    """
+
+    rtol: float
+    atol: float
+    norm: Callable[[PyTree], Scalar] = optx.max_norm
+    max_step: float = 1.0
+
+    def init(self, fn, y, args, options, f_struct, aux_struct, tags) -> _BroydenState:
+        del f_struct, aux_struct, tags
+        given = None if options is None else options.get("jacobian")
+        if given is None:
+            jacobian, residual = jax.jacfwd(lambda z: (fn(z, args)[0],) * 2, has_aux=True)(y)
+        else:
+            residual = fn(y, args)[0]
+            jacobian = jnp.asarray(given, y.dtype)
+        return _BroydenState(jacobian=jacobian, residual=residual, diff=jnp.full_like(y, jnp.inf),
+                             finite=jnp.all(jnp.isfinite(residual)))
+
+    def step(self, fn, y, args, options, state: _BroydenState, tags):
+        del options, tags
+        newton_step = jnp.linalg.solve(state.jacobian, state.residual)
+        limit = self.max_step * (1.0 + self.norm(y))
+        change = -newton_step * jnp.minimum(1.0, limit / self.norm(newton_step))
+        y_new = y + change
+        residual, aux = fn(y_new, args)
+        # rank-one update so that J_new change = residual change (the secant condition)
+        secant_error = residual - state.residual - state.jacobian @ change
+        length_squared = jnp.dot(change, change)
+        jacobian = state.jacobian + jnp.outer(secant_error, change) / jnp.where(length_squared > 0, length_squared, 1.0)
+        finite = jnp.all(jnp.isfinite(residual)) & jnp.all(jnp.isfinite(jacobian))
+        new_state = _BroydenState(
+            jacobian=jnp.where(finite, jacobian, state.jacobian),
+            residual=jnp.where(finite, residual, state.residual),
+            diff=newton_step, finite=finite)
+        return jnp.where(finite, y_new, y), new_state, aux
+
+    def terminate(self, fn, y, args, options, state: _BroydenState, tags):
+        del fn, args, options, tags
+        scale = self.atol + self.rtol * jnp.abs(y)
+        small = self.norm(state.diff / scale) < 1
+        result = optx.RESULTS.where(state.finite, optx.RESULTS.successful,
+                                    optx.RESULTS.nonlinear_divergence)
+        return small | jnp.logical_not(state.finite), result
+
+    def postprocess(self, fn, y, aux, args, options, state, tags, result) -> tuple[Any, Any, dict]:
+        del fn, args, options, state, tags, result
+        return y, aux, {}

@@ -22,7 +22,7 @@ from ._equilibrium import Equilibrium
 from ._integrate import RK4, integrate
 from ._joints import Joints
 from ._loads import Loads
-from ._newton import ShootingNewton
+from ._newton import ShootingBroyden, ShootingNewton
 from ._robot import Robot
 from ._rod import RodConstants, RodState, bending_curvature
 from ._rotation import quaternion_to_matrix, rotation_z
@@ -49,6 +49,10 @@ class ShootingSolver(eqx.Module):
       below 100 atol.
     - `max_newton_steps`: Newton iterations before giving up (then `converged` is False).
     - `max_step`: largest Newton step, relative to 1 + |unknowns| (max norms, scaled unknowns).
+    - `method`: "newton" (exact forward-mode Jacobian every iteration, quadratic convergence) or
+      "broyden" (exact Jacobian once, then Broyden's rank-one updates: one integration per
+      iteration, several times cheaper per iteration, superlinear; along a sweep's continuation
+      axis the neighbour's Jacobian is reused, so no exact Jacobian is formed at all).
     - `load_steps`: K > 1 ramps the loads: solve at 1/K, 2/K, ... of every load, each solve starting
       from the previous one (for large loads that do not converge from the default guess).
     """
@@ -60,6 +64,16 @@ class ShootingSolver(eqx.Module):
     max_newton_steps: int = eqx.field(static=True, default=30)
     max_step: float = eqx.field(static=True, default=1.0)
     load_steps: int = eqx.field(static=True, default=1)
+    method: Literal["newton", "broyden"] = eqx.field(static=True, default="newton")
+
+    def __check_init__(self):
+        if self.method not in ("newton", "broyden"):
+            raise ValueError(f"ShootingSolver.method: expected 'newton' or 'broyden', got {self.method!r}")
+
+    def root_finder(self, dtype) -> optx.AbstractRootFinder:
+        rtol, atol = self.tolerances(dtype)
+        kind = ShootingNewton if self.method == "newton" else ShootingBroyden
+        return kind(rtol=rtol, atol=atol, max_step=self.max_step)
 
     def tolerances(self, dtype) -> tuple[float, float]:
         default = _DEFAULT_TOLERANCE.get(jnp.dtype(dtype), 1e-10)
@@ -281,6 +295,12 @@ def solve(
 
 @eqx.filter_jit
 def _solve(robot, joints, loads, solver, guess, samples, throw) -> Equilibrium:
+    return _solve_traced(robot, joints, loads, solver, guess, samples, throw)[0]
+
+
+def _solve_traced(robot, joints, loads, solver, guess, samples, throw, jacobian=None):
+    """`solve` without its eager checks, plus the final Jacobian approximation of the scaled
+    shooting map (`method="broyden"`; None for Newton). `jacobian` starts Broyden from it."""
     translation = joints.translation
     for condition, message in _configuration_checks(robot, joints, loads):
         translation = error_if(translation, jnp.logical_not(condition), message)
@@ -299,7 +319,7 @@ def _solve(robot, joints, loads, solver, guess, samples, throw) -> Equilibrium:
         guess = jax.lax.stop_gradient(guess) / problem.moment_scale
         unknowns0 = jnp.where(jnp.all(jnp.isfinite(guess)), guess, jax.lax.stop_gradient(_rigid_guess(problem)))
     rtol, atol = solver.tolerances(dtype)
-    newton = ShootingNewton(rtol=rtol, atol=atol, max_step=solver.max_step)
+    newton = solver.root_finder(dtype)
     if solver.load_steps > 1:
         unknowns0 = _ramp_loads(problem, solver, newton, unknowns0)
     solution = optx.root_find(
@@ -310,6 +330,7 @@ def _solve(robot, joints, loads, solver, guess, samples, throw) -> Equilibrium:
         max_steps=solver.max_newton_steps,
         adjoint=optx.ImplicitAdjoint(),
         throw=False,
+        options=None if jacobian is None else {"jacobian": jax.lax.stop_gradient(jacobian)},
     )
     unknowns = solution.value
     states = integrate(solver.integrator, _initial_state(unknowns, problem), problem.constants,
@@ -325,7 +346,8 @@ def _solve(robot, joints, loads, solver, guess, samples, throw) -> Equilibrium:
             "ctr.solve: the shooting (Newton) solve did not converge; try a warm start (guess=), "
             "load ramping, more ShootingSolver.max_newton_steps, or check the loads",
         )
-    return equilibrium
+    final_jacobian = getattr(solution.state, "jacobian", None)
+    return equilibrium, final_jacobian
 
 
 def _equilibrium_from_states(states: RodState, grid: StepGrid, problem: _Problem, unknowns,

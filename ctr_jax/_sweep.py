@@ -28,7 +28,7 @@ from ._equilibrium import Equilibrium
 from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
-from ._shooting import ShootingSolver, _configuration_checks, solve
+from ._shooting import ShootingSolver, _configuration_checks, _solve_traced, solve
 
 COLD, NEIGHBOUR, RAMPED = 0, 1, 2
 
@@ -233,28 +233,36 @@ def _chunked(fn, inputs, total, chunk, sharding, advance):
 @eqx.filter_jit
 def _follow_lines(robot, joints, loads, solver, samples):
     """Solve lines of equilibria (arrays (length, lines, ...)), each element started from a linear
-    extrapolation of its two predecessors; module-level so that repeated sweeps reuse the compilation."""
+    extrapolation of its two predecessors; module-level so that repeated sweeps reuse the compilation.
 
-    def solve_one(j, lo, guess=None):
-        return solve(robot, j, lo, solver=solver, guess=guess, samples=samples)
+    With `solver.method == "broyden"` each solve also starts from the Jacobian approximation its
+    predecessor ended with (the last converged one's after a failure), so that along a line no exact
+    Jacobian is formed after the first element: a warm solve costs a few integrations."""
+    broyden = solver.method == "broyden"
+
+    def solve_one(j, lo, guess=None, jacobian=None):
+        eq, final = _solve_traced(robot, j, lo, solver, guess, samples, False, jacobian=jacobian)
+        return eq, (final if broyden else jnp.zeros((0, 0), eq.shooting_unknowns.dtype))
 
     def line_solve(line_joints, line_loads):
-        first = solve_one(_take(line_joints, 0), _take(line_loads, 0))
+        first, first_jacobian = solve_one(_take(line_joints, 0), _take(line_loads, 0))
 
         def step(carry, inputs):
             # predictor: secant through the two previous solutions, else the previous one; a
             # non-finite guess means the default one (when the neighbour did not converge)
-            previous, before = carry
+            previous, before, jacobian = carry
             j, lo = inputs
             secant = 2 * previous.shooting_unknowns - before.shooting_unknowns
             guess = jnp.where(before.converged, secant, previous.shooting_unknowns)
             guess = jnp.where(previous.converged, guess, jnp.nan)
-            eq = solve_one(j, lo, guess=guess)
-            return (eq, previous), eq
+            eq, final = solve_one(j, lo, guess=guess, jacobian=jacobian if broyden else None)
+            if broyden:
+                final = jnp.where(eq.converged & jnp.all(jnp.isfinite(final)), final, jacobian)
+            return (eq, previous, final), eq
 
         rest = _take((line_joints, line_loads), slice(1, None))
         not_converged = eqx.tree_at(lambda e: e.converged, first, jnp.zeros((), bool))
-        _, tail = jax.lax.scan(step, (first, not_converged), rest)
+        _, tail = jax.lax.scan(step, (first, not_converged, first_jacobian), rest)
         return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, tail)
 
     return jax.vmap(line_solve, in_axes=(1, 1), out_axes=1)(joints, loads)
@@ -266,7 +274,7 @@ def _continuation(robot, solver, samples, joints, loads, batch_shape, axis, chun
     length = batch_shape[axis]
     order = np.moveaxis(np.arange(math.prod(batch_shape)).reshape(batch_shape), axis, 0).reshape(length, -1)
     num_lines = order.shape[1]
-    per_chunk = chunk  # lines solved side by side: the width of the vmap, which bounds the memory
+    per_chunk = min(chunk, num_lines)  # lines solved side by side: the width of the vmap, bounds the memory
     pieces = []
     for begin in range(0, num_lines, per_chunk):
         index = np.minimum(np.arange(begin, begin + per_chunk), num_lines - 1)

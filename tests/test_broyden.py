@@ -1,0 +1,62 @@
+"""ShootingSolver(method="broyden"): the same equilibria and derivatives as Newton's method."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ctr_jax as ctr
+from helpers import REFERENCE, joints_deg, reference_robot, three_tube_robot
+
+NEWTON = ctr.ShootingSolver(num_steps=32)
+BROYDEN = ctr.ShootingSolver(num_steps=32, method="broyden")
+
+
+def test_method_is_validated():
+    with pytest.raises(ValueError, match=r"ShootingSolver\.method"):
+        ctr.ShootingSolver(method="secant")
+
+
+def test_reference_table_with_broyden():
+    """Tip within 1e-3 mm of the reference values, and equal to Newton's solution of the same
+    discretised problem (both stop on a step below tol 1e-8; Broyden converges superlinearly, so
+    its answer is within a few tolerances, not at round-off)."""
+    robot = reference_robot()
+    for force, alpha_deg, tip_mm, _ in REFERENCE:
+        joints, loads = joints_deg((0, 0), alpha_deg), ctr.Loads(tip_force=jnp.asarray(force, float))
+        broyden = ctr.solve(robot, joints, loads, solver=BROYDEN, samples="tip")
+        newton = ctr.solve(robot, joints, loads, solver=NEWTON, samples="tip")
+        assert bool(broyden.converged)
+        np.testing.assert_allclose(np.asarray(broyden.tip_position) * 1e3, tip_mm, rtol=0, atol=1e-3)
+        np.testing.assert_allclose(broyden.tip_position, newton.tip_position, rtol=0, atol=1e-10)
+
+
+def test_broyden_three_tubes_and_implicit_derivative():
+    robot = three_tube_robot()
+    joints = ctr.Joints(jnp.array([-0.01, -0.03, -0.05]), jnp.array([0.3, -1.0, 2.0]))
+    loads = ctr.Loads(tip_force=jnp.array([0.3, -0.5, 0.2]))
+    broyden = ctr.solve(robot, joints, loads, solver=BROYDEN, samples="tip")
+    newton = ctr.solve(robot, joints, loads, solver=NEWTON, samples="tip")
+    assert bool(broyden.converged) and bool(newton.converged)
+    np.testing.assert_allclose(broyden.tip_position, newton.tip_position, rtol=0, atol=1e-10)
+    # implicit differentiation uses the exact Jacobian at the solution, whatever the iteration
+    jac_b = ctr.jacobian(robot, joints, loads, solver=BROYDEN)
+    jac_n = ctr.jacobian(robot, joints, loads, solver=NEWTON)
+    np.testing.assert_allclose(jac_b, jac_n, rtol=0, atol=1e-7 * np.max(np.abs(jac_n)))
+
+
+def test_broyden_continuation_reuses_the_neighbours_jacobian_and_agrees():
+    robot = reference_robot()
+    angle = jnp.deg2rad(jnp.linspace(-120.0, 120.0, 61))
+    rotation = jnp.stack([jnp.zeros((61, 2)), jnp.broadcast_to(angle[:, None], (61, 2))], -1)
+    joints = ctr.Joints(jnp.zeros_like(rotation), rotation)  # (61, 2 lines, 2 tubes)
+    loads = ctr.Loads(tip_force=jnp.array([[0.0, 0.0, 0.0], [1.0, -1.5, 0.5]]))
+    warm = ctr.sweep(robot, joints, loads, solver=BROYDEN, continuation_axis=0, retry_with_load_steps=0,
+                     progress=False)
+    cold = ctr.sweep(robot, joints, loads, solver=NEWTON, retry_with_load_steps=0, progress=False)
+    cold_broyden = ctr.sweep(robot, joints, loads, solver=BROYDEN, retry_with_load_steps=0, progress=False)
+    assert bool(np.all(warm.converged)) and np.all(warm.start[1:] == ctr.NEIGHBOUR)
+    np.testing.assert_allclose(warm.equilibrium.tip_position, cold.equilibrium.tip_position, rtol=0, atol=1e-10)
+    # the neighbour's solution and Jacobian save iterations over a cold Broyden start (4.7 against 6.0
+    # measured), besides the exact Jacobian that the cold start forms first
+    warm_steps = np.mean(warm.equilibrium.num_newton_steps[1:])
+    assert warm_steps < np.mean(cold_broyden.equilibrium.num_newton_steps[1:]) - 0.75, warm_steps
