@@ -50,7 +50,7 @@ DENSITY = 1010.0  # kg/m^3
 # (length, outer diameter, inner diameter) m, outer tube first; 50 mm curved distal part each
 GEOMETRY = ((0.140, 3.30e-3, 2.792e-3), (0.220, 2.64e-3, 2.132e-3), (0.300, 1.98e-3, 1.472e-3))
 START_CURVATURES = (13.64, 12.73, 16.65)  # 1/m, image-measured (Nov 2023), the starting values
-PATH_BLOCK = 64  # configurations: sequences are padded to a multiple of this
+PATH_BLOCK = 256  # joint values: fine paths are padded to a multiple of this
 RIGID_RATIO = 1000.0  # GJ / EI of the bending-only model
 # EI stays at its nominal value: fitted, it dropped to 1/35 (torsion) and 1/275 (bending only) of
 # nominal with standard errors above 100%, the tubes' weight then bending them by centimetres to absorb
@@ -85,39 +85,50 @@ class Setting(eqx.Module):
     tip_offset: jax.Array
 
 
-@eqx.filter_jit
-def follow_path(robot, translation, rotation, restart, gravity, tool, solver, substeps: int):
-    """Equilibria along a recorded sequence (T configurations, joints (T, N)), each reached from its
-    predecessor through `substeps` joint values on the straight line between them, every solve started
-    from the previous one (zero guess where `restart` (T,) is True, or after a failure).
+def resample_path(rho, theta, restart, max_step):
+    """The recorded sequence (T configurations, lab joints (T, N) m and rad, `restart` (T,): the robot
+    starts afresh there) as a fine path: between consecutive configurations the joints move on the
+    straight line in as many equal steps as needed for no joint to move by more than `max_step` =
+    (m, rad) per step. **Returns:** rho (P, N), theta (P, N), restart (P,), and the index (T,) of every
+    recorded configuration in the fine path."""
+    points_rho, points_theta, fresh, recorded = [], [], [], []
+    for k in range(len(rho)):
+        if restart[k] or k == 0:
+            count, previous_rho, previous_theta = 1, rho[k], theta[k]
+        else:
+            previous_rho, previous_theta = rho[k - 1], theta[k - 1]
+            count = int(max(1, np.ceil(max(np.max(np.abs(rho[k] - previous_rho)) / max_step[0],
+                                           np.max(np.abs(theta[k] - previous_theta)) / max_step[1]) - 1e-9)))
+        for j in range(1, count + 1):
+            fraction = j / count
+            points_rho.append(previous_rho + fraction * (rho[k] - previous_rho))
+            points_theta.append(previous_theta + fraction * (theta[k] - previous_theta))
+            fresh.append(bool(restart[k] or k == 0) and j == 1)
+        recorded.append(len(points_rho) - 1)
+    return np.array(points_rho), np.array(points_theta), np.array(fresh), np.array(recorded)
 
-    **Returns:** tool positions (T, 3) m (the tip plus `tool` (3,) m in the tip frame; robot frame),
-    shooting unknowns (T, N + 2) N m, converged (T,).
+
+@eqx.filter_jit
+def follow_path(robot, translation, rotation, restart, gravity, tool, solver):
+    """Equilibria along a fine path of joints (P, N) (`resample_path`), every solve started from the
+    previous converged one (from the zero guess where `restart` (P,) is True).
+
+    **Returns:** tool positions (P, 3) m (the tip plus `tool` (3,) m in the tip frame; robot frame),
+    shooting unknowns (P, N + 2) N m, converged (P,).
     """
     n = robot.num_tubes
     loads = ctr.Loads(tube_distributed_force=robot.linear_density[:, None] * gravity[None, :])
     zero = jnp.zeros(n + 2, translation.dtype)
-    fractions = jnp.arange(1, substeps + 1, dtype=translation.dtype) / substeps
 
-    def configuration(carry, x):
-        previous_t, previous_r, guess = carry
-        target_t, target_r, fresh = x
-        previous_t = jnp.where(fresh, target_t, previous_t)
-        previous_r = jnp.where(fresh, target_r, previous_r)
+    def step(guess, x):
+        joint_t, joint_r, fresh = x
         guess = jnp.where(fresh, zero, guess)
+        eq = ctr.solve(robot, ctr.Joints(joint_t, joint_r), loads, solver=solver, samples="tip", guess=guess)
+        tip = eq.tip_position + eq.tip_rotation @ tool
+        # after a failure the next solve starts from the last converged equilibrium
+        return jnp.where(eq.converged, eq.shooting_unknowns, guess), (tip, eq.shooting_unknowns, eq.converged)
 
-        def substep(guess, fraction):
-            joints = ctr.Joints(previous_t + fraction * (target_t - previous_t),
-                                previous_r + fraction * (target_r - previous_r))
-            eq = ctr.solve(robot, joints, loads, solver=solver, samples="tip", guess=guess)
-            tip = eq.tip_position + eq.tip_rotation @ tool
-            return jnp.where(eq.converged, eq.shooting_unknowns, zero), (tip, eq.converged)
-
-        guess, (tips, converged) = jax.lax.scan(substep, guess, fractions)
-        return (target_t, target_r, guess), (tips[-1], guess, converged[-1])
-
-    init = (translation[0], rotation[0], zero)
-    _, (tips, unknowns, converged) = jax.lax.scan(configuration, init, (translation, rotation, restart))
+    _, (tips, unknowns, converged) = jax.lax.scan(step, zero, (translation, rotation, restart))
     return tips, unknowns, converged
 
 
@@ -135,15 +146,17 @@ def cold_solves(robot, translation, rotation, gravity, tool, solver, zero_guess:
     return jax.vmap(one)(translation, rotation)
 
 
-def session_path(sessions: list[CometSession], setting: Setting, num_tubes: int, solver, substeps):
-    """Follow the recorded sequences of `sessions` (same number of tubes) one after the other.
+def session_path(sessions: list[CometSession], setting: Setting, num_tubes: int, solver, max_step):
+    """Follow the recorded sequences of `sessions` (same number of tubes) one after the other, on the
+    fine path of `resample_path` (`max_step` = (m, rad) per step).
 
     **Returns:** tips (K, 3) m, unknowns (K, N + 2), converged (K,) for the kept configurations."""
     robot = ctr.Robot(setting.robot.tubes[:num_tubes])
     rho = np.concatenate([s.sequence_rho[:, :num_tubes] for s in sessions])
     theta = np.concatenate([s.sequence_theta[:, :num_tubes] for s in sessions])
     restart = np.concatenate([np.arange(len(s.sequence_rho)) == 0 for s in sessions])
-    # pad to a multiple of PATH_BLOCK with restarts at q = 0 (one compilation for every length)
+    rho, theta, restart, recorded = resample_path(rho, theta, restart, max_step)
+    # pad to a multiple of PATH_BLOCK with restarts at q = 0 (few compilations for all lengths)
     pad = -len(rho) % PATH_BLOCK
     rho = np.concatenate([rho, np.zeros((pad, num_tubes))])
     theta = np.concatenate([theta, np.zeros((pad, num_tubes))])
@@ -152,9 +165,9 @@ def session_path(sessions: list[CometSession], setting: Setting, num_tubes: int,
     tips, unknowns, converged = follow_path(
         robot, joints.translation + setting.translation_offset[:num_tubes],
         joints.rotation + setting.rotation_offset[:num_tubes], jnp.asarray(restart), setting.gravity,
-        setting.tip_offset[num_tubes - 1], solver, substeps)
+        setting.tip_offset[num_tubes - 1], solver)
     offsets = np.cumsum([0] + [len(s.sequence_rho) for s in sessions])[:-1]
-    kept = np.concatenate([offset + s.index for offset, s in zip(offsets, sessions)])
+    kept = recorded[np.concatenate([offset + s.index for offset, s in zip(offsets, sessions)])]
     return np.asarray(tips)[kept], np.asarray(unknowns)[kept], np.asarray(converged)[kept]
 
 
@@ -167,14 +180,14 @@ def lab_joints(sessions: list[CometSession], robot: ctr.Robot, num_tubes: int, s
                       joints.rotation + setting.rotation_offset[:num_tubes])
 
 
-def fit(train: list[CometSession], setting: Setting, fit_names, solver, substeps, max_steps):
+def fit(train: list[CometSession], setting: Setting, fit_names, solver, max_step, max_steps):
     """One calibration round from `setting`: continuation at the current values for the starting
     equilibria, then `calibrate` on the 2-tube and 3-tube sessions together. Returns (cal, new setting)."""
     groups = [[s for s in train if s.num_tubes == 2], [s for s in train if s.num_tubes == 3]]
     joints, guesses, measured, labels = [], [], [], []
     for n, group in zip((2, 3), groups):
         joints.append(lab_joints(group, setting.robot, n, setting))
-        guesses.append(session_path(group, setting, n, solver, substeps)[1])
+        guesses.append(session_path(group, setting, n, solver, max_step)[1])
         measured.append(np.concatenate([s.tip_positions for s in group]))
         labels.append(np.concatenate([np.full(s.num_configurations, train.index(s)) for s in group]))
     cal = calibrate(setting.robot, joints, jnp.asarray(np.concatenate(measured)), fit=fit_names,
@@ -187,10 +200,10 @@ def fit(train: list[CometSession], setting: Setting, fit_names, solver, substeps
     return cal, new, order, groups
 
 
-def evaluate(session: CometSession, setting: Setting, solver, substeps):
+def evaluate(session: CometSession, setting: Setting, solver, max_step):
     """Predict the whole session by continuation, fit the registration on the first half of its
     configurations (exact rigid fit), and return RMS errors (m) on both halves and the predictions."""
-    tips, _, converged = session_path([session], setting, session.num_tubes, solver, substeps)
+    tips, _, converged = session_path([session], setting, session.num_tubes, solver, max_step)
     half = session.num_configurations // 2
     first = np.arange(session.num_configurations) < half
     rotation, translation = rigid_registration(jnp.asarray(np.where(converged[:, None], tips, np.nan)[first]),
@@ -269,7 +282,8 @@ def main():
     parser.add_argument("--data", required=True, type=Path, help="folder of the comet-ctr-ndi dataset")
     parser.add_argument("--out", required=True, type=Path, help="output folder")
     parser.add_argument("--num-steps", type=int, default=16, help="RK4 steps per equilibrium")
-    parser.add_argument("--substeps", type=int, default=4, help="joint values between recorded configurations")
+    parser.add_argument("--path-step", type=float, nargs=2, default=(2.0, 5.0), metavar=("MM", "DEG"),
+                        help="continuation: largest joint step between solves along the recorded path")
     parser.add_argument("--rounds", type=int, default=2, help="continuation + fit rounds")
     parser.add_argument("--max-steps", type=int, default=60, help="least-squares iterations per round")
     parser.add_argument("--gravity", type=float, nargs=3, default=(0.0, -ctr.STANDARD_GRAVITY, 0.0),
@@ -283,8 +297,10 @@ def main():
     train = [s for name, s in sessions.items()
              if name not in HOLDOUT + EXTRA and ("2023-10-" in name or "inPlane" in name)]
     solver = ctr.ShootingSolver(num_steps=args.num_steps, max_newton_steps=40)
+    max_step = (1e-3 * args.path_step[0], np.deg2rad(args.path_step[1]))
     report = {"holdout_sessions": list(HOLDOUT), "extra_sessions": list(EXTRA),
-              "train_sessions": [s.name for s in train], "num_steps": args.num_steps, "substeps": args.substeps,
+              "train_sessions": [s.name for s in train], "num_steps": args.num_steps,
+              "path_step_mm_deg": list(args.path_step),
               "exposed_length_m": EXPOSED_LENGTH, "models": {}}
     predictions = {}
     for model in args.models:
@@ -294,7 +310,7 @@ def main():
         rounds = []
         for round_index in range(args.rounds):
             round_start = time.perf_counter()
-            cal, setting, order, _ = fit(train, setting, MODELS[model], solver, args.substeps, args.max_steps)
+            cal, setting, order, _ = fit(train, setting, MODELS[model], solver, max_step, args.max_steps)
             rounds.append({"train_rms_mm": 1e3 * float(cal.rms), "steps": int(cal.num_steps),
                            "used": int(np.sum(cal.used)), "seconds": time.perf_counter() - round_start})
             print(f"[{model}] round {round_index + 1}: train RMS {1e3 * float(cal.rms):.3f} mm, "
@@ -311,7 +327,7 @@ def main():
                                    "configurations": int(np.sum(labels == index)), "used": int(np.sum(mask))}
         held = {}
         for name in HOLDOUT + EXTRA:
-            e = evaluate(sessions[name], setting, solver, args.substeps)
+            e = evaluate(sessions[name], setting, solver, max_step)
             held[name] = e
             per_session[name] = {"rms_mm": 1e3 * e["second_half_rms"], "part": "holdout" if name in HOLDOUT
                                  else "extra", "registration_half_rms_mm": 1e3 * e["first_half_rms"],
