@@ -66,12 +66,8 @@ class ShootingNewton(optx.AbstractRootFinder):
         return jnp.where(finite, y - diff, y), new_state, aux
 
     def terminate(self, fn, y, args, options, state: _NewtonState, tags):
-        del fn, args, options, tags
-        scale = self.atol + self.rtol * jnp.abs(y)
-        small = self.norm(state.diff / scale) < 1
-        result = optx.RESULTS.where(state.finite, optx.RESULTS.successful,
-                                    optx.RESULTS.nonlinear_divergence)
-        return small | jnp.logical_not(state.finite), result
+        del fn, args, tags
+        return _terminate(self, y, options, state)
 
     def postprocess(self, fn, y, aux, args, options, state, tags, result) -> tuple[Any, Any, dict]:
         del fn, args, options, state, tags, result
@@ -83,6 +79,23 @@ class _BroydenState(eqx.Module):
     residual: Array  # (n,) the residual at the current iterate
     diff: Array
     finite: Bool[Array, ""]
+    step: Int[Array, ""]
+
+
+def _terminate(solver, y, options, state):
+    """Stop on a small step (success) or a non-finite iterate (divergence); also after
+    `options["step_cap"]` iterations of this call (a traced integer: `ctr.sweep` runs long solves
+    over several calls, continuing from the iterate), reported as `nonlinear_max_steps_reached`."""
+    scale = solver.atol + solver.rtol * jnp.abs(y)
+    small = solver.norm(state.diff / scale) < 1
+    result = optx.RESULTS.where(state.finite, optx.RESULTS.successful, optx.RESULTS.nonlinear_divergence)
+    done = small | jnp.logical_not(state.finite)
+    cap = None if options is None else options.get("step_cap")
+    if cap is not None:
+        capped = jnp.logical_not(done) & (state.step >= cap)
+        result = optx.RESULTS.where(capped, optx.RESULTS.nonlinear_max_steps_reached, result)
+        done = done | capped
+    return done, result
 
 
 class ShootingBroyden(optx.AbstractRootFinder):
@@ -102,14 +115,19 @@ class ShootingBroyden(optx.AbstractRootFinder):
 
     def init(self, fn, y, args, options, f_struct, aux_struct, tags) -> _BroydenState:
         del f_struct, aux_struct, tags
-        given = None if options is None else options.get("jacobian")
+        options = {} if options is None else options
+        given = options.get("jacobian")
         if given is None:
             jacobian, residual = jax.jacfwd(lambda z: (fn(z, args)[0],) * 2, has_aux=True)(y)
+        elif options.get("exact_where_missing", False):  # a NaN in `given`: form the exact one
+            exact, residual = jax.jacfwd(lambda z: (fn(z, args)[0],) * 2, has_aux=True)(y)
+            given = jnp.asarray(given, y.dtype)
+            jacobian = jnp.where(jnp.all(jnp.isfinite(given)), given, exact)
         else:
             residual = fn(y, args)[0]
             jacobian = jnp.asarray(given, y.dtype)
         return _BroydenState(jacobian=jacobian, residual=residual, diff=jnp.full_like(y, jnp.inf),
-                             finite=jnp.all(jnp.isfinite(residual)))
+                             finite=jnp.all(jnp.isfinite(residual)), step=jnp.array(0))
 
     def step(self, fn, y, args, options, state: _BroydenState, tags):
         del options, tags
@@ -126,16 +144,12 @@ class ShootingBroyden(optx.AbstractRootFinder):
         new_state = _BroydenState(
             jacobian=jnp.where(finite, jacobian, state.jacobian),
             residual=jnp.where(finite, residual, state.residual),
-            diff=newton_step, finite=finite)
+            diff=newton_step, finite=finite, step=state.step + 1)
         return jnp.where(finite, y_new, y), new_state, aux
 
     def terminate(self, fn, y, args, options, state: _BroydenState, tags):
-        del fn, args, options, tags
-        scale = self.atol + self.rtol * jnp.abs(y)
-        small = self.norm(state.diff / scale) < 1
-        result = optx.RESULTS.where(state.finite, optx.RESULTS.successful,
-                                    optx.RESULTS.nonlinear_divergence)
-        return small | jnp.logical_not(state.finite), result
+        del fn, args, tags
+        return _terminate(self, y, options, state)
 
     def postprocess(self, fn, y, aux, args, options, state, tags, result) -> tuple[Any, Any, dict]:
         del fn, args, options, state, tags, result

@@ -298,9 +298,11 @@ def _solve(robot, joints, loads, solver, guess, samples, throw) -> Equilibrium:
     return _solve_traced(robot, joints, loads, solver, guess, samples, throw)[0]
 
 
-def _solve_traced(robot, joints, loads, solver, guess, samples, throw, jacobian=None):
+def _solve_traced(robot, joints, loads, solver, guess, samples, throw, jacobian=None, step_cap=None):
     """`solve` without its eager checks, plus the final Jacobian approximation of the scaled
-    shooting map (`method="broyden"`; None for Newton). `jacobian` starts Broyden from it."""
+    shooting map (`method="broyden"`; None for Newton). `jacobian` starts Broyden from it (where it
+    is finite; else from the exact one); `step_cap` (traced int) stops this call's iterations early
+    (`converged` False, `num_newton_steps` == `step_cap`: continue from `shooting_unknowns`)."""
     translation = joints.translation
     for condition, message in _configuration_checks(robot, joints, loads):
         translation = error_if(translation, jnp.logical_not(condition), message)
@@ -330,7 +332,7 @@ def _solve_traced(robot, joints, loads, solver, guess, samples, throw, jacobian=
         max_steps=solver.max_newton_steps,
         adjoint=optx.ImplicitAdjoint(),
         throw=False,
-        options=None if jacobian is None else {"jacobian": jax.lax.stop_gradient(jacobian)},
+        options=_root_options(jacobian, step_cap),
     )
     unknowns = solution.value
     states = integrate(solver.integrator, _initial_state(unknowns, problem), problem.constants,
@@ -348,6 +350,15 @@ def _solve_traced(robot, joints, loads, solver, guess, samples, throw, jacobian=
         )
     final_jacobian = getattr(solution.state, "jacobian", None)
     return equilibrium, final_jacobian
+
+
+def _root_options(jacobian, step_cap) -> dict | None:
+    options = {}
+    if jacobian is not None:
+        options.update(jacobian=jax.lax.stop_gradient(jacobian), exact_where_missing=step_cap is not None)
+    if step_cap is not None:
+        options.update(step_cap=step_cap)
+    return options or None
 
 
 def _equilibrium_from_states(states: RodState, grid: StepGrid, problem: _Problem, unknowns,

@@ -32,6 +32,10 @@ from ._shooting import ShootingSolver, _configuration_checks, _solve_traced, sol
 
 COLD, NEIGHBOUR, RAMPED = 0, 1, 2
 
+# iterations per compiled call of a cold sweep: most equilibria of the benchmark robots converge
+# within these (Newton: 2-tube 3-4, 3-tube 92% <= 8; Broyden: 2-tube <= 7, 3-tube 92% <= 12)
+_STEPS_PER_CALL = {"newton": 8, "broyden": 12}
+
 _LOAD_EVENT_NDIM = {"tip_force": 1, "tip_moment": 1, "point_force_positions": 1, "point_forces": 2,
                     "distributed_force": 1, "distributed_moment": 1, "tube_distributed_force": 2}
 
@@ -64,6 +68,21 @@ class Sweep(eqx.Module):
 def _solve_batch(robot, joints, loads, solver, samples):
     """vmap of `solve` over a chunk; module-level so that repeated sweeps reuse the compilation."""
     return jax.vmap(lambda j, lo: solve(robot, j, lo, solver=solver, samples=samples))(joints, loads)
+
+
+@eqx.filter_jit
+def _solve_slots(robot, joints, loads, solver, samples, guess, jacobian, step_cap):
+    """One call of the refilling cold sweep: every slot iterates at most `step_cap` (per slot) more
+    times from `guess` (NaN: the default guess) and, for Broyden, `jacobian` (NaN: the exact one).
+    **Returns:** the equilibria and the final Jacobian approximations (empty for Newton)."""
+    broyden = solver.method == "broyden"
+
+    def one(j, lo, g, jac, cap):
+        eq, final = _solve_traced(robot, j, lo, solver, g, samples, False, jacobian=jac if broyden else None,
+                                  step_cap=cap)
+        return eq, (final if broyden else jac)
+
+    return jax.vmap(one)(joints, loads, guess, jacobian, step_cap)
 
 
 @eqx.filter_jit
@@ -143,6 +162,7 @@ def sweep(
     continuation_axis: int | None = None,
     retry_with_load_steps: int = 4,
     samples: Literal["backbone", "tip"] = "tip",
+    steps_per_call: int | None = None,
 ) -> Sweep:
     """Equilibria for every element of the broadcast batch of `joints` and `loads`.
 
@@ -159,6 +179,11 @@ def sweep(
     - `retry_with_load_steps`: elements that did not converge are solved again with this many load
       ramping stages (0 disables the retry).
     - `samples`: "tip" (default; light) or "backbone".
+    - `steps_per_call`: cold sweeps run at most this many Newton (Broyden) iterations per compiled
+      call; an element that needs more keeps its slot and continues from its iterate in the next
+      call while the finished slots take new elements (default 8 for Newton, 12 for Broyden). A
+      vmapped loop runs as long as its slowest element, so this keeps a few hard elements from
+      holding up the whole chunk; the iterates, hence the results, are those of single solves.
 
     **Returns:** a `Sweep`.
     """
@@ -187,8 +212,13 @@ def sweep(
     bar, task = _progress_bar(progress, total)
     with bar:
         if continuation_axis is None:
-            eq = _chunked(solve_batch, (flat_joints, flat_loads), total, chunk, sharding,
-                          lambda n: bar.advance(task, n))
+            per_call = steps_per_call or _STEPS_PER_CALL[solver.method]
+            if per_call >= solver.max_newton_steps:
+                eq = _chunked(solve_batch, (flat_joints, flat_loads), total, chunk, sharding,
+                              lambda n: bar.advance(task, n))
+            else:
+                eq = _refilling(robot, solver, samples, flat_joints, flat_loads, total, chunk, sharding, per_call,
+                                lambda n: bar.advance(task, n))
             start = np.full(total, COLD)
         else:
             eq, start = _continuation(robot, solver, samples, flat_joints, flat_loads, batch_shape,
@@ -228,6 +258,49 @@ def _chunked(fn, inputs, total, chunk, sharding, advance):
         pieces.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:count], out))
         advance(count)
     return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *pieces)
+
+
+def _refilling(robot, solver, samples, joints, loads, total, chunk, sharding, per_call, advance):
+    """Cold solves of `total` elements through `chunk` slots: each call iterates every slot at most
+    `per_call` times; finished slots (converged, diverged, or out of `solver.max_newton_steps`) are
+    refilled with the next elements, the others continue from their iterate (and Jacobian)."""
+    num_unknowns = robot.num_tubes + 2
+    dtype = joints.translation.dtype
+    jacobian_shape = (num_unknowns, num_unknowns) if solver.method == "broyden" else (0, 0)
+    slot_element = np.full(chunk, -1)
+    guess = np.full((chunk, num_unknowns), np.nan, dtype)
+    jacobian = np.full((chunk,) + jacobian_shape, np.nan, dtype)
+    used = np.zeros(chunk, np.int64)
+    results, next_element = None, 0
+    while True:
+        empty = np.flatnonzero(slot_element < 0)
+        fresh = empty[: max(0, total - next_element)]
+        slot_element[fresh] = np.arange(next_element, next_element + fresh.size)
+        next_element += fresh.size
+        guess[fresh], jacobian[fresh], used[fresh] = np.nan, np.nan, 0
+        active = slot_element >= 0
+        if not active.any():
+            break
+        cap = np.where(active, np.minimum(per_call, solver.max_newton_steps - used), 0)
+        args = (*_take((joints, loads), np.maximum(slot_element, 0)), guess, jacobian, cap)
+        if sharding is not None:
+            args = jax.device_put(args, sharding)
+        eq, final = jax.block_until_ready(_solve_slots(robot, args[0], args[1], solver, samples, *args[2:]))
+        eq, final = jax.tree_util.tree_map(np.asarray, (eq, final))
+        if results is None:
+            results = jax.tree_util.tree_map(lambda x: np.empty((total,) + x.shape[1:], x.dtype), eq)
+        steps = eq.num_newton_steps
+        used = used + steps
+        # out of this call's steps without a verdict: continue next call, if any steps are left
+        going_on = active & ~eq.converged & (steps >= cap) & (used < solver.max_newton_steps)
+        done = active & ~going_on
+        eq = eqx.tree_at(lambda e: e.num_newton_steps, eq, used.astype(steps.dtype))
+        for out, value in zip(jax.tree_util.tree_leaves(results), jax.tree_util.tree_leaves(eq)):
+            out[slot_element[done]] = value[done]
+        guess[going_on], jacobian[going_on] = eq.shooting_unknowns[going_on], final[going_on]
+        slot_element[done] = -1
+        advance(int(done.sum()))
+    return results
 
 
 @eqx.filter_jit

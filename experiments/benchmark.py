@@ -14,6 +14,7 @@ state are timed separately, outputs blocked with `jax.block_until_ready`.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import platform
 import time
@@ -35,6 +36,8 @@ def main() -> None:
     parser.add_argument("--chunk", type=int, default=4096, help="equilibria per compiled call")
     parser.add_argument("--num-steps", type=int, default=8, help="RK4 steps over the robot (fast setting)")
     parser.add_argument("--tol", type=float, default=1e-6, help="Newton step tolerance (fast setting)")
+    parser.add_argument("--method", choices=("broyden", "newton"), default="broyden",
+                        help="shooting iteration of the fast setting (the other one is measured too, cold)")
     parser.add_argument("--devices", type=int, default=1, help="host devices to shard over (CPU cores)")
     parser.add_argument("--float32", action="store_true")
     parser.add_argument("--scipy-count", type=int, default=5)
@@ -56,11 +59,12 @@ def main() -> None:
     tube = ctr.Tube(length=0.084, curved_length=0.084, curvature=1 / 0.060, bending_stiffness=0.0202,
                     torsional_stiffness=0.0156)
     robot = ctr.Robot(tubes=(tube, tube))
-    fast = ctr.ShootingSolver(num_steps=args.num_steps, rtol=args.tol, atol=args.tol)
+    fast = ctr.ShootingSolver(num_steps=args.num_steps, rtol=args.tol, atol=args.tol, method=args.method)
+    other_method = "newton" if args.method == "broyden" else "broyden"
     fine = ctr.ShootingSolver(num_steps=256, rtol=1e-12, atol=1e-12)
     print(f"machine: {platform.machine()} {os.cpu_count()} cores, {jax.devices()[0].device_kind} x "
           f"{len(devices or jax.devices()[:1])}, jax {jax.__version__}, ctr_jax {ctr.__version__}, "
-          f"{jnp.dtype(dtype).name}; fast setting: {args.num_steps} RK4 steps, Newton tol {args.tol:g}")
+          f"{jnp.dtype(dtype).name}; fast setting: {args.num_steps} RK4 steps, {args.method}, step tol {args.tol:g}")
 
     def solve_one(rotation, force, solver=fast):
         return ctr.solve(robot, ctr.Joints(jnp.zeros(2, dtype), rotation), ctr.Loads(tip_force=force),
@@ -115,11 +119,11 @@ def main() -> None:
     joints = ctr.Joints(jnp.zeros_like(rotations), rotations)
     loads = ctr.Loads(tip_force=forces)
 
-    def run_sweep(**kwargs):
+    def run_sweep(solver=fast, **kwargs):
         # first call compiles; the second, identical, is the steady state
-        first = ctr.sweep(robot, joints, loads, solver=fast, chunk_size=args.chunk, progress=False,
+        first = ctr.sweep(robot, joints, loads, solver=solver, chunk_size=args.chunk, progress=False,
                           devices=devices, retry_with_load_steps=0, **kwargs)
-        second = ctr.sweep(robot, joints, loads, solver=fast, chunk_size=args.chunk, progress=False,
+        second = ctr.sweep(robot, joints, loads, solver=solver, chunk_size=args.chunk, progress=False,
                            devices=devices, retry_with_load_steps=0, **kwargs)
         return first, second
 
@@ -134,8 +138,14 @@ def main() -> None:
     print(f"cold batch of {args.batch} in chunks of {args.chunk}: first call {first.seconds:.2f} s, steady "
           f"state {second.seconds:.3f} s = {args.batch / second.seconds:,.0f} equilibria/s; converged "
           f"{float(np.mean(second.converged)):.2%}; max tip error vs 256-step solve {error:.2e} mm (500 "
-          f"samples); Newton steps mean {float(np.mean(second.equilibrium.num_newton_steps)):.2f}")
+          f"samples); iterations mean {float(np.mean(second.equilibrium.num_newton_steps)):.2f}")
     cold_rate = args.batch / second.seconds
+    other = run_sweep(dataclasses.replace(fast, method=other_method))[1]
+    error = np.max(np.linalg.norm(np.asarray(other.equilibrium.tip_position[:500] - reference.tip_position),
+                                  axis=1)) * 1e3
+    print(f"  same with {other_method}: {args.batch / other.seconds:,.0f} equilibria/s; converged "
+          f"{float(np.mean(other.converged)):.2%}; max tip error {error:.2e} mm; iterations mean "
+          f"{float(np.mean(other.equilibrium.num_newton_steps)):.2f}")
     if per_equilibrium is not None:
         print(f"memory per equilibrium in a chunk (XLA buffers, tip samples): {per_equilibrium / 1024:.1f} KiB")
 
@@ -151,7 +161,7 @@ def main() -> None:
     count = 64 * lines
     print(f"continuation along a 64-point axis, {count} equilibria: first call {first.seconds:.2f} s, steady "
           f"state {second.seconds:.3f} s = {count / second.seconds:,.0f} equilibria/s; converged "
-          f"{float(np.mean(second.converged)):.2%}; Newton steps mean "
+          f"{float(np.mean(second.converged)):.2%}; iterations mean "
           f"{float(np.mean(second.equilibrium.num_newton_steps)):.2f}")
     cold = ctr.sweep(robot, joints, loads, solver=fast, chunk_size=args.chunk, progress=False, devices=devices,
                      retry_with_load_steps=0)
@@ -169,16 +179,34 @@ def main() -> None:
     beta2 = beta1 - rng.uniform(0.0, 0.04, args.batch)
     beta3 = beta2 - rng.uniform(0.0, 0.04, args.batch)
     translation = jnp.asarray(np.stack([beta1, beta2, beta3], 1), dtype)
-    rotation3 = jnp.asarray(rng.uniform(-np.pi, np.pi, (args.batch, 3)), dtype)
-    # a batch waits for its slowest element: cap Newton at 12 steps and retry the few failures with load ramping
-    three_fast = ctr.ShootingSolver(num_steps=3 * args.num_steps, rtol=args.tol, atol=args.tol, max_newton_steps=12)
-    for label in ("first call", "steady state"):
-        result = ctr.sweep(three, ctr.Joints(translation, rotation3), ctr.Loads(tip_force=forces), solver=three_fast,
-                           chunk_size=args.chunk, progress=False, devices=devices)
-        print(f"3 tubes, staggered ({3 * args.num_steps} steps over 7 segments), {label}: {result.seconds:.2f} s = "
-              f"{args.batch / result.seconds:,.0f} equilibria/s; converged {float(np.mean(result.converged)):.2%} "
-              f"({int(np.sum(result.start == ctr.RAMPED))} after load-ramping retries)")
-
+    # as for 2 tubes: random base rotation, the others within +/-120 deg of the outer tube's
+    outer3 = rng.uniform(-np.pi, np.pi, (args.batch, 1))
+    rotation3 = jnp.asarray(np.concatenate([outer3, outer3 + rng.uniform(-1, 1, (args.batch, 2)) * np.deg2rad(120)], 1),
+                            dtype)
+    joints3, loads3 = ctr.Joints(translation, rotation3), ctr.Loads(tip_force=forces)
+    # 3 RK4 steps per segment of the 2-tube setting's 8; Newton steps limited to 0.3 (1 + |y|): from the
+    # default guess, larger steps run away for some of these configurations
+    three_fast = dataclasses.replace(fast, num_steps=3 * args.num_steps, max_step=0.3)
+    three_fine = ctr.ShootingSolver(num_steps=384, rtol=1e-12, atol=1e-12, max_step=0.3, max_newton_steps=100)
+    count3 = min(500, args.batch)
+    reference3 = jax.jit(jax.vmap(lambda t, r, f: ctr.solve(three, ctr.Joints(t, r), ctr.Loads(tip_force=f),
+                                                           solver=three_fine, samples="tip")))(
+        translation[:count3], rotation3[:count3], forces[:count3])
+    for solver3 in (three_fast, dataclasses.replace(three_fast, method=other_method)):
+        first_seconds = ctr.sweep(three, joints3, loads3, solver=solver3, chunk_size=args.chunk, progress=False,
+                                  devices=devices).seconds
+        result = ctr.sweep(three, joints3, loads3, solver=solver3, chunk_size=args.chunk, progress=False,
+                           devices=devices)
+        both = np.asarray(reference3.converged) & np.asarray(result.converged[:count3])
+        distance = np.linalg.norm(np.asarray(result.equilibrium.tip_position[:count3] - reference3.tip_position),
+                                  axis=1)[both] * 1e3
+        print(f"3 tubes, staggered ({3 * args.num_steps} steps over 7 segments), {solver3.method}: first call "
+              f"{first_seconds:.2f} s, steady state {result.seconds:.2f} s = {args.batch / result.seconds:,.0f} "
+              f"equilibria/s; converged {float(np.mean(result.converged)):.2%} "
+              f"({int(np.sum(result.start == ctr.RAMPED))} after load-ramping retries); against a 384-step "
+              f"Newton solve ({count3} samples, {np.mean(reference3.converged):.1%} of them converged): the same "
+              f"equilibrium (<= 1e-3 mm) for {np.mean(distance <= 1e-3):.2%}, median error "
+              f"{np.median(distance):.1e} mm")
     spec = TubeSpec(length=0.084, bending_stiffness=0.0202, torsional_stiffness=0.0156,
                     section_starts=(0.0, 0.0), section_curvatures=((0.0, 0.0), (1 / 0.060, 0.0)))
     start = time.perf_counter()

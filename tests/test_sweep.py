@@ -10,7 +10,7 @@ import numpy as np
 import xarray as xr
 
 import ctr_jax as ctr
-from helpers import reference_robot
+from helpers import reference_robot, three_tube_robot
 
 SOLVER = ctr.ShootingSolver(num_steps=16)
 
@@ -119,3 +119,30 @@ def test_sharded_sweep_over_four_cpu_devices_changes_nothing():
     run = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr[-3000:]
     assert run.stdout.strip().endswith("ok")
+
+
+def test_refilling_slots_change_nothing_but_speed():
+    """Cold sweeps stop each compiled call after `steps_per_call` iterations and refill finished slots;
+    the unfinished ones continue from their iterate (and Broyden Jacobian): results equal those of
+    uninterrupted solves, iteration counts included."""
+    robot = three_tube_robot()
+    rng = np.random.default_rng(3)
+    beta1 = rng.uniform(-0.03, 0.0, 24)
+    beta2 = beta1 - rng.uniform(0, 0.04, 24)
+    translation = np.stack([beta1, beta2, beta2 - rng.uniform(0, 0.04, 24)], 1)
+    joints = ctr.Joints(jnp.asarray(translation), jnp.asarray(rng.uniform(-2.0, 2.0, (24, 3))))
+    loads = ctr.Loads(tip_force=jnp.asarray(rng.normal(size=(24, 3))))
+    for method in ("newton", "broyden"):
+        solver = ctr.ShootingSolver(num_steps=24, method=method)
+        whole = ctr.sweep(robot, joints, loads, solver=solver, chunk_size=24, steps_per_call=100,
+                          retry_with_load_steps=0, progress=False)
+        pieces = ctr.sweep(robot, joints, loads, solver=solver, chunk_size=8, steps_per_call=2,
+                           retry_with_load_steps=0, progress=False)
+        steps = np.asarray(whole.equilibrium.num_newton_steps)
+        assert bool(np.all(whole.valid)) and bool(np.mean(whole.converged) > 0.8)
+        assert np.sum(steps > 2) >= 12  # many slots continue over calls
+        np.testing.assert_array_equal(pieces.converged, whole.converged)
+        np.testing.assert_array_equal(pieces.equilibrium.num_newton_steps, steps)
+        ok = np.asarray(whole.converged)
+        np.testing.assert_allclose(pieces.equilibrium.tip_position[ok], whole.equilibrium.tip_position[ok],
+                                   rtol=0, atol=1e-13)
