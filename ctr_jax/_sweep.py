@@ -137,6 +137,14 @@ def _sharding(devices):
     return NamedSharding(mesh, PartitionSpec(mesh.axis_names[0])), mesh.devices.size
 
 
+def _default_chunk_size(devices) -> int:
+    if isinstance(devices, Mesh):
+        platform = devices.devices.flat[0].platform
+    else:
+        platform = (list(devices)[0] if devices else jax.devices()[0]).platform
+    return 1024 if platform == "cpu" else 65536
+
+
 def _progress_bar(enabled: bool, total: int):
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
@@ -169,11 +177,12 @@ def sweep(
     **Arguments:**
     - `joints`: arrays of shape S_j + (N,); `loads`: fields of shape S_l + (event shape); the batch
       shapes broadcast to S.
-    - `chunk_size`: equilibria solved side by side per compiled call (default min(B, 4096)); bounds
-      memory. With continuation it counts lines (each line runs sequentially inside the call).
+    - `chunk_size`: equilibria solved side by side per compiled call (default min(B, 1024) on CPU,
+      where larger chunks measured slower, and min(B, 65536) on accelerators); bounds memory. With
+      continuation it counts lines (each line runs sequentially inside the call).
     - `progress`: show a progress bar with equilibria/s (rich; harmless when not on a terminal).
     - `devices`: a sequence of devices or a `jax.sharding.Mesh`: each chunk is sharded over them
-      along the batch axis (cold sweeps; a continuation sweep runs on the default device).
+      along the batch axis (with continuation: along the lines).
     - `continuation_axis`: an axis of S along which each solve starts from its neighbour's solution
       (the first element of each line starts cold).
     - `retry_with_load_steps`: elements that did not converge are solved again with this many load
@@ -183,7 +192,8 @@ def sweep(
       call; an element that needs more keeps its slot and continues from its iterate in the next
       call while the finished slots take new elements (default 8 for Newton, 12 for Broyden). A
       vmapped loop runs as long as its slowest element, so this keeps a few hard elements from
-      holding up the whole chunk; the iterates, hence the results, are those of single solves.
+      holding up the whole chunk; the iterates, hence the results, are those of single solves (to
+      round-off: the unknowns pass through N m between calls).
 
     **Returns:** a `Sweep`.
     """
@@ -203,7 +213,7 @@ def sweep(
         stand_in = np.where(valid, np.arange(total), np.flatnonzero(valid)[0])
         flat_joints, flat_loads = _take((flat_joints, flat_loads), stand_in)
     sharding, num_devices = _sharding(devices)
-    chunk = min(total, chunk_size or 4096)
+    chunk = min(total, chunk_size or _default_chunk_size(devices))
     chunk = num_devices * math.ceil(chunk / num_devices)
 
     def solve_batch(j, lo):
@@ -222,7 +232,8 @@ def sweep(
             start = np.full(total, COLD)
         else:
             eq, start = _continuation(robot, solver, samples, flat_joints, flat_loads, batch_shape,
-                                      continuation_axis, chunk, lambda n: bar.advance(task, n))
+                                      continuation_axis, chunk, sharding, num_devices,
+                                      lambda n: bar.advance(task, n))
         if retry_with_load_steps > 1:
             eq, start = _retry_ramped(robot, eq, start, flat_joints, flat_loads, solver, retry_with_load_steps,
                                       samples, chunk, sharding)
@@ -341,17 +352,22 @@ def _follow_lines(robot, joints, loads, solver, samples):
     return jax.vmap(line_solve, in_axes=(1, 1), out_axes=1)(joints, loads)
 
 
-def _continuation(robot, solver, samples, joints, loads, batch_shape, axis, chunk, advance):
+def _continuation(robot, solver, samples, joints, loads, batch_shape, axis, chunk, sharding, num_devices,
+                  advance):
     """Solve along `axis` of the batch, each element warm-started from its predecessors."""
     axis = axis % len(batch_shape)
     length = batch_shape[axis]
     order = np.moveaxis(np.arange(math.prod(batch_shape)).reshape(batch_shape), axis, 0).reshape(length, -1)
     num_lines = order.shape[1]
-    per_chunk = min(chunk, num_lines)  # lines solved side by side: the width of the vmap, bounds the memory
+    # lines solved side by side: the width of the vmap, bounds the memory; sharded over the lines
+    per_chunk = num_devices * math.ceil(min(chunk, num_lines) / num_devices)
     pieces = []
     for begin in range(0, num_lines, per_chunk):
         index = np.minimum(np.arange(begin, begin + per_chunk), num_lines - 1)
         line_joints, line_loads = _take((joints, loads), order[:, index])
+        if sharding is not None:  # arrays (length, lines, ...): shard the lines
+            line_sharding = NamedSharding(sharding.mesh, PartitionSpec(None, *sharding.spec))
+            line_joints, line_loads = jax.device_put((line_joints, line_loads), line_sharding)
         out = jax.block_until_ready(_follow_lines(robot, line_joints, line_loads, solver, samples))
         count = min(per_chunk, num_lines - begin)
         pieces.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:, :count], out))

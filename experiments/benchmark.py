@@ -33,7 +33,8 @@ REFERENCE = [  # tip force (N), alpha outer/inner (deg), tip (mm)
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batch", type=int, default=20000, help="equilibria per throughput figure")
-    parser.add_argument("--chunk", type=int, default=4096, help="equilibria per compiled call")
+    parser.add_argument("--chunk", type=int, default=None,
+                        help="equilibria per compiled call (default: ctr.sweep's, 1024 on CPU)")
     parser.add_argument("--num-steps", type=int, default=8, help="RK4 steps over the robot (fast setting)")
     parser.add_argument("--tol", type=float, default=1e-6, help="Newton step tolerance (fast setting)")
     parser.add_argument("--method", choices=("broyden", "newton"), default="broyden",
@@ -55,6 +56,7 @@ def main() -> None:
     from ctr_jax.scipy_reference import TubeSpec, solve_equilibrium
 
     dtype = jnp.float32 if args.float32 else jnp.float64
+    chunk = args.chunk or (1024 if jax.devices()[0].platform == "cpu" else 65536)  # ctr.sweep's default
     devices = jax.devices()[: args.devices] if args.devices > 1 else None
     tube = ctr.Tube(length=0.084, curved_length=0.084, curvature=1 / 0.060, bending_stiffness=0.0202,
                     torsional_stiffness=0.0156)
@@ -121,9 +123,9 @@ def main() -> None:
 
     def run_sweep(solver=fast, **kwargs):
         # first call compiles; the second, identical, is the steady state
-        first = ctr.sweep(robot, joints, loads, solver=solver, chunk_size=args.chunk, progress=False,
+        first = ctr.sweep(robot, joints, loads, solver=solver, chunk_size=chunk, progress=False,
                           devices=devices, retry_with_load_steps=0, **kwargs)
-        second = ctr.sweep(robot, joints, loads, solver=solver, chunk_size=args.chunk, progress=False,
+        second = ctr.sweep(robot, joints, loads, solver=solver, chunk_size=chunk, progress=False,
                            devices=devices, retry_with_load_steps=0, **kwargs)
         return first, second
 
@@ -131,11 +133,11 @@ def main() -> None:
     reference = jax.jit(jax.vmap(lambda r, f: solve_one(r, f, fine)))(rotations[:500], forces[:500])
     error = np.max(np.linalg.norm(np.asarray(second.equilibrium.tip_position[:500] - reference.tip_position),
                                   axis=1)) * 1e3
-    chunk_fn = jax.jit(jax.vmap(solve_one)).lower(rotations[: args.chunk], forces[: args.chunk]).compile()
+    chunk_fn = jax.jit(jax.vmap(solve_one)).lower(rotations[: chunk], forces[: chunk]).compile()
     memory = chunk_fn.memory_analysis()
     per_equilibrium = None if memory is None else (memory.temp_size_in_bytes + memory.output_size_in_bytes
-                                                   + memory.argument_size_in_bytes) / args.chunk
-    print(f"cold batch of {args.batch} in chunks of {args.chunk}: first call {first.seconds:.2f} s, steady "
+                                                   + memory.argument_size_in_bytes) / chunk
+    print(f"cold batch of {args.batch} in chunks of {chunk}: first call {first.seconds:.2f} s, steady "
           f"state {second.seconds:.3f} s = {args.batch / second.seconds:,.0f} equilibria/s; converged "
           f"{float(np.mean(second.converged)):.2%}; max tip error vs 256-step solve {error:.2e} mm (500 "
           f"samples); iterations mean {float(np.mean(second.equilibrium.num_newton_steps)):.2f}")
@@ -163,7 +165,7 @@ def main() -> None:
           f"state {second.seconds:.3f} s = {count / second.seconds:,.0f} equilibria/s; converged "
           f"{float(np.mean(second.converged)):.2%}; iterations mean "
           f"{float(np.mean(second.equilibrium.num_newton_steps)):.2f}")
-    cold = ctr.sweep(robot, joints, loads, solver=fast, chunk_size=args.chunk, progress=False, devices=devices,
+    cold = ctr.sweep(robot, joints, loads, solver=fast, chunk_size=chunk, progress=False, devices=devices,
                      retry_with_load_steps=0)
     print(f"  same grid cold: {count / cold.seconds:,.0f} equilibria/s (compile included)")
 
@@ -193,9 +195,9 @@ def main() -> None:
                                                            solver=three_fine, samples="tip")))(
         translation[:count3], rotation3[:count3], forces[:count3])
     for solver3 in (three_fast, dataclasses.replace(three_fast, method=other_method)):
-        first_seconds = ctr.sweep(three, joints3, loads3, solver=solver3, chunk_size=args.chunk, progress=False,
+        first_seconds = ctr.sweep(three, joints3, loads3, solver=solver3, chunk_size=chunk, progress=False,
                                   devices=devices).seconds
-        result = ctr.sweep(three, joints3, loads3, solver=solver3, chunk_size=args.chunk, progress=False,
+        result = ctr.sweep(three, joints3, loads3, solver=solver3, chunk_size=chunk, progress=False,
                            devices=devices)
         both = np.asarray(reference3.converged) & np.asarray(result.converged[:count3])
         distance = np.linalg.norm(np.asarray(result.equilibrium.tip_position[:count3] - reference3.tip_position),

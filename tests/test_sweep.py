@@ -113,6 +113,21 @@ def test_sharded_sweep_over_four_cpu_devices_changes_nothing():
         four = ctr.sweep(robot, joints, solver=solver, progress=False, devices=jax.devices(), chunk_size=6)
         assert np.array_equal(np.asarray(one.converged), np.asarray(four.converged))
         assert np.max(np.abs(np.asarray(one.equilibrium.tip_position - four.equilibrium.tip_position))) < 1e-14
+        # continuation: the lines are sharded
+        lines = ctr.Joints(jnp.zeros((10, 3, 2)), jnp.broadcast_to(rotation[:, None, :], (10, 3, 2)))
+        loads = ctr.Loads(tip_force=jnp.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 0.0, -1.0]]))
+        broyden = ctr.ShootingSolver(num_steps=16, method="broyden")
+        path_one = ctr.sweep(robot, lines, loads, solver=broyden, progress=False, continuation_axis=0)
+        path_four = ctr.sweep(robot, lines, loads, solver=broyden, progress=False, continuation_axis=0,
+                              devices=jax.devices())
+        assert bool(np.all(path_four.converged)) and np.all(path_four.start[1:] == ctr.NEIGHBOUR)
+        difference = path_one.equilibrium.tip_position - path_four.equilibrium.tip_position
+        assert np.max(np.abs(np.asarray(difference))) < 1e-14
+        # refilling slots, sharded
+        refill = ctr.sweep(robot, lines, loads, solver=broyden, progress=False, devices=jax.devices(), chunk_size=8,
+                           steps_per_call=2)
+        assert np.array_equal(np.asarray(refill.converged), np.asarray(path_one.converged))
+        assert np.max(np.abs(np.asarray(refill.equilibrium.tip_position - path_one.equilibrium.tip_position))) < 1e-9
         print("ok")
     """)
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
