@@ -121,8 +121,10 @@ def test_sharded_sweep_over_four_cpu_devices_changes_nothing():
         path_four = ctr.sweep(robot, lines, loads, solver=broyden, progress=False, continuation_axis=0,
                               devices=jax.devices())
         assert bool(np.all(path_four.converged)) and np.all(path_four.start[1:] == ctr.NEIGHBOUR)
+        # Broyden stops within its tolerance, not at round-off: the sharded program's different rounding
+        # can shift an iteration (measured: 2e-11 m apart)
         difference = path_one.equilibrium.tip_position - path_four.equilibrium.tip_position
-        assert np.max(np.abs(np.asarray(difference))) < 1e-14
+        assert np.max(np.abs(np.asarray(difference))) < 1e-9
         # refilling slots, sharded
         refill = ctr.sweep(robot, lines, loads, solver=broyden, progress=False, devices=jax.devices(), chunk_size=8,
                            steps_per_call=2)
