@@ -391,8 +391,12 @@ def _retry_ramped(robot, eq, start, joints, loads, solver, load_steps, samples, 
     def fn(j, lo):
         return _solve_batch(robot, j, lo, ramped, samples)
 
-    again = _chunked(fn, _take((joints, loads), failed), failed.size, min(chunk, failed.size), None,
-                     lambda n: None)
+    # a power of two (padded) as the batch size: few distinct shapes, so few compilations over many sweeps
+    size = min(chunk, max(8, 1 << (failed.size - 1).bit_length()))
+    if sharding is not None:
+        num_devices = sharding.mesh.devices.size
+        size = num_devices * math.ceil(size / num_devices)
+    again = _chunked(fn, _take((joints, loads), failed), failed.size, size, sharding, lambda n: None)
     improved = np.asarray(again.converged)
     chosen = failed[improved]
 
