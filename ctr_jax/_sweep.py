@@ -292,7 +292,7 @@ def _refilling(robot, solver, samples, joints, loads, total, chunk, sharding, pe
         active = slot_element >= 0
         if not active.any():
             break
-        cap = np.where(active, np.minimum(per_call, solver.max_newton_steps - used), 0)
+        cap = np.where(active, np.minimum(per_call, solver.max_newton_steps - used), 0).astype(np.int32)
         args = (*_take((joints, loads), np.maximum(slot_element, 0)), guess, jacobian, cap)
         if sharding is not None:
             args = jax.device_put(args, sharding)
