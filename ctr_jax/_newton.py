@@ -117,10 +117,12 @@ class ShootingBroyden(optx.AbstractRootFinder):
         del f_struct, aux_struct, tags
         options = {} if options is None else options
         given = options.get("jacobian")
+        # the exact Jacobian, with the residual as a by-product of the same pass
+        exact_jacobian = jax.jacfwd(lambda z: (fn(z, args)[0],) * 2, has_aux=True)
         if given is None:
-            jacobian, residual = jax.jacfwd(lambda z: (fn(z, args)[0],) * 2, has_aux=True)(y)
+            jacobian, residual = exact_jacobian(y)
         elif options.get("exact_where_missing", False):  # a NaN in `given`: form the exact one
-            exact, residual = jax.jacfwd(lambda z: (fn(z, args)[0],) * 2, has_aux=True)(y)
+            exact, residual = exact_jacobian(y)
             given = jnp.asarray(given, y.dtype)
             jacobian = jnp.where(jnp.all(jnp.isfinite(given)), given, exact)
         else:

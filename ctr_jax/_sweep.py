@@ -137,6 +137,11 @@ def _sharding(devices):
     return NamedSharding(mesh, PartitionSpec(mesh.axis_names[0])), mesh.devices.size
 
 
+def _multiple_of(size: int, num_devices: int) -> int:
+    """`size` rounded up so that a batch of it shards evenly over `num_devices`."""
+    return num_devices * math.ceil(size / num_devices)
+
+
 def _default_chunk_size(devices) -> int:
     if isinstance(devices, Mesh):
         platform = devices.devices.flat[0].platform
@@ -214,7 +219,7 @@ def sweep(
         flat_joints, flat_loads = _take((flat_joints, flat_loads), stand_in)
     sharding, num_devices = _sharding(devices)
     chunk = min(total, chunk_size or _default_chunk_size(devices))
-    chunk = num_devices * math.ceil(chunk / num_devices)
+    chunk = _multiple_of(chunk, num_devices)
 
     def solve_batch(j, lo):
         return _solve_batch(robot, j, lo, solver, samples)
@@ -360,7 +365,7 @@ def _continuation(robot, solver, samples, joints, loads, batch_shape, axis, chun
     order = np.moveaxis(np.arange(math.prod(batch_shape)).reshape(batch_shape), axis, 0).reshape(length, -1)
     num_lines = order.shape[1]
     # lines solved side by side: the width of the vmap, bounds the memory; sharded over the lines
-    per_chunk = num_devices * math.ceil(min(chunk, num_lines) / num_devices)
+    per_chunk = _multiple_of(min(chunk, num_lines), num_devices)
     pieces = []
     for begin in range(0, num_lines, per_chunk):
         index = np.minimum(np.arange(begin, begin + per_chunk), num_lines - 1)
@@ -394,8 +399,7 @@ def _retry_ramped(robot, eq, start, joints, loads, solver, load_steps, samples, 
     # a power of two (padded) as the batch size: few distinct shapes, so few compilations over many sweeps
     size = min(chunk, max(8, 1 << (failed.size - 1).bit_length()))
     if sharding is not None:
-        num_devices = sharding.mesh.devices.size
-        size = num_devices * math.ceil(size / num_devices)
+        size = _multiple_of(size, sharding.mesh.devices.size)
     again = _chunked(fn, _take((joints, loads), failed), failed.size, size, sharding, lambda n: None)
     improved = np.asarray(again.converged)
     chosen = failed[improved]
