@@ -296,10 +296,11 @@ def _tip_positions_impl(z, problem: _Problem):
     """(M, 3) model tip positions (robot frame, m) and per group the shooting unknowns (M_g, N_g + 2) N m,
     both NaN where the solve did not converge or the measurement is excluded.
 
-    An excluded measurement is solved at its translations with every rotation 0 (an in-plane
-    configuration, which converges) so that derivatives stay finite: `ctr.solve`'s implicit
-    derivative raises on a NaN equilibrium. (Jitted on its own so that its calls with the same
-    structure share one compilation.)
+    An excluded measurement is solved at its translations with every tube's curvature plane aligned
+    (absolute rotations 0) and no load, from the zero guess: that torsion-free planar state is an
+    exact equilibrium whatever the parameters, so the solve converges at once and derivatives stay
+    finite (`ctr.solve`'s implicit derivative raises on a NaN equilibrium). (Jitted on its own so that
+    its calls with the same structure share one compilation.)
     """
     values = _apply(z, problem.spec, problem.robot)
     robot, translation_offset, rotation_offset = values.robot, values.translation_offset, values.rotation_offset
@@ -312,12 +313,14 @@ def _tip_positions_impl(z, problem: _Problem):
 
         def one(joints, loads, guess, excluded, sub_robot=sub_robot, n=n, weight=weight,
                 tool=problem.tip_offset[n - 1] + values.tip_offset[n - 1]):
-            rotation = jnp.where(excluded, jnp.zeros_like(joints.rotation), joints.rotation)
-            joints = Joints(joints.translation + translation_offset[:n], rotation + rotation_offset[:n])
+            rotation = jnp.where(excluded, -rotation_offset[:n], joints.rotation + rotation_offset[:n])
+            joints = Joints(joints.translation + translation_offset[:n], rotation)
             if weight is not None:
                 extra = weight if loads.tube_distributed_force is None else loads.tube_distributed_force + weight
                 loads = eqx.tree_at(lambda x: x.tube_distributed_force, loads, extra,
                                     is_leaf=lambda x: x is None)
+            loads = jax.tree.map(lambda x: jnp.where(excluded, jnp.zeros_like(x), x), loads)
+            guess = jnp.where(excluded, jnp.zeros_like(guess), guess)
             eq = solve(sub_robot, joints, loads, solver=problem.solver, samples="tip", guess=guess)
             ok = eq.converged & ~excluded
             return (jnp.where(ok, eq.tip_position + eq.tip_rotation @ tool, jnp.nan),
@@ -507,8 +510,24 @@ def _groups(robot: Robot, joints, loads) -> tuple[_Group, ...]:
         if batched and group_loads.tip_force.shape[0] != m:
             raise ValueError(f"loads[{index}]: batched loads must have a leading axis of length M = {m}, got "
                              f"{group_loads.tip_force.shape[0]}")
+        if batched:  # the fields given unbatched apply to every measurement
+            group_loads = _broadcast_loads(group_loads, m)
         groups.append(_Group(group_joints, group_loads, batched, n))
     return tuple(groups)
+
+
+_LOAD_FIELD_RANKS = {"tip_force": 1, "tip_moment": 1, "point_force_positions": 1, "point_forces": 2,
+                     "distributed_force": 1, "distributed_moment": 1, "tube_distributed_force": 2}
+
+
+def _broadcast_loads(loads: Loads, m: int) -> Loads:
+    """`loads` with every field that has no batch axis repeated along a leading axis of length m."""
+    for name, rank in _LOAD_FIELD_RANKS.items():
+        value = getattr(loads, name)
+        if value is not None and value.ndim == rank:
+            loads = eqx.tree_at(lambda x, name=name: getattr(x, name), loads,
+                                jnp.broadcast_to(value, (m,) + value.shape))
+    return loads
 
 
 def calibrate(

@@ -57,6 +57,9 @@ class CometSession:
     - `theta` (K, 3) rad: lab base rotations theta_1..3.
     - `tip_positions` (K, 3) m: tip tool origin in the home tool's frame, mean over the frames used.
     - `tip_spread` (K,) m: RMS distance of those frames' tip positions from their mean.
+    - `tip_rotations` (K, 3, 3): orientation of the tip tool in the home tool's frame,
+      R_home^T R_tip, the rotation nearest to the mean over the frames used (columns: the tip tool's
+      axes in home-frame coordinates).
     - `num_frames` (K,) int: frames averaged (both tools `Enabled`).
     - `gcode`: (K,) the G-code line sent for each configuration.
     - `index` (K,) int: position of each kept configuration in the recorded sequence.
@@ -71,6 +74,7 @@ class CometSession:
     theta: np.ndarray
     tip_positions: np.ndarray
     tip_spread: np.ndarray
+    tip_rotations: np.ndarray
     num_frames: np.ndarray
     gcode: tuple[str, ...]
     index: np.ndarray
@@ -125,6 +129,14 @@ def _quaternion_matrix(q: np.ndarray) -> np.ndarray:
     ], -2)
 
 
+def _nearest_rotation(m: np.ndarray) -> np.ndarray:
+    """The rotations (..., 3, 3) nearest to matrices m (..., 3, 3) in the Frobenius norm (polar
+    factor by SVD); the chordal mean of rotations R_k is `_nearest_rotation(sum_k R_k)`."""
+    u, _, vt = np.linalg.svd(m)
+    sign = np.sign(np.linalg.det(u @ vt))
+    return u @ (np.concatenate([np.ones(sign.shape + (2,)), sign[..., None]], -1)[..., None] * vt)
+
+
 def _read_rows(path: Path) -> list[list[str]]:
     with open(path, newline="") as file:
         rows = [row for row in csv.reader(file) if row and any(cell.strip() for cell in row)]
@@ -174,6 +186,9 @@ def load_comet_session(path, *, name: str | None = None) -> CometSession:
     mean = np.where(enabled[..., None], relative, 0.0).sum(axis=1) / safe_counts
     spread = np.sqrt(np.where(enabled, np.sum((relative - mean[:, None]) ** 2, axis=-1), 0.0).sum(axis=1)
                      / safe_counts[:, 0])
+    rotations = np.einsum("fji,fjk->fik", home_rotation, _quaternion_matrix(tip[:, 3:]))
+    rotations = np.where(enabled.reshape(-1)[:, None, None], rotations, 0.0)
+    mean_rotation = _nearest_rotation(rotations.reshape(-1, FRAMES_PER_CONFIGURATION, 3, 3).sum(axis=1))
     config = joints_mm_deg[:, 0]
     rho, theta = config[:, :3] * 1e-3, np.deg2rad(config[:, 3:])
     gcode = tuple(rows[FRAMES_PER_CONFIGURATION * k][0] for k in range(config.shape[0]))
@@ -189,6 +204,7 @@ def load_comet_session(path, *, name: str | None = None) -> CometSession:
         theta=theta[keep],
         tip_positions=mean[keep],
         tip_spread=spread[keep],
+        tip_rotations=mean_rotation[keep],
         num_frames=counts[keep],
         gcode=tuple(g for g, k in zip(gcode, keep) if k),
         index=np.flatnonzero(keep),

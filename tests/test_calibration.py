@@ -8,6 +8,8 @@ three-tube robot under gravity, a known registration, 0.1 mm noise per configura
 import json
 from pathlib import Path
 
+import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -58,6 +60,32 @@ def test_loader_reads_synthetic_sessions():
         assert session.gcode[0] == "G0 X0 Y0 Z0 A0 B0 C0\\n"
     two = sessions[TWO_TUBES]
     np.testing.assert_array_equal(two.rho[:, 2], two.rho[:, 1])
+
+
+def test_loader_tip_rotations_are_the_tip_tool_in_the_home_frame():
+    from scipy.spatial.transform import Rotation
+
+    for name, session in load_comet_dataset(DATA).items():
+        rows = [line.split(",") for line in (DATA / name).with_suffix(".csv").read_text().splitlines()]
+        first_frames = [rows[20 * k] for k in session.index]  # the generator keeps each tool still
+        quaternion = lambda row, i: [float(row[j]) for j in (i + 1, i + 2, i + 3, i)]  # noqa: E731 (scalar last)
+        expected = np.stack([(Rotation.from_quat(quaternion(r, 20)).inv() * Rotation.from_quat(quaternion(r, 11)))
+                             .as_matrix() for r in first_frames])
+        np.testing.assert_allclose(session.tip_rotations, expected, atol=1e-6)
+        np.testing.assert_allclose(np.einsum("kji,kjl->kil", session.tip_rotations, session.tip_rotations),
+                                   np.broadcast_to(np.eye(3), expected.shape), atol=1e-12)
+
+
+def test_mean_rotation_of_symmetric_perturbations_is_the_centre():
+    from scipy.spatial.transform import Rotation
+
+    from ctr_jax._comet_data import _nearest_rotation
+
+    centre = Rotation.from_rotvec([0.3, -1.1, 0.7])
+    wobble = Rotation.from_rotvec(np.array([[0.2, 0.0, 0.0], [0.0, 0.15, 0.05]]))
+    frames = np.concatenate([(centre * wobble).as_matrix(), (centre * wobble.inv()).as_matrix()])
+    np.testing.assert_allclose(_nearest_rotation(frames.sum(axis=0)), centre.as_matrix(), atol=1e-12)
+    assert np.linalg.det(_nearest_rotation(-np.eye(3))) > 0  # a proper rotation even for a reflection
 
 
 def test_loader_rejects_malformed_files(tmp_path):
@@ -179,3 +207,27 @@ def test_calibrate_rejects_bad_arguments():
         calibrate(robot, joints, tips, guesses=jnp.zeros((4, 4)))
     with pytest.raises(ValueError, match="4 tubes, but the robot has 3"):
         calibrate(robot, ctr.Joints(jnp.full((4, 4), -0.1), jnp.zeros((4, 4))), tips)
+
+
+def test_a_measurement_whose_solve_fails_is_left_out_and_the_fit_goes_on():
+    # one measurement under a tip force no shooting solve survives (1 kN on nylon tubes): it must be
+    # reported unused, not turn the derivatives into NaN (lineax raises on them) or spoil the fit
+    robot = nylon_robot(TRUTH["curvatures"])
+    sub = ctr.Robot(robot.tubes[:2])
+    rng = np.random.default_rng(5)
+    m = 8
+    rho = rng.uniform(0.0, 0.03, m)[:, None] + np.stack([np.zeros(m), rng.uniform(0.005, 0.04, m)], 1)
+    joints = comet_joints(rho, rng.uniform(-0.5, 0.5, (m, 2)), sub, 0.05)
+    force = np.zeros((m, 3))
+    force[3] = [1e3, 0.0, 0.0]
+    loads = ctr.Loads(tip_force=jnp.asarray(force))
+    solver = ctr.ShootingSolver(num_steps=16, max_newton_steps=12)
+    true_tips = np.asarray(jax.vmap(lambda j: ctr.solve(sub, j, solver=solver, samples="tip").tip_position)(joints))
+    start = ctr.Robot([eqx.tree_at(lambda t: t.section_curvatures, t, 1.1 * t.section_curvatures) for t in sub.tubes])
+    cal = calibrate(start, joints, jnp.asarray(true_tips), fit=("curvature",), loads=loads, solver=solver)
+    used = np.asarray(cal.used)
+    assert not used[3] and used.sum() == m - 1
+    assert np.all(np.isfinite(np.asarray(cal.covariance)))
+    # the other seven measurements (no load) are fitted exactly
+    np.testing.assert_allclose(cal.parameters["curvature"], [float(jnp.linalg.norm(t.section_curvatures[-1]))
+                                                             for t in sub.tubes], rtol=1e-6)
