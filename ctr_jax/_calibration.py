@@ -34,7 +34,7 @@ from jaxtyping import Array, Bool, Float, Int
 from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
-from ._shooting import ShootingSolver, solve
+from ._shooting import ShootingSolver, _configuration_checks, solve
 
 #: Robot parameters `calibrate` can fit, per tube (`"name"`: every tube, `"name[i]"`: tube i only,
 #: `"name[i,j]"`: one parameter shared by tubes i and j).
@@ -313,8 +313,14 @@ def _tip_positions_impl(z, problem: _Problem):
 
         def one(joints, loads, guess, excluded, sub_robot=sub_robot, n=n, weight=weight,
                 tool=problem.tip_offset[n - 1] + values.tip_offset[n - 1]):
+            # a trial translation offset may break the nesting order (e.g. flush tube ends): such a
+            # measurement fails (large residual, the step is rejected) instead of raising
+            shifted = joints.translation + translation_offset[:n]
+            valid = jnp.all(jnp.stack([c for c, _ in _configuration_checks(sub_robot, Joints(shifted, joints.rotation),
+                                                                           loads)]))
+            excluded = excluded | ~valid
             rotation = jnp.where(excluded, -rotation_offset[:n], joints.rotation + rotation_offset[:n])
-            joints = Joints(joints.translation + translation_offset[:n], rotation)
+            joints = Joints(jnp.where(valid, shifted, joints.translation), rotation)
             if weight is not None:
                 extra = weight if loads.tube_distributed_force is None else loads.tube_distributed_force + weight
                 loads = eqx.tree_at(lambda x: x.tube_distributed_force, loads, extra,
@@ -516,6 +522,21 @@ def _groups(robot: Robot, joints, loads) -> tuple[_Group, ...]:
     return tuple(groups)
 
 
+def _check_configurations(robot: Robot, groups) -> None:
+    """Raise a ValueError naming the first measurement whose joints or loads `ctr.solve` rejects."""
+    for index, group in enumerate(groups):
+        sub_robot = Robot(robot.tubes[: group.num_tubes])
+        in_axes = (0, 0 if group.loads_batched else None)
+        checks = jax.vmap(lambda j, l, r=sub_robot: jnp.stack([c for c, _ in _configuration_checks(r, j, l)]),
+                          in_axes=in_axes)(group.joints, group.loads)
+        failing = np.argwhere(~np.asarray(checks))
+        if failing.size:
+            k, which = failing[0]
+            loads = jax.tree.map(lambda x: x[k], group.loads) if group.loads_batched else group.loads
+            message = _configuration_checks(sub_robot, jax.tree.map(lambda x: x[k], group.joints), loads)[which][1]
+            raise ValueError(f"joints[{index}] (or loads), measurement {k}: {message}")
+
+
 _LOAD_FIELD_RANKS = {"tip_force": 1, "tip_moment": 1, "point_force_positions": 1, "point_forces": 2,
                      "distributed_force": 1, "distributed_moment": 1, "tube_distributed_force": 2}
 
@@ -628,6 +649,7 @@ def calibrate(
     tip_offset = jnp.asarray(tip_offset, dtype)
     if tip_offset.shape != (robot.num_tubes, 3):
         raise ValueError(f"tip_offset: expected shape ({robot.num_tubes}, 3), got {tip_offset.shape}")
+    _check_configurations(robot, groups)
     problem = _starting(_Problem(robot, groups, gravity, spec, solver, (), (), tip_offset), guesses)
     y, result, num_steps, covariance, predictions, rotation, translation, usable = _fit(
         problem, measured, jnp.asarray(np.sqrt(weights), dtype), jnp.asarray(labels), num_sessions,

@@ -120,7 +120,10 @@ def step_grid(robot: Robot, joints: Joints, loads: Loads, num_steps: int) -> Ste
     dtype = breaks.dtype
 
     ends = distal_ends(robot, joints)
-    present = (middle[:, None] < ends[None, :]).astype(dtype)  # (G, N)
+    # tube i is present in a segment that starts before its end (every end is a breakpoint); not
+    # the midpoint test: a segment of rounding size (tube ends flush to 1e-17 m) has its midpoint
+    # rounded onto its end, and would have no tube in it at all
+    present = (breaks[:-1, None] < ends[None, :]).astype(dtype)  # (G, N)
     previous = jnp.concatenate([jnp.zeros_like(present[:, :1]), present[:, :-1]], axis=1)
     outermost = present * (1 - previous)
     precurvature = []

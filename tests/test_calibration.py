@@ -231,3 +231,24 @@ def test_a_measurement_whose_solve_fails_is_left_out_and_the_fit_goes_on():
     # the other seven measurements (no load) are fitted exactly
     np.testing.assert_allclose(cal.parameters["curvature"], [float(jnp.linalg.norm(t.section_curvatures[-1]))
                                                              for t in sub.tubes], rtol=1e-6)
+
+
+def test_translation_offsets_that_break_the_nesting_order_are_rejected_steps_not_errors():
+    # flush tube ends (the COMET robot's 2-tube sessions): a negative offset of the inner tube's
+    # translation puts its end behind the outer one's, which `ctr.solve` refuses; the fit must treat
+    # such a trial point as failed and still recover the true offset (+2 mm)
+    sub = ctr.Robot(nylon_robot(TRUTH["curvatures"]).tubes[:2])
+    rng = np.random.default_rng(8)
+    m = 10
+    rho = np.repeat(rng.uniform(0.0, 0.03, m)[:, None], 2, axis=1)
+    rho[m // 2:, 1] += rng.uniform(0.005, 0.03, m - m // 2)  # half flush, half extended
+    joints = comet_joints(rho, rng.uniform(-0.4, 0.4, (m, 2)), sub, 0.05)
+    solver = ctr.ShootingSolver(num_steps=16)
+    shifted = ctr.Joints(joints.translation + jnp.asarray([0.0, 0.002]), joints.rotation)
+    tips = jax.vmap(lambda j: ctr.solve(sub, j, solver=solver, samples="tip").tip_position)(shifted)
+    cal = calibrate(sub, joints, tips, fit=("translation_offset[1]",), solver=solver, guesses=jnp.zeros((m, 4)))
+    np.testing.assert_allclose(cal.parameters["translation_offset"], [0.0, 0.002], atol=1e-7)
+    assert np.all(np.asarray(cal.used))
+    broken = ctr.Joints(joints.translation.at[0, 1].add(-0.001), joints.rotation)
+    with pytest.raises(ValueError, match=r"joints\[0\] \(or loads\), measurement 0: .*nesting order broken"):
+        calibrate(sub, broken, tips, fit=("curvature",), solver=solver)

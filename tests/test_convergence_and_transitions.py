@@ -98,3 +98,30 @@ def test_default_solver_accuracy_on_three_tubes():
     fine = ctr.solve(robot, joints, loads, solver=solver(256)).tip_position
     default = ctr.solve(robot, joints, loads).tip_position
     assert np.linalg.norm(np.asarray(default - fine)) < 1e-6
+
+
+def test_tube_ends_flush_up_to_rounding_solve_like_exactly_flush_ones():
+    # beta_i = rho + e - L_i leaves the two distal ends a few 1e-17 m apart for some rho: that sliver
+    # is a segment of its own, and it used to have no tube in it (midpoint test), which made the
+    # solve NaN. The tip must be continuous with the exactly flush solve.
+    tubes = [ctr.Tube.from_geometry(length, 0.05, kappa, od, id_, 1935e6, shear_modulus=1935e6 / 4)
+             for length, kappa, od, id_ in ((0.14, 12.0, 3.30e-3, 2.792e-3), (0.22, 18.0, 2.64e-3, 2.132e-3))]
+    robot = ctr.Robot(tubes)
+    lengths = np.asarray(robot.lengths)
+    rho = np.linspace(0.0125, 0.0130, 11)
+    beta = rho[:, None] + 0.05 - lengths[None, :]
+    ends = beta + lengths[None, :]
+    # the failing case occurs in this set: inner end a rounding error beyond the outer one, with the
+    # midpoint of the sliver rounded onto the inner end
+    assert np.any((ends[:, 1] > ends[:, 0]) & (0.5 * (ends[:, 0] + ends[:, 1]) >= ends[:, 1]))
+    exact = np.stack([beta[:, 0], beta[:, 0] + lengths[0] - lengths[1]], axis=1)  # ends as equal as possible
+    rotation = jnp.asarray([0.3, -0.2])
+    zero = jnp.zeros(4)  # (the default, torsionally rigid guess does not converge for these soft tubes)
+    tip = lambda b: ctr.solve(robot, ctr.Joints(jnp.asarray(b), rotation), solver=solver(32), samples="tip",  # noqa: E731
+                              guess=zero)
+    for b, e in zip(beta, exact):
+        eq = tip(b)
+        assert bool(eq.converged)
+        np.testing.assert_allclose(eq.tip_position, tip(e).tip_position, atol=1e-12)
+        full = ctr.solve(robot, ctr.Joints(jnp.asarray(b), rotation), solver=solver(32), guess=zero)
+        assert np.isfinite(float(ctr.potential_energy(robot, ctr.Joints(jnp.asarray(b), rotation), None, full)))
