@@ -527,7 +527,7 @@ def _check_configurations(robot: Robot, groups) -> None:
     for index, group in enumerate(groups):
         sub_robot = Robot(robot.tubes[: group.num_tubes])
         in_axes = (0, 0 if group.loads_batched else None)
-        checks = jax.vmap(lambda j, l, r=sub_robot: jnp.stack([c for c, _ in _configuration_checks(r, j, l)]),
+        checks = jax.vmap(lambda j, loads, r=sub_robot: jnp.stack([c for c, _ in _configuration_checks(r, j, loads)]),
                           in_axes=in_axes)(group.joints, group.loads)
         failing = np.argwhere(~np.asarray(checks))
         if failing.size:
