@@ -611,7 +611,9 @@ def calibrate(
     Each measurement's equilibrium is first solved at the starting parameters (from `guesses`); a
     measurement whose solve fails there is left out (`Calibration.used`). Every later solve starts
     from that starting equilibrium, which keeps each measurement on its branch; a solve that fails at
-    a trial point gives the measurement a large constant residual, so the step is rejected.
+    a trial point (or whose joints the trial offsets make invalid, e.g. an inner tube's end behind its
+    outer tube's) gives the measurement a large constant residual, so the step is rejected. Joints or
+    loads that `ctr.solve` rejects at the start raise a ValueError naming the measurement.
 
     **Returns:** a `Calibration`.
     """
