@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Sequence
+from functools import partial
 
 import equinox as eqx
 import jax
@@ -34,7 +35,7 @@ from jaxtyping import Array, Bool, Float, Int
 from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
-from ._shooting import ShootingSolver, _configuration_checks, solve
+from ._shooting import ShootingSolver, _configuration_checks, _configuration_flags, solve
 
 #: Robot parameters `calibrate` can fit, per tube (`"name"`: every tube, `"name[i]"`: tube i only,
 #: `"name[i,j]"`: one parameter shared by tubes i and j).
@@ -316,8 +317,7 @@ def _tip_positions_impl(z, problem: _Problem):
             # a trial translation offset may break the nesting order (e.g. flush tube ends): such a
             # measurement fails (large residual, the step is rejected) instead of raising
             shifted = joints.translation + translation_offset[:n]
-            valid = jnp.all(jnp.stack([c for c, _ in _configuration_checks(sub_robot, Joints(shifted, joints.rotation),
-                                                                           loads)]))
+            valid = jnp.all(_configuration_flags(sub_robot, Joints(shifted, joints.rotation), loads))
             excluded = excluded | ~valid
             rotation = jnp.where(excluded, -rotation_offset[:n], joints.rotation + rotation_offset[:n])
             joints = Joints(jnp.where(valid, shifted, joints.translation), rotation)
@@ -527,8 +527,7 @@ def _check_configurations(robot: Robot, groups) -> None:
     for index, group in enumerate(groups):
         sub_robot = Robot(robot.tubes[: group.num_tubes])
         in_axes = (0, 0 if group.loads_batched else None)
-        checks = jax.vmap(lambda j, loads, r=sub_robot: jnp.stack([c for c, _ in _configuration_checks(r, j, loads)]),
-                          in_axes=in_axes)(group.joints, group.loads)
+        checks = jax.vmap(partial(_configuration_flags, sub_robot), in_axes=in_axes)(group.joints, group.loads)
         failing = np.argwhere(~np.asarray(checks))
         if failing.size:
             k, which = failing[0]

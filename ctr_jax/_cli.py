@@ -507,14 +507,12 @@ def _sweep_fields(eq) -> dict[str, Any]:
 def _validity_checker():
     import equinox as eqx
     import jax
-    import jax.numpy as jnp
 
     from ctr_jax._joints import Joints
-    from ctr_jax._shooting import _configuration_checks
+    from ctr_jax._shooting import _configuration_flags
 
     def one(robot, loads, translation, rotation):
-        checks = _configuration_checks(robot, Joints(translation, rotation), loads)
-        return jnp.stack([jnp.asarray(condition) for condition, _ in checks])
+        return _configuration_flags(robot, Joints(translation, rotation), loads)
 
     return eqx.filter_jit(jax.vmap(one, in_axes=(None, None, 0, 0)))
 

@@ -194,6 +194,11 @@ def _rigid_guess(problem: _Problem):
     return jnp.concatenate([bending[:2], torsion]) / problem.moment_scale
 
 
+def _configuration_flags(robot: Robot, joints: Joints, loads: Loads) -> jax.Array:
+    """The conditions of `_configuration_checks` stacked into a bool array (one per rule, same order)."""
+    return jnp.stack([jnp.asarray(condition) for condition, _ in _configuration_checks(robot, joints, loads)])
+
+
 def _configuration_checks(robot: Robot, joints: Joints, loads: Loads):
     """(condition that must hold, message) pairs that involve joint and load values."""
     beta = joints.translation

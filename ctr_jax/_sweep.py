@@ -28,7 +28,7 @@ from ._equilibrium import Equilibrium
 from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
-from ._shooting import ShootingSolver, _configuration_checks, _solve_traced, solve
+from ._shooting import ShootingSolver, _configuration_flags, _solve_traced, solve
 
 COLD, NEIGHBOUR, RAMPED = 0, 1, 2
 
@@ -88,9 +88,7 @@ def _solve_slots(robot, joints, loads, solver, samples, guess, jacobian, step_ca
 @eqx.filter_jit
 def _valid_batch(robot, joints, loads):
     """Per element: do the joint and load values pass `ctr.solve`'s checks?"""
-    def valid(j, lo):
-        return jnp.all(jnp.stack([condition for condition, _ in _configuration_checks(robot, j, lo)]))
-    return jax.vmap(valid)(joints, loads)
+    return jax.vmap(lambda j, lo: jnp.all(_configuration_flags(robot, j, lo)))(joints, loads)
 
 
 def _joint_batch_shape(joints: Joints) -> tuple[int, ...]:
