@@ -40,13 +40,17 @@ from ._shooting import ShootingSolver, _configuration_checks, _configuration_fla
 #: Robot parameters `calibrate` can fit, per tube (`"name"`: every tube, `"name[i]"`: tube i only,
 #: `"name[i,j]"`: one parameter shared by tubes i and j).
 TUBE_PARAMETERS = ("curvature", "bending_stiffness", "torsion_ratio", "curved_length",
-                   "translation_offset", "rotation_offset", "tip_offset")
+                   "translation_offset", "rotation_offset", "rotation_gain", "tip_offset")
 #: Fit name for the direction of gravity in the robot frame (needs `gravity=`): 2 parameters.
 GRAVITY_DIRECTION = "gravity_direction"
+#: Fit name for a point mass at the robot tip (e.g. a tracked tool; needs `gravity=`): 1 parameter, kg.
+TIP_MASS = "tip_mass"
 _LOG_PARAMETERS = ("curvature", "bending_stiffness", "torsion_ratio", "curved_length")
+_LOG_JOINT_PARAMETERS = ("rotation_gain",)  # fitted as logs, like _LOG_PARAMETERS, but act on the joints
 _TIP_OFFSET = ("tip_offset_x", "tip_offset_y", "tip_offset_z")  # internal kinds, one per component
 _LENGTH_PARAMETERS = ("translation_offset",) + _TIP_OFFSET
 _LENGTH_UNIT = 1e-3  # m: internal unit of lengths (residuals, offsets, registration translations)
+_MASS_UNIT = 1e-3  # kg: internal unit of the tip mass
 _NOT_CONVERGED_RESIDUAL = 1e3  # internal units (1 m): residual of a measurement whose solve failed
 
 
@@ -60,9 +64,11 @@ class Calibration(eqx.Module):
       each tube's distal precurvature section), `bending_stiffness`, `torsional_stiffness` (N,) N m^2,
       `torsion_ratio` (N,) GJ/EI, `curved_length` (N,) m (length of the distal section),
       `translation_offset` (N,) m and `rotation_offset` (N,) rad (added to every measurement's joints),
+      `rotation_gain` (N,) (every measurement's rotation alpha_i is used as gain_i alpha_i + offset_i),
       `tip_offset` (N, 3) m (row i: the measured point in the tip frame of tube i, `Equilibrium.tip_rotation`,
       for the joint groups whose innermost tube is tube i),
-      `gravity` (3,) m/s^2 in the robot frame (only when `gravity=` was given).
+      `gravity` (3,) m/s^2 in the robot frame and `tip_mass` () kg, the point mass at the tip (both only
+      when `gravity=` was given).
     - `standard_errors`: one-sigma uncertainties of the same entries from `covariance` (0 where not
       fitted), plus `registration_rotation` (S, 3) rad (rotation vector) and `registration_translation`
       (S, 3) m.
@@ -126,8 +132,11 @@ class _Spec(eqx.Module):
             index = ",".join(str(t) for t in tubes)
             if kind == GRAVITY_DIRECTION:
                 names.append(f"{GRAVITY_DIRECTION}[{index}] (rad)")
+            elif kind == TIP_MASS:
+                names.append(f"{TIP_MASS} (kg)")
             else:
-                names.append(f"{'log ' if kind in _LOG_PARAMETERS else ''}{kind}[{index}]")
+                log = kind in _LOG_PARAMETERS + _LOG_JOINT_PARAMETERS
+                names.append(f"{'log ' if log else ''}{kind}[{index}]")
         return tuple(names)
 
 
@@ -144,11 +153,16 @@ def _parse_fit(fit: Sequence[str], robot: Robot, has_gravity: bool) -> _Spec:
                 raise ValueError(f"fit: {GRAVITY_DIRECTION!r} needs gravity= (the starting acceleration)")
             entries += [(GRAVITY_DIRECTION, (0,)), (GRAVITY_DIRECTION, (1,))]
             continue
+        if kind == TIP_MASS and match.group(2) is None:
+            if not has_gravity:
+                raise ValueError(f"fit: {TIP_MASS!r} needs gravity= (its weight is tip_mass * gravity)")
+            entries.append((TIP_MASS, (0,)))
+            continue
         if kind not in TUBE_PARAMETERS + _TIP_OFFSET:
             raise ValueError(f"fit: unknown parameter {item!r}; expected one of {TUBE_PARAMETERS + _TIP_OFFSET} "
                              f"(optionally "
                              f"with tube indices, e.g. 'curvature[1]', 'torsion_ratio[0,1,2]') or "
-                             f"{GRAVITY_DIRECTION!r}")
+                             f"{GRAVITY_DIRECTION!r} or {TIP_MASS!r}")
         if match.group(2) is None:
             groups = [(tube,) for tube in range(n)]
         else:
@@ -180,13 +194,15 @@ def _per_tube(z, spec: _Spec, kind: str, n: int):
 class _Values(eqx.Module):
     """What a parameter vector z means: the robot, joint offsets (N,) (m, rad) added to every
     measurement's joints, the tool offsets (N, 3) m (tip frame of tube i when tube i is the innermost
-    tube of a group) and the gravity tilt angles (2,) rad."""
+    tube of a group), the gravity tilt angles (2,) rad and the fitted change of the tip mass, kg."""
 
     robot: Robot
     translation_offset: Array
     rotation_offset: Array
+    rotation_gain: Array
     tip_offset: Array
     gravity_angles: Array
+    tip_mass: Array
 
 
 def _apply(z, spec: _Spec, robot: Robot) -> _Values:
@@ -212,8 +228,11 @@ def _apply(z, spec: _Spec, robot: Robot) -> _Values:
         robot=Robot(tubes),
         translation_offset=_per_tube(z, spec, "translation_offset", n) * _LENGTH_UNIT,
         rotation_offset=_per_tube(z, spec, "rotation_offset", n),
+        rotation_gain=jnp.exp(_per_tube(z, spec, "rotation_gain", n)),
         tip_offset=jnp.stack([_per_tube(z, spec, k, n) for k in _TIP_OFFSET], axis=1) * _LENGTH_UNIT,
         gravity_angles=gravity_angles,
+        tip_mass=sum((z[i] for i, (k, _) in enumerate(spec.entries) if k == TIP_MASS),
+                     jnp.zeros((), z.dtype)) * _MASS_UNIT,
     )
 
 
@@ -268,6 +287,7 @@ class _Problem(eqx.Module):
     guesses: tuple[Array, ...]  # per group (M_g, N_g + 2) N m: where each solve starts (NaN: default guess)
     excluded: tuple[Array, ...]  # per group (M_g,) bool: measurements left out (solved in-plane, NaN out)
     tip_offset: Array  # (N, 3) m: starting tool offsets, to which the fitted ones are added
+    tip_mass: Array  # () kg: starting tip mass, to which the fitted change is added
 
 
 def _with_starts(problem: _Problem, guesses, excluded) -> _Problem:
@@ -311,20 +331,23 @@ def _tip_positions_impl(z, problem: _Problem):
         n = group.num_tubes
         sub_robot = Robot(robot.tubes[:n])
         weight = None if gravity is None else sub_robot.linear_density[:, None] * gravity[None, :]
+        tip_weight = None if gravity is None else (problem.tip_mass + values.tip_mass) * gravity
 
-        def one(joints, loads, guess, excluded, sub_robot=sub_robot, n=n, weight=weight,
+        def one(joints, loads, guess, excluded, sub_robot=sub_robot, n=n, weight=weight, tip_weight=tip_weight,
                 tool=problem.tip_offset[n - 1] + values.tip_offset[n - 1]):
             # a trial translation offset may break the nesting order (e.g. flush tube ends): such a
             # measurement fails (large residual, the step is rejected) instead of raising
             shifted = joints.translation + translation_offset[:n]
             valid = jnp.all(_configuration_flags(sub_robot, Joints(shifted, joints.rotation), loads))
             excluded = excluded | ~valid
-            rotation = jnp.where(excluded, -rotation_offset[:n], joints.rotation + rotation_offset[:n])
+            rotation = jnp.where(excluded, -rotation_offset[:n],
+                                 values.rotation_gain[:n] * joints.rotation + rotation_offset[:n])
             joints = Joints(jnp.where(valid, shifted, joints.translation), rotation)
             if weight is not None:
                 extra = weight if loads.tube_distributed_force is None else loads.tube_distributed_force + weight
                 loads = eqx.tree_at(lambda x: x.tube_distributed_force, loads, extra,
                                     is_leaf=lambda x: x is None)
+                loads = eqx.tree_at(lambda x: x.tip_force, loads, loads.tip_force + tip_weight)
             loads = jax.tree.map(lambda x: jnp.where(excluded, jnp.zeros_like(x), x), loads)
             guess = jnp.where(excluded, jnp.zeros_like(guess), guess)
             eq = solve(sub_robot, joints, loads, solver=problem.solver, samples="tip", guess=guess)
@@ -479,7 +502,8 @@ def _fit(problem: _Problem, measured, sqrt_weights, labels, num_sessions: int, r
 def _natural_scale(spec: _Spec, num_registrations: int) -> np.ndarray:
     """Internal unit of every entry of the flattened vector (registration first), natural units."""
     registration_scale = np.tile([1.0, 1.0, 1.0, _LENGTH_UNIT, _LENGTH_UNIT, _LENGTH_UNIT], num_registrations)
-    robot_scale = np.array([_LENGTH_UNIT if kind in _LENGTH_PARAMETERS else 1.0 for kind, _ in spec.entries])
+    robot_scale = np.array([_LENGTH_UNIT if kind in _LENGTH_PARAMETERS else _MASS_UNIT if kind == TIP_MASS else 1.0
+                            for kind, _ in spec.entries])
     return np.concatenate([registration_scale, robot_scale.reshape(-1)])
 
 
@@ -564,6 +588,7 @@ def calibrate(
     solver: ShootingSolver = ShootingSolver(num_steps=24),
     guesses=None,
     tip_offset=None,
+    tip_mass=0.0,
     optimizer: optx.AbstractLeastSquaresSolver = optx.LevenbergMarquardt(rtol=1e-8, atol=1e-8),
     max_steps: int = 100,
 ) -> Calibration:
@@ -582,10 +607,12 @@ def calibrate(
       `"bending_stiffness"` (EI, log; GJ scales with it unless `"torsion_ratio"` is fitted too),
       `"torsion_ratio"` (GJ/EI, log), `"curved_length"` (length of the distal section, log),
       `"translation_offset"` (m, added to beta_i), `"rotation_offset"` (rad, added to alpha_i),
+      `"rotation_gain"` (log; alpha_i becomes gain_i alpha_i + offset_i: an actuator's transmission ratio),
       `"tip_offset"` (3 components, m: the measured point is p_tip + R_tip d_i, with R_tip the innermost
       tube's material frame at the tip; d_i applies to the groups whose innermost tube is tube i, e.g. a
       tracker tool mounted on the tip; `"tip_offset_x"`, `"_y"`, `"_z"` fit one component),
-      and `"gravity_direction"` (2 angles tilting `gravity`). May be empty (fit the registration only).
+      `"gravity_direction"` (2 angles tilting `gravity`) and `"tip_mass"` (kg, a point mass at the tip,
+      e.g. the tracked tool: a tip force tip_mass * gravity). May be empty (fit the registration only).
     - `loads`: `ctr.Loads` shared by all measurements, or with arrays batched over M, or one per
       joint group; world (robot) frame.
     - `gravity`: None, or gravitational acceleration (3,) m/s^2 in the robot frame: the tubes' weight
@@ -603,6 +630,7 @@ def calibrate(
       the robot actually took.
     - `tip_offset`: None (zeros) or (N, 3) m, the starting tool offsets (see `"tip_offset"`); the fitted
       ones are added to it.
+    - `tip_mass`: kg, the starting tip mass (used only with `gravity`; the fitted change is added).
     - `optimizer`: an optimistix least-squares
       solver (its tolerances act on mm-scaled residuals and on the internal parameters);
       `max_steps`: its iteration limit.
@@ -650,8 +678,11 @@ def calibrate(
     tip_offset = jnp.asarray(tip_offset, dtype)
     if tip_offset.shape != (robot.num_tubes, 3):
         raise ValueError(f"tip_offset: expected shape ({robot.num_tubes}, 3), got {tip_offset.shape}")
+    tip_mass = jnp.asarray(tip_mass, dtype)
+    if tip_mass.shape != () or not np.isfinite(float(tip_mass)):
+        raise ValueError(f"tip_mass: expected a finite scalar (kg), got {tip_mass!r}")
     _check_configurations(robot, groups)
-    problem = _starting(_Problem(robot, groups, gravity, spec, solver, (), (), tip_offset), guesses)
+    problem = _starting(_Problem(robot, groups, gravity, spec, solver, (), (), tip_offset, tip_mass), guesses)
     y, result, num_steps, covariance, predictions, rotation, translation, usable = _fit(
         problem, measured, jnp.asarray(np.sqrt(weights), dtype), jnp.asarray(labels), num_sessions,
         bool(registration), optimizer, int(max_steps))
@@ -673,10 +704,12 @@ def calibrate(
         "curved_length": jnp.stack([t.length - t.section_starts[-1] for t in fitted_robot.tubes]),
         "translation_offset": values.translation_offset,
         "rotation_offset": values.rotation_offset,
+        "rotation_gain": values.rotation_gain,
         "tip_offset": tip_offset + values.tip_offset,
     }
     if gravity is not None:
         parameters["gravity"] = _gravity(gravity, values.gravity_angles)
+        parameters["tip_mass"] = tip_mass + values.tip_mass
     names_all = _names(spec, num_sessions, bool(registration))
     standard_errors = _standard_errors(covariance, names_all, spec, parameters, num_sessions, robot.num_tubes)
     return Calibration(
@@ -708,10 +741,13 @@ def _standard_errors(covariance, names, spec: _Spec, parameters, num_sessions: i
         sigma = std[offset + index]
         if kind == GRAVITY_DIRECTION:
             continue
+        if kind == TIP_MASS:
+            errors["tip_mass"] = sigma
+            continue
         tubes = jnp.array(tubes)
         if kind in _TIP_OFFSET:
             errors["tip_offset"] = errors["tip_offset"].at[tubes, _TIP_OFFSET.index(kind)].set(sigma)
-        elif kind in _LOG_PARAMETERS:  # delta method: d value = value d log
+        elif kind in _LOG_PARAMETERS + _LOG_JOINT_PARAMETERS:  # delta method: d value = value d log
             errors[kind] = errors[kind].at[tubes].set(parameters[kind][tubes] * sigma)
             if kind in ("bending_stiffness", "torsion_ratio"):
                 errors["torsional_stiffness"] = errors["torsional_stiffness"].at[tubes].set(jnp.nan)
@@ -740,16 +776,19 @@ def predict_tip_positions(
     sorted session labels) predicted by a calibration for joints (M, N_g) (or groups of them, as in
     `calibrate`), with its fitted joint offsets, tip offsets and registration. `gravity`: the
     acceleration in the robot frame (default: the fitted `parameters["gravity"]` if the calibration had
-    gravity, else none). `guesses`: as in `calibrate`. NaN where a solve failed."""
+    gravity, else none; it also weighs the fitted `tip_mass`). `guesses`: as in `calibrate`. NaN where a
+    solve failed."""
     robot = calibration.robot
     n = robot.num_tubes
     if gravity is None:
         gravity = calibration.parameters.get("gravity")
-    spec = _Spec(tuple((kind, (i,)) for kind in ("translation_offset", "rotation_offset") for i in range(n)))
+    kinds = ("translation_offset", "rotation_offset", "rotation_gain")
+    spec = _Spec(tuple((kind, (i,)) for kind in kinds for i in range(n)))
     p = calibration.parameters
-    z = jnp.concatenate([p["translation_offset"] / _LENGTH_UNIT, p["rotation_offset"]])
+    z = jnp.concatenate([p["translation_offset"] / _LENGTH_UNIT, p["rotation_offset"], jnp.log(p["rotation_gain"])])
     problem = _starting(_Problem(robot, _groups(robot, joints, loads), None if gravity is None else
-                                 jnp.asarray(gravity), spec, solver, (), (), p["tip_offset"]), guesses)
+                                 jnp.asarray(gravity), spec, solver, (), (), p["tip_offset"],
+                                 jnp.asarray(p.get("tip_mass", 0.0), robot.lengths.dtype)), guesses)
     tips = _tip_positions_impl(z, problem)[0]
     return tips @ calibration.registration_rotation[session].T + calibration.registration_translation[session]
 

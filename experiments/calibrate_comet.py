@@ -82,13 +82,21 @@ def nominal_robot(torsion_ratio=None) -> ctr.Robot:
 class Setting(eqx.Module):
     """A model state: robot, joint offsets (N,) (m, rad) added to the lab's joints, gravity (3,) m/s^2
     (robot frame), tool offsets (N, 3) m (row i: the tip tool's origin in tube i's tip frame when tube
-    i is the innermost one)."""
+    i is the innermost one), tip mass () kg (the tool's weight, tip_mass * gravity at the tip)."""
 
     robot: ctr.Robot
     translation_offset: jax.Array
     rotation_offset: jax.Array
     gravity: jax.Array
     tip_offset: jax.Array
+    tip_mass: jax.Array = eqx.field(default_factory=lambda: jnp.zeros(()))
+    rotation_gain: jax.Array = eqx.field(default_factory=lambda: jnp.ones(3))
+
+
+def weight_loads(robot: ctr.Robot, gravity, tip_mass) -> ctr.Loads:
+    """The tubes' weight and that of a point mass `tip_mass` (kg) at the tip; gravity (3,) m/s^2."""
+    return ctr.Loads(tip_force=tip_mass * gravity,
+                     tube_distributed_force=robot.linear_density[:, None] * gravity[None, :])
 
 
 def resample_path(rho, theta, restart, max_step):
@@ -115,7 +123,7 @@ def resample_path(rho, theta, restart, max_step):
 
 
 @eqx.filter_jit
-def follow_path(robot, translation, rotation, restart, gravity, tool, solver):
+def follow_path(robot, translation, rotation, restart, gravity, tip_mass, tool, solver):
     """Equilibria along a fine path of joints (P, N) (`resample_path`), every solve started from the
     previous converged one (from the zero guess where `restart` (P,) is True).
 
@@ -123,7 +131,7 @@ def follow_path(robot, translation, rotation, restart, gravity, tool, solver):
     shooting unknowns (P, N + 2) N m, converged (P,).
     """
     n = robot.num_tubes
-    loads = ctr.Loads(tube_distributed_force=robot.linear_density[:, None] * gravity[None, :])
+    loads = weight_loads(robot, gravity, tip_mass)
     zero = jnp.zeros(n + 2, translation.dtype)
 
     def step(guess, x):
@@ -139,10 +147,10 @@ def follow_path(robot, translation, rotation, restart, gravity, tool, solver):
 
 
 @eqx.filter_jit
-def cold_solves(robot, translation, rotation, gravity, tool, solver, zero_guess: bool):
+def cold_solves(robot, translation, rotation, gravity, tip_mass, tool, solver, zero_guess: bool):
     """Tool positions (K, 3) m of independent solves from the zero guess or from `ctr.solve`'s default
     guess (NaN where they fail)."""
-    loads = ctr.Loads(tube_distributed_force=robot.linear_density[:, None] * gravity[None, :])
+    loads = weight_loads(robot, gravity, tip_mass)
     guess = jnp.zeros(robot.num_tubes + 2) if zero_guess else None
 
     def one(t, r):
@@ -170,8 +178,9 @@ def session_path(sessions: list[CometSession], setting: Setting, num_tubes: int,
     joints = comet_joints(rho, theta, robot, EXPOSED_LENGTH)
     tips, unknowns, converged = follow_path(
         robot, joints.translation + setting.translation_offset[:num_tubes],
-        joints.rotation + setting.rotation_offset[:num_tubes], jnp.asarray(restart), setting.gravity,
-        setting.tip_offset[num_tubes - 1], solver)
+        setting.rotation_gain[:num_tubes] * joints.rotation + setting.rotation_offset[:num_tubes],
+        jnp.asarray(restart), setting.gravity,
+        setting.tip_mass, setting.tip_offset[num_tubes - 1], solver)
     offsets = np.cumsum([0] + [len(s.sequence_rho) for s in sessions])[:-1]
     kept = recorded[np.concatenate([offset + s.index for offset, s in zip(offsets, sessions)])]
     return np.asarray(tips)[kept], np.asarray(unknowns)[kept], np.asarray(converged)[kept]
@@ -183,7 +192,7 @@ def lab_joints(sessions: list[CometSession], robot: ctr.Robot, num_tubes: int, s
     joints = comet_joints(np.concatenate([s.rho[:, :num_tubes] for s in sessions]),
                           np.concatenate([s.theta[:, :num_tubes] for s in sessions]), sub, EXPOSED_LENGTH)
     return ctr.Joints(joints.translation + setting.translation_offset[:num_tubes],
-                      joints.rotation + setting.rotation_offset[:num_tubes])
+                      setting.rotation_gain[:num_tubes] * joints.rotation + setting.rotation_offset[:num_tubes])
 
 
 def fit(train: list[CometSession], setting: Setting, fit_names, solver, max_step, max_steps):
@@ -198,10 +207,12 @@ def fit(train: list[CometSession], setting: Setting, fit_names, solver, max_step
         labels.append(np.concatenate([np.full(s.num_configurations, train.index(s)) for s in group]))
     cal = calibrate(setting.robot, joints, jnp.asarray(np.concatenate(measured)), fit=fit_names,
                     gravity=setting.gravity, registration=True, sessions=np.concatenate(labels), solver=solver,
-                    guesses=[jnp.asarray(g) for g in guesses], tip_offset=setting.tip_offset, max_steps=max_steps)
+                    guesses=[jnp.asarray(g) for g in guesses], tip_offset=setting.tip_offset,
+                    tip_mass=setting.tip_mass, max_steps=max_steps)
+    gain = cal.parameters["rotation_gain"]  # acts on the joints passed, which include the old gain and offset
     new = Setting(cal.robot, setting.translation_offset + cal.parameters["translation_offset"],
-                  setting.rotation_offset + cal.parameters["rotation_offset"], cal.parameters["gravity"],
-                  cal.parameters["tip_offset"])
+                  gain * setting.rotation_offset + cal.parameters["rotation_offset"], cal.parameters["gravity"],
+                  cal.parameters["tip_offset"], cal.parameters["tip_mass"], gain * setting.rotation_gain)
     order = np.concatenate([np.concatenate(labels)])
     return cal, new, order, groups
 
@@ -223,7 +234,7 @@ def evaluate(session: CometSession, setting: Setting, solver, max_step):
     n = session.num_tubes
     joints = lab_joints([session], setting.robot, n, setting)
     others = [np.asarray(cold_solves(ctr.Robot(setting.robot.tubes[:n]), joints.translation, joints.rotation,
-                                     setting.gravity, setting.tip_offset[n - 1], solver, zero))
+                                     setting.gravity, setting.tip_mass, setting.tip_offset[n - 1], solver, zero))
               for zero in (True, False)]
     other_errors = [np.linalg.norm(o @ np.asarray(rotation).T + np.asarray(translation) - session.tip_positions,
                                    axis=1) for o in others]
@@ -246,6 +257,7 @@ def summary(cal, setting: Setting, train, fit_names, seconds):
     p["rotation_offset"] = np.asarray(setting.rotation_offset).tolist()
     p["translation_offset"] = np.asarray(setting.translation_offset).tolist()
     p["rotation_offset_deg"] = np.rad2deg(np.asarray(setting.rotation_offset)).tolist()
+    p["rotation_gain"] = np.asarray(setting.rotation_gain).tolist()
     p["gravity_direction"] = (np.asarray(setting.gravity) / np.linalg.norm(np.asarray(setting.gravity))).tolist()
     return {"fit": list(fit_names), "parameters": p, "standard_errors": sigma,
             "train_rms_mm": 1e3 * float(cal.rms), "train_max_error_mm": 1e3 * float(cal.max_error),

@@ -252,3 +252,34 @@ def test_translation_offsets_that_break_the_nesting_order_are_rejected_steps_not
     broken = ctr.Joints(joints.translation.at[0, 1].add(-0.001), joints.rotation)
     with pytest.raises(ValueError, match=r"joints\[0\] \(or loads\), measurement 0: .*nesting order broken"):
         calibrate(sub, broken, tips, fit=("curvature",), solver=solver)
+
+
+def test_tip_mass_and_rotation_gain_are_recovered():
+    # a tracked tool's weight at the tip (6 g under gravity across the robot) and a rotary stage whose
+    # transmission turns tube 2 by 0.9 of the commanded angle: noise-free tips from that truth, a fit
+    # started from no mass and unit gains must find both (and only those: tube 1's gain stays 1)
+    sub = ctr.Robot(nylon_robot(TRUTH["curvatures"]).tubes[:2])
+    rng = np.random.default_rng(11)
+    m = 10
+    rho = rng.uniform(0.0, 0.03, m)[:, None] + np.stack([np.zeros(m), rng.uniform(0.005, 0.04, m)], 1)
+    joints = comet_joints(rho, rng.uniform(-0.6, 0.6, (m, 2)), sub, 0.05)
+    gravity = jnp.asarray([-ctr.STANDARD_GRAVITY, 0.0, 0.0])
+    mass, gain = 0.006, 0.9
+    solver = ctr.ShootingSolver(num_steps=16)
+    loads = ctr.Loads(tip_force=mass * gravity, tube_distributed_force=sub.linear_density[:, None] * gravity)
+    true_joints = ctr.Joints(joints.translation, joints.rotation * jnp.asarray([1.0, gain]))
+    tips = jax.vmap(lambda j: ctr.solve(sub, j, loads, solver=solver, samples="tip").tip_position)(true_joints)
+    weightless = jax.vmap(lambda j: ctr.solve(sub, j, ctr.Loads(tube_distributed_force=loads.tube_distributed_force),
+                                              solver=solver, samples="tip").tip_position)(true_joints)
+    assert float(jnp.max(jnp.linalg.norm(tips - weightless, axis=1))) > 1e-3  # the tool's weight matters
+    cal = calibrate(sub, joints, tips, fit=("tip_mass", "rotation_gain"), gravity=gravity, solver=solver,
+                    guesses=jnp.zeros((m, 4)))
+    assert bool(cal.converged)
+    np.testing.assert_allclose(cal.parameters["tip_mass"], mass, rtol=1e-5)
+    np.testing.assert_allclose(cal.parameters["rotation_gain"], [1.0, gain], rtol=1e-6)
+    assert float(cal.rms) < 1e-8
+    assert cal.parameter_names == ("tip_mass (kg)", "log rotation_gain[0]", "log rotation_gain[1]")
+    predicted = predict_tip_positions(cal, joints, solver=solver, guesses=jnp.zeros((m, 4)))
+    np.testing.assert_allclose(predicted, tips, atol=1e-9)
+    with pytest.raises(ValueError, match="'tip_mass' needs gravity="):
+        calibrate(sub, joints, tips, fit=("tip_mass",))
