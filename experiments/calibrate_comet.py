@@ -18,6 +18,8 @@ What it does (details and the figures measured: experiments/calibrate_comet.md):
   apart, the other November rotation session, 2Tube_rotation/2023-11-21_01-41-07, which is in neither
   set): the fitted model predicts the whole session; only the registration is fitted, on the first
   half of its configurations, and the RMS tip error is reported on the second half;
+- measures the robot's own repeatability: sessions that commanded the same configurations, compared
+  after the best rigid alignment (no model);
 - writes `calibration.json` and `tips.png` (measured vs predicted tip positions) to --out;
 - with --floor, also fits the torsion model on all nine sessions and reports each one's in-sample RMS
   (what this model can reach at all on each session, whatever is held out).
@@ -198,9 +200,11 @@ def lab_joints(sessions: list[CometSession], robot: ctr.Robot, num_tubes: int, s
 def fit(train: list[CometSession], setting: Setting, fit_names, solver, max_step, max_steps):
     """One calibration round from `setting`: continuation at the current values for the starting
     equilibria, then `calibrate` on the 2-tube and 3-tube sessions together. Returns (cal, new setting)."""
-    groups = [[s for s in train if s.num_tubes == 2], [s for s in train if s.num_tubes == 3]]
+    groups = [[s for s in train if s.num_tubes == n] for n in (2, 3)]
     joints, guesses, measured, labels = [], [], [], []
     for n, group in zip((2, 3), groups):
+        if not group:
+            continue
         joints.append(lab_joints(group, setting.robot, n, setting))
         guesses.append(session_path(group, setting, n, solver, max_step)[1])
         measured.append(np.concatenate([s.tip_positions for s in group]))
@@ -283,6 +287,37 @@ def error_floor(sessions: list[CometSession], model: str, solver, max_step, args
             "converged": bool(cal.converged), "seconds": time.perf_counter() - start}
 
 
+def repeatability(sessions: list[CometSession], min_common: int = 4) -> list[dict]:
+    """How well the robot repeats itself, whatever the model: for every pair of sessions that commanded
+    at least `min_common` identical configurations (same tubes, joints equal to 0.1 mm and 0.1 deg),
+    the RMS distance between the two sessions' tip positions for those configurations after the best
+    rigid alignment of one onto the other (`rigid_registration`), in mm. Any model that maps joints to
+    tips, with one rigid registration per session, has a mean square error over the two sessions of
+    at least a quarter of this RMS squared (the midpoint is the best common prediction). With few
+    common configurations the alignment (6 parameters) absorbs part of the difference: the RMS is then
+    an underestimate (by sqrt(1 - 6 / 3K) for K configurations if the differences were noise)."""
+    def keys(session):
+        return [(session.num_tubes,) + tuple(np.round(1e4 * session.rho[k]).astype(int))
+                + tuple(np.round(np.rad2deg(session.theta[k]) * 10).astype(int))
+                for k in range(session.num_configurations)]
+
+    pairs = []
+    for i, first in enumerate(sessions):
+        for second in sessions[i + 1:]:
+            index = {key: k for k, key in enumerate(keys(first))}
+            common = [(index[key], k) for k, key in enumerate(keys(second)) if key in index]
+            if len(common) < min_common:
+                continue
+            a = first.tip_positions[[k for k, _ in common]]
+            b = second.tip_positions[[k for _, k in common]]
+            rotation, translation = rigid_registration(jnp.asarray(a), jnp.asarray(b))
+            distance = np.linalg.norm(a @ np.asarray(rotation).T + np.asarray(translation) - b, axis=1)
+            pairs.append({"sessions": [first.name, second.name], "common_configurations": len(common),
+                          "rms_mm": 1e3 * float(np.sqrt(np.mean(distance**2))),
+                          "max_mm": 1e3 * float(np.max(distance))})
+    return pairs
+
+
 def plot(path, panels):
     """Measured vs predicted tool positions (home frame, mm), x-z and y-z views, one column per session;
     grey: the registration half, black: the predicted half."""
@@ -341,6 +376,10 @@ def main():
               "train_sessions": [s.name for s in train], "num_steps": args.num_steps,
               "path_step_mm_deg": list(args.path_step),
               "exposed_length_m": EXPOSED_LENGTH, "models": {}}
+    report["repeatability"] = repeatability(list(sessions.values()))
+    for pair in report["repeatability"]:
+        print(f"repeatability: {pair['sessions'][0]} vs {pair['sessions'][1]}: {pair['common_configurations']} "
+              f"common configurations, {pair['rms_mm']:.2f} mm RMS after rigid alignment", flush=True)
     predictions = {}
     for model in args.models:
         model_start = time.perf_counter()
