@@ -14,9 +14,10 @@ through the shooting solve, vmapped over the M configurations); it is formed onc
 reused for every column the least-squares solver asks for, so registration parameters cost no
 extra solves.
 
-Parameters are kept physical: curvature scales, bending stiffnesses, torsion ratios and curved
-lengths are fitted as logarithms (of their ratio to the starting value). Units: SI (m, rad, N m^2,
-1/m); internally lengths are scaled to mm so that the iteration is well conditioned.
+Parameters are kept physical: curvature scales, bending stiffnesses, torsion ratios, curved
+lengths and rotation gains are fitted as logarithms (of their ratio to the starting value). Units: SI
+(m, rad, N m^2, 1/m, kg); internally lengths are scaled to mm and the tip mass to grams so that the
+iteration is well conditioned.
 """
 
 from __future__ import annotations
@@ -158,6 +159,8 @@ def _parse_fit(fit: Sequence[str], robot: Robot, has_gravity: bool) -> _Spec:
                 raise ValueError(f"fit: {TIP_MASS!r} needs gravity= (its weight is tip_mass * gravity)")
             entries.append((TIP_MASS, (0,)))
             continue
+        if kind in (GRAVITY_DIRECTION, TIP_MASS):
+            raise ValueError(f"fit: {item!r}: {kind!r} takes no tube index (it is not a per-tube parameter)")
         if kind not in TUBE_PARAMETERS + _TIP_OFFSET:
             raise ValueError(f"fit: unknown parameter {item!r}; expected one of {TUBE_PARAMETERS + _TIP_OFFSET} "
                              f"(optionally "
@@ -340,7 +343,7 @@ def _tip_positions_impl(z, problem: _Problem):
             shifted = joints.translation + translation_offset[:n]
             valid = jnp.all(_configuration_flags(sub_robot, Joints(shifted, joints.rotation), loads))
             excluded = excluded | ~valid
-            rotation = jnp.where(excluded, -rotation_offset[:n],
+            rotation = jnp.where(excluded, jnp.zeros_like(joints.rotation),
                                  values.rotation_gain[:n] * joints.rotation + rotation_offset[:n])
             joints = Joints(jnp.where(valid, shifted, joints.translation), rotation)
             if weight is not None:
@@ -630,7 +633,9 @@ def calibrate(
       the robot actually took.
     - `tip_offset`: None (zeros) or (N, 3) m, the starting tool offsets (see `"tip_offset"`); the fitted
       ones are added to it.
-    - `tip_mass`: kg, the starting tip mass (used only with `gravity`; the fitted change is added).
+    - `tip_mass`: kg, the starting tip mass (needs `gravity`; the fitted change is added). Its weight
+      tip_mass * gravity is a force at the innermost tube's tip (not at the tool point of
+      `tip_offset`, and no moment); the fit does not constrain its sign.
     - `optimizer`: an optimistix least-squares
       solver (its tolerances act on mm-scaled residuals and on the internal parameters);
       `max_steps`: its iteration limit.
@@ -681,6 +686,8 @@ def calibrate(
     tip_mass = jnp.asarray(tip_mass, dtype)
     if tip_mass.shape != () or not np.isfinite(float(tip_mass)):
         raise ValueError(f"tip_mass: expected a finite scalar (kg), got {tip_mass!r}")
+    if gravity is None and float(tip_mass) != 0.0:
+        raise ValueError("tip_mass: a tip mass needs gravity= (its weight is tip_mass * gravity)")
     _check_configurations(robot, groups)
     problem = _starting(_Problem(robot, groups, gravity, spec, solver, (), (), tip_offset, tip_mass), guesses)
     y, result, num_steps, covariance, predictions, rotation, translation, usable = _fit(
@@ -774,10 +781,10 @@ def predict_tip_positions(
 ) -> Float[Array, "M 3"]:
     """Tip positions (M, 3) m in the measurement frame of `session` (index into the calibration's
     sorted session labels) predicted by a calibration for joints (M, N_g) (or groups of them, as in
-    `calibrate`), with its fitted joint offsets, tip offsets and registration. `gravity`: the
-    acceleration in the robot frame (default: the fitted `parameters["gravity"]` if the calibration had
-    gravity, else none; it also weighs the fitted `tip_mass`). `guesses`: as in `calibrate`. NaN where a
-    solve failed."""
+    `calibrate`), with its fitted joint offsets and rotation gains, tip offsets, tip mass and
+    registration. `gravity`: the acceleration in the robot frame (default: the fitted
+    `parameters["gravity"]` if the calibration had gravity, else none; it also weighs the fitted
+    `tip_mass`). `guesses`: as in `calibrate`. NaN where a solve failed."""
     robot = calibration.robot
     n = robot.num_tubes
     if gravity is None:

@@ -82,7 +82,8 @@ def nominal_robot(torsion_ratio=None) -> ctr.Robot:
 
 
 class Setting(eqx.Module):
-    """A model state: robot, joint offsets (N,) (m, rad) added to the lab's joints, gravity (3,) m/s^2
+    """A model state: robot, joint offsets (N,) (m, rad) and rotation gains (N,) applied to the lab's
+    joints (beta + translation_offset, rotation_gain * alpha + rotation_offset), gravity (3,) m/s^2
     (robot frame), tool offsets (N, 3) m (row i: the tip tool's origin in tube i's tip frame when tube
     i is the innermost one), tip mass () kg (the tool's weight, tip_mass * gravity at the tip)."""
 
@@ -189,7 +190,8 @@ def session_path(sessions: list[CometSession], setting: Setting, num_tubes: int,
 
 
 def lab_joints(sessions: list[CometSession], robot: ctr.Robot, num_tubes: int, setting: Setting) -> ctr.Joints:
-    """Joints (K, N) of the kept configurations, with the setting's joint offsets added."""
+    """Joints (K, N) of the kept configurations, with the setting's joint offsets and rotation gains
+    applied."""
     sub = ctr.Robot(robot.tubes[:num_tubes])
     joints = comet_joints(np.concatenate([s.rho[:, :num_tubes] for s in sessions]),
                           np.concatenate([s.theta[:, :num_tubes] for s in sessions]), sub, EXPOSED_LENGTH)
@@ -289,7 +291,7 @@ def error_floor(sessions: list[CometSession], model: str, solver, max_step, args
 
 def repeatability(sessions: list[CometSession], min_common: int = 4) -> list[dict]:
     """How well the robot repeats itself, whatever the model: for every pair of sessions that commanded
-    at least `min_common` identical configurations (same tubes, joints equal to 0.1 mm and 0.1 deg),
+    at least `min_common` identical configurations (same tubes, joints equal on a 0.1 mm / 0.1 deg grid),
     the RMS distance between the two sessions' tip positions for those configurations after the best
     rigid alignment of one onto the other (`rigid_registration`), in mm. Any model that maps joints to
     tips, with one rigid registration per session, has a mean square error over the two sessions of
@@ -304,8 +306,17 @@ def repeatability(sessions: list[CometSession], min_common: int = 4) -> list[dic
     pairs = []
     for i, first in enumerate(sessions):
         for second in sessions[i + 1:]:
-            index = {key: k for k, key in enumerate(keys(first))}
-            common = [(index[key], k) for k, key in enumerate(keys(second)) if key in index]
+            # the j-th occurrence of a configuration in one session pairs with its j-th in the other
+            occurrences: dict = {}
+            for k, key in enumerate(keys(first)):
+                occurrences.setdefault(key, []).append(k)
+            seen: dict = {}
+            common = []
+            for k, key in enumerate(keys(second)):
+                j = seen.get(key, 0)
+                seen[key] = j + 1
+                if j < len(occurrences.get(key, ())):
+                    common.append((occurrences[key][j], k))
             if len(common) < min_common:
                 continue
             a = first.tip_positions[[k for k, _ in common]]

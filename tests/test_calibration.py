@@ -197,6 +197,10 @@ def test_calibrate_rejects_bad_arguments():
         calibrate(robot, joints, tips, fit=("curvature", "curvature[1]"))
     with pytest.raises(ValueError, match="needs gravity="):
         calibrate(robot, joints, tips, fit=("gravity_direction",))
+    with pytest.raises(ValueError, match="'tip_mass' takes no tube index"):
+        calibrate(robot, joints, tips, fit=("tip_mass[0]",), gravity=jnp.array([0.0, 0.0, -9.8]))
+    with pytest.raises(ValueError, match="tip_mass: a tip mass needs gravity="):
+        calibrate(robot, joints, tips, tip_mass=0.01)
     with pytest.raises(ValueError, match=r"measured_tip_positions: expected shape \(4, 3\)"):
         calibrate(robot, joints, tips[:3])
     with pytest.raises(ValueError, match="weights"):
@@ -211,7 +215,8 @@ def test_calibrate_rejects_bad_arguments():
 
 def test_a_measurement_whose_solve_fails_is_left_out_and_the_fit_goes_on():
     # one measurement under a tip force no shooting solve survives (1 kN on nylon tubes): it must be
-    # reported unused, not turn the derivatives into NaN (lineax raises on them) or spoil the fit
+    # reported unused, not turn the derivatives into NaN (lineax raises on them) or spoil the fit,
+    # also while a rotation offset is fitted (the left-out measurement is solved at aligned planes)
     robot = nylon_robot(TRUTH["curvatures"])
     sub = ctr.Robot(robot.tubes[:2])
     rng = np.random.default_rng(5)
@@ -222,15 +227,19 @@ def test_a_measurement_whose_solve_fails_is_left_out_and_the_fit_goes_on():
     force[3] = [1e3, 0.0, 0.0]
     loads = ctr.Loads(tip_force=jnp.asarray(force))
     solver = ctr.ShootingSolver(num_steps=16, max_newton_steps=12)
-    true_tips = np.asarray(jax.vmap(lambda j: ctr.solve(sub, j, solver=solver, samples="tip").tip_position)(joints))
+    offset = jnp.asarray([0.0, 0.15])
+    true_tips = np.asarray(jax.vmap(lambda j: ctr.solve(sub, ctr.Joints(j.translation, j.rotation + offset),
+                                                        solver=solver, samples="tip").tip_position)(joints))
     start = ctr.Robot([eqx.tree_at(lambda t: t.section_curvatures, t, 1.1 * t.section_curvatures) for t in sub.tubes])
-    cal = calibrate(start, joints, jnp.asarray(true_tips), fit=("curvature",), loads=loads, solver=solver)
+    cal = calibrate(start, joints, jnp.asarray(true_tips), fit=("curvature", "rotation_offset[1]"), loads=loads,
+                    solver=solver)
     used = np.asarray(cal.used)
     assert not used[3] and used.sum() == m - 1
     assert np.all(np.isfinite(np.asarray(cal.covariance)))
     # the other seven measurements (no load) are fitted exactly
     np.testing.assert_allclose(cal.parameters["curvature"], [float(jnp.linalg.norm(t.section_curvatures[-1]))
                                                              for t in sub.tubes], rtol=1e-6)
+    np.testing.assert_allclose(cal.parameters["rotation_offset"], offset, atol=1e-7)
 
 
 def test_translation_offsets_that_break_the_nesting_order_are_rejected_steps_not_errors():
