@@ -448,95 +448,16 @@ class GridAxis:
         self.long_name = f"{what}, {owner}"
 
 
-def _next_power_of_two(n: int) -> int:
-    return 1 << max(n - 1, 0).bit_length()
-
-
-def _batch_size(total: int, chunk_size: int) -> int:
-    """Configurations per compiled batch: `chunk_size`, or the next power of two above a smaller total (so
-    that few batch shapes, hence few compilations, occur)."""
-    return max(1, min(int(chunk_size), _next_power_of_two(total)))
-
-
-@functools.cache
-def _chunk_solver():
-    """`jit(vmap(solve))` over joints and tip loads (one compilation per batch size and robot structure,
-    cached across calls): `(robot, base_loads, solver, translation (B, N), rotation (B, N), tip_force
-    (B, 3), tip_moment (B, 3)) -> Equilibrium` with a leading batch dimension."""
-    import equinox as eqx
-    import jax
-
-    from ctr_jax._joints import Joints
-    from ctr_jax._shooting import solve as solve_equilibrium
-
-    def one(robot, base_loads, solver, translation, rotation, tip_force, tip_moment):
-        loads = eqx.tree_at(lambda x: (x.tip_force, x.tip_moment), base_loads, (tip_force, tip_moment))
-        return solve_equilibrium(robot, Joints(translation, rotation), loads, solver=solver)
-
-    return eqx.filter_jit(jax.vmap(one, in_axes=(None, None, None, 0, 0, 0, 0)))
-
-
-def _solve_chunks(robot, base_loads, solver, arrays, batch: int, extract: Callable, progress=None):
-    """Solve the M configurations `arrays = (translation, rotation, tip_force, tip_moment)` in batches of
-    `batch` (the last one padded by repeating its last point); `extract(equilibria)` picks what to keep
-    of every batch. Returns the kept PyTree with numpy leaves of leading size M."""
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-
-    total = arrays[0].shape[0]
-    solver_fn = _chunk_solver()
-    pieces = []
-    for start in range(0, total, batch):
-        count = min(batch, total - start)
-        index = np.minimum(np.arange(start, start + batch), total - 1)
-        equilibria = solver_fn(robot, base_loads, solver, *(jnp.asarray(a[index]) for a in arrays))
-        pieces.append(jax.tree_util.tree_map(lambda x, n=count: np.asarray(x)[:n], extract(equilibria)))
-        if progress is not None:
-            progress(count)
-    return jax.tree_util.tree_map(lambda *x: np.concatenate(x), *pieces)
-
-
-def _sweep_fields(eq) -> dict[str, Any]:
-    return {"tip_position": eq.tip_position, "tip_rotation": eq.tip_rotation, "tube_twist": eq.tube_twist,
-            "converged": eq.converged, "num_newton_steps": eq.num_newton_steps,
-            "base_force": eq.internal_force[:, 0], "base_moment": eq.internal_moment[:, 0]}
-
-
-@functools.cache
-def _validity_checker():
-    import equinox as eqx
-    import jax
-
-    from ctr_jax._joints import Joints
-    from ctr_jax._shooting import _configuration_flags
-
-    def one(robot, loads, translation, rotation):
-        return _configuration_flags(robot, Joints(translation, rotation), loads)
-
-    return eqx.filter_jit(jax.vmap(one, in_axes=(None, None, 0, 0)))
-
-
-def _configuration_messages(robot, loads) -> list[str]:
-    import jax.numpy as jnp
-
-    from ctr_jax._joints import Joints
-    from ctr_jax._shooting import _configuration_checks
-
-    zeros = jnp.zeros(robot.num_tubes)
-    return [message for _, message in _configuration_checks(robot, Joints(zeros, zeros), loads)]
-
-
 def solve_grid(robot, base_loads, solver, translation, rotation, tip_force, tip_moment, *,
-               chunk_size=_DEFAULT_CHUNK,
-               progress: Callable[[int], None] | None = None) -> dict[str, Any]:
-    """Batched equilibria of M configurations, in chunks of `jit(vmap(ctr.solve))`.
+               chunk_size=_DEFAULT_CHUNK, progress: bool = False) -> dict[str, Any]:
+    """Batched equilibria of M configurations by `ctr.sweep` (chunks, refilling slots, a retry with
+    load ramping for the failures).
 
     **Arguments:**
     - `robot`, `base_loads` (its tip force and moment are replaced per point), `solver`.
     - `translation`, `rotation`: (M, N) m and rad; `tip_force`, `tip_moment`: (M, 3) N and N m.
-    - `chunk_size`: configurations per compiled batch (the last chunk is padded).
-    - `progress`: called with the number of configurations finished after every chunk.
+    - `chunk_size`: configurations per compiled batch; `progress`: show `ctr.sweep`'s progress bar
+      (stderr).
 
     Points whose joints break the solver's rules (nesting, tube ends) are not solved: `valid` is False,
     `converged` False and the outputs NaN there; `invalid_reason` names the first broken rule.
@@ -544,33 +465,38 @@ def solve_grid(robot, base_loads, solver, translation, rotation, tip_force, tip_
     **Returns:** numpy arrays: `tip_position` (M, 3) m, `tip_rotation` (M, 3, 3), `tube_twist` (M, N) rad,
     `converged` (M,), `valid` (M,), `num_newton_steps` (M,), `base_force` (M, 3) N, `base_moment` (M, 3) N m.
     """
+    import equinox as eqx
+    import jax
     import jax.numpy as jnp
     import numpy as np
 
-    arrays = [np.asarray(a, float) for a in (translation, rotation, tip_force, tip_moment)]
-    total = arrays[0].shape[0]
-    checks = np.asarray(_validity_checker()(robot, base_loads, jnp.asarray(arrays[0]),
-                                            jnp.asarray(arrays[1])))
-    valid = np.all(checks, axis=1)
-    reason = None
-    if not np.all(valid):
-        messages = _configuration_messages(robot, base_loads)
-        first = int(np.argmin(valid))
-        reason = messages[int(np.argmin(checks[first]))]
-        if not np.any(valid):
-            raise CLIError(f"no grid point has valid joints: {reason}")
-        fallback = int(np.argmax(valid))
-        for array in arrays[:2]:
-            array[~valid] = array[fallback]
-    result = _solve_chunks(robot, base_loads, solver, arrays, _batch_size(total, chunk_size), _sweep_fields,
-                           progress)
-    for key, value in result.items():
-        if value.dtype.kind == "f":
-            value[~valid] = np.nan
-    result["converged"] = result["converged"] & valid
-    result["valid"] = valid
-    result["invalid_reason"] = reason
-    return result
+    from ctr_jax._joints import Joints
+    from ctr_jax._shooting import _configuration_checks
+    from ctr_jax._sweep import sweep as sweep_equilibria
+
+    joints = Joints(jnp.asarray(translation, float), jnp.asarray(rotation, float))
+    loads = eqx.tree_at(lambda x: (x.tip_force, x.tip_moment), base_loads,
+                        (jnp.asarray(tip_force, float), jnp.asarray(tip_moment, float)))
+
+    def first_broken_rule(k: int) -> str:
+        point_loads = eqx.tree_at(lambda x: (x.tip_force, x.tip_moment), loads,
+                                  (loads.tip_force[k], loads.tip_moment[k]))
+        checks = _configuration_checks(robot, jax.tree.map(lambda x: x[k], joints), point_loads)
+        return next(message for ok, message in checks if not bool(ok))
+
+    try:
+        result = sweep_equilibria(robot, joints, loads, solver=solver, chunk_size=chunk_size, progress=progress)
+    except ValueError as error:
+        if "no element of the batch passes" not in str(error):
+            raise
+        raise CLIError(f"no grid point has valid joints: {first_broken_rule(0)}") from None
+    valid = np.asarray(result.valid)
+    reason = None if np.all(valid) else first_broken_rule(int(np.argmin(valid)))
+    eq = result.equilibrium
+    return {"tip_position": np.asarray(eq.tip_position), "tip_rotation": np.asarray(eq.tip_rotation),
+            "tube_twist": np.asarray(eq.tube_twist), "converged": np.asarray(eq.converged) & valid,
+            "num_newton_steps": np.asarray(eq.num_newton_steps), "base_force": np.asarray(eq.base_force),
+            "base_moment": np.asarray(eq.base_moment), "valid": valid, "invalid_reason": reason}
 
 
 def sweep_dataset(setup: _Setup, axes: Sequence[GridAxis], *, chunk_size: int = _DEFAULT_CHUNK,
@@ -611,16 +537,9 @@ def sweep_dataset(setup: _Setup, axes: Sequence[GridAxis], *, chunk_size: int = 
         else:
             columns[axis.kind][:, axis.index] = flat
 
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
     started = time.perf_counter()
-    with Progress(TextColumn("solving"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  console=Console(stderr=True), disable=not show_progress, transient=False) as bar:
-        task = bar.add_task("sweep", total=total)
-        out = solve_grid(setup.robot, setup.loads, setup.solver, columns["translation"], columns["rotation"],
-                         columns["tip_force"], columns["tip_moment"], chunk_size=chunk_size,
-                         progress=lambda done: bar.advance(task, done))
+    out = solve_grid(setup.robot, setup.loads, setup.solver, columns["translation"], columns["rotation"],
+                     columns["tip_force"], columns["tip_moment"], chunk_size=chunk_size, progress=show_progress)
     elapsed = time.perf_counter() - started
 
     dims = tuple(names)
@@ -795,12 +714,14 @@ def demo(
     tube_profiles_x.png (tube angles and torsion along the arc length under y and x tip forces, as the
     paper's Figs. 6-7), workspace.nc and workspace.png (both base rotations swept, unloaded).
     """
+    import jax.numpy as jnp
     import numpy as np
     from rich.console import Console
     from rich.table import Table
 
     from ctr_jax._loads import Loads
     from ctr_jax._plot import plot_backbone, plot_sweep, plot_tube_profiles, save_figure, unbatch
+    from ctr_jax._sweep import sweep as sweep_equilibria
 
     if grid_size < 2:
         raise CLIError(f"--grid-size: must be >= 2, got {grid_size}")
@@ -814,16 +735,14 @@ def demo(
     for column in ("F [N]", "x [mm]", "y [mm]", "z [mm]", "twist outer [deg]", "twist inner [deg]",
                    "converged"):
         table.add_column(column, justify="right")
-    # the load cases go through the sweep's compiled batch (same batch size): one compilation in all
+    # the load cases side by side (one batch), with backbones for the figures
     keys = list(_DEMO_CASES)
     case_loads = {key: setup.file.loads[key] for key in keys}
-    batch = _batch_size(grid_size**2, _DEFAULT_CHUNK)
-    arrays = (np.tile(np.asarray(setup.joints.translation), (len(keys), 1)),
-              np.tile(np.asarray(setup.joints.rotation), (len(keys), 1)),
-              np.stack([np.asarray(case_loads[k].tip_force) for k in keys]),
-              np.stack([np.asarray(case_loads[k].tip_moment) for k in keys]))
-    batched = _solve_chunks(robot, Loads(), setup.solver, arrays, batch, lambda eqs: eqs)
-    equilibria = dict(zip(keys, unbatch(batched)))
+    batched = sweep_equilibria(robot, setup.joints,
+                               Loads(tip_force=jnp.stack([case_loads[k].tip_force for k in keys]),
+                                     tip_moment=jnp.stack([case_loads[k].tip_moment for k in keys])),
+                               solver=setup.solver, samples="backbone", progress=False)
+    equilibria = dict(zip(keys, unbatch(batched.equilibrium)))
     deviations = []
     for key in keys:
         eq = equilibria[key]

@@ -149,6 +149,8 @@ def _default_chunk_size(devices) -> int:
 
 
 def _progress_bar(enabled: bool, total: int):
+    """A rich progress bar on stderr (stdout stays free for results)."""
+    from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     class _Rate(TextColumn):
@@ -157,7 +159,7 @@ def _progress_bar(enabled: bool, total: int):
             return super().render(task) if speed is None else f"{speed:,.0f} equilibria/s"
 
     progress = Progress(TextColumn("ctr.sweep"), BarColumn(), MofNCompleteColumn(), _Rate(""),
-                        TimeRemainingColumn(), disable=not enabled, transient=False)
+                        TimeRemainingColumn(), console=Console(stderr=True), disable=not enabled, transient=False)
     return progress, progress.add_task("solve", total=total)
 
 
