@@ -284,9 +284,56 @@ def error_floor(sessions: list[CometSession], model: str, solver, max_step, args
     per_session = {s.name: 1e3 * float(np.sqrt(np.mean(squared[(order == i) & used]))) for i, s in enumerate(sessions)}
     print(f"[floor, {model}] all sessions in-sample RMS {1e3 * float(cal.rms):.3f} mm: "
           + ", ".join(f"{name} {value:.2f}" for name, value in per_session.items()), flush=True)
+    hysteresis = hysteresis_test(sessions, cal, order)
+    print(f"[floor, {model}] direction of the last moves explains {hysteresis['explained_rms_mm']:.2f} mm RMS of "
+          f"{hysteresis['residual_rms_mm']:.2f} mm (shuffled: {hysteresis['shuffled_mean_mm']:.2f} on average, "
+          f"{hysteresis['shuffled_95th_percentile_mm']:.2f} at the 95th percentile)", flush=True)
     return {"model": model, "rms_mm": 1e3 * float(cal.rms), "per_session_rms_mm": per_session,
+            "hysteresis": hysteresis,
             "parameters": summary(cal, setting, sessions, MODELS[model], None)["parameters"],
             "converged": bool(cal.converged), "seconds": time.perf_counter() - start}
+
+
+def last_move_signs(session: CometSession) -> np.ndarray:
+    """(K, 6): for each kept configuration, the sign (+1, -1; 0 if it never moved) of each joint's
+    (rho_1..3, theta_1..3) most recent move in the recorded sequence up to that configuration."""
+    joints = np.concatenate([session.sequence_rho, session.sequence_theta], axis=1)
+    signs = np.zeros_like(joints)
+    for p in range(1, len(joints)):
+        step = np.sign(np.round(joints[p] - joints[p - 1], 9))
+        signs[p] = np.where(step != 0, step, signs[p - 1])
+    return signs[session.index]
+
+
+def hysteresis_test(sessions: list[CometSession], cal, order, num_shuffles: int = 1000, seed: int = 0) -> dict:
+    """Do the residuals of a fit depend on the direction of the joints' last moves, as friction would
+    make them? Least-squares regression of the residuals (robot frame: rotated back by each session's
+    registration) on the six signs of `last_move_signs` and a constant; the RMS of the fitted part is
+    compared with the same regression after shuffling the signs between configurations. mm."""
+    residuals = np.asarray(cal.residuals)
+    rotations = np.asarray(cal.registration_rotation)
+    robot_frame = np.einsum("kji,kj->ki", rotations[order], residuals)
+    signs = np.zeros((len(order), 6))
+    for i, session in enumerate(sessions):
+        signs[order == i] = last_move_signs(session)
+    used = np.all(np.isfinite(robot_frame), axis=1)
+    y, x = 1e3 * robot_frame[used], signs[used]
+
+    def explained(features):
+        design = np.concatenate([features, np.ones((len(features), 1))], axis=1)
+        coefficients = np.linalg.lstsq(design, y, rcond=None)[0]
+        return float(np.sqrt(np.mean(np.sum((design @ coefficients - design[:, -1:] * coefficients[-1]) ** 2,
+                                            axis=1)))), coefficients
+
+    actual, coefficients = explained(x)
+    rng = np.random.default_rng(seed)
+    shuffled = np.array([explained(x[rng.permutation(len(x))])[0] for _ in range(num_shuffles)])
+    return {"residual_rms_mm": float(np.sqrt(np.mean(np.sum(y**2, axis=1)))), "explained_rms_mm": actual,
+            "shuffled_mean_mm": float(shuffled.mean()),
+            "shuffled_95th_percentile_mm": float(np.percentile(shuffled, 95)),
+            "p_value": float(np.mean(shuffled >= actual)),
+            "coefficients_mm": {name: coefficients[j].round(3).tolist() for j, name in
+                                enumerate(("rho1", "rho2", "rho3", "theta1", "theta2", "theta3"))}}
 
 
 def repeatability(sessions: list[CometSession], min_common: int = 4) -> list[dict]:
