@@ -42,6 +42,7 @@ from ._stability import stability as stability
 from ._sweep import COLD as COLD
 from ._sweep import NEIGHBOUR as NEIGHBOUR
 from ._sweep import RAMPED as RAMPED
+from ._sweep import ZERO_GUESS as ZERO_GUESS
 from ._sweep import Sweep as Sweep
 from ._sweep import sweep as sweep
 

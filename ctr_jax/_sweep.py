@@ -6,8 +6,9 @@ optionally sharded over several devices along the batch axis with `jax.sharding`
 code runs on one CPU, several GPUs, or several hosts after `jax.distributed.initialize()`).
 
 Every element reports how it was started (`Sweep.start`): from the default guess (`COLD`), from
-its neighbour's solution along the continuation axis (`NEIGHBOUR`), or by load ramping (`RAMPED`),
-which is retried automatically for elements that did not converge otherwise.
+its neighbour's solution along the continuation axis (`NEIGHBOUR`), by load ramping (`RAMPED`) or
+from the zero guess (`ZERO_GUESS`, no base moments); the last two are retried automatically, in that
+order, for the elements that did not converge otherwise.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from ._loads import Loads
 from ._robot import Robot
 from ._shooting import ShootingSolver, _configuration_flags, _solve_traced, solve
 
-COLD, NEIGHBOUR, RAMPED = 0, 1, 2
+COLD, NEIGHBOUR, RAMPED, ZERO_GUESS = 0, 1, 2, 3
 
 # iterations per compiled call of a cold sweep: most equilibria of the benchmark robots converge
 # within these (Newton: 2-tube 3-4, 3-tube 92% <= 8; Broyden: 2-tube <= 7, 3-tube 92% <= 12)
@@ -44,7 +45,8 @@ class Sweep(eqx.Module):
     """Result of `sweep`: arrays with the broadcast batch shape S in front.
 
     - `equilibrium`: an `Equilibrium` whose arrays have shape S + (their single-solve shape).
-    - `start` (S,) int: `COLD` (0), `NEIGHBOUR` (1) or `RAMPED` (2): how each element was started.
+    - `start` (S,) int: `COLD` (0), `NEIGHBOUR` (1), `RAMPED` (2) or `ZERO_GUESS` (3): how each element
+      was started.
     - `valid` (S,) bool: the element's joints and loads pass `ctr.solve`'s checks; invalid elements
       are not solved (NaN outputs, `converged` False) instead of stopping the whole sweep.
     - `seconds`: wall time of the whole sweep (s), compilation included.
@@ -68,6 +70,13 @@ class Sweep(eqx.Module):
 def _solve_batch(robot, joints, loads, solver, samples):
     """vmap of `solve` over a chunk; module-level so that repeated sweeps reuse the compilation."""
     return jax.vmap(lambda j, lo: solve(robot, j, lo, solver=solver, samples=samples))(joints, loads)
+
+
+@eqx.filter_jit
+def _solve_batch_zero_guess(robot, joints, loads, solver, samples):
+    """vmap of `solve` over a chunk, every solve started from the zero guess (no base moments)."""
+    zero = jnp.zeros(robot.num_tubes + 2, joints.translation.dtype)
+    return jax.vmap(lambda j, lo: solve(robot, j, lo, solver=solver, samples=samples, guess=zero))(joints, loads)
 
 
 @eqx.filter_jit
@@ -174,6 +183,7 @@ def sweep(
     devices: Sequence[jax.Device] | Mesh | None = None,
     continuation_axis: int | None = None,
     retry_with_load_steps: int = 4,
+    retry_from_zero_guess: bool = True,
     samples: Literal["backbone", "tip"] = "tip",
     steps_per_call: int | None = None,
 ) -> Sweep:
@@ -192,6 +202,12 @@ def sweep(
       (the first element of each line starts cold).
     - `retry_with_load_steps`: elements that did not converge are solved again with this many load
       ramping stages (0 disables the retry).
+    - `retry_from_zero_guess`: elements that still did not converge are solved again from the zero
+      guess (no base moments). For soft tubes with long transmissions, where the default (torsionally
+      rigid) guess can be far from the equilibrium, this finds one for many of them (e.g. the
+      `comet_nylon` preset at 2,000 random joint values: 66% converged from the default guess, 75%
+      after load ramping, 94% after this retry too); where several equilibria exist it may be another
+      one than a continuation would follow.
     - `samples`: "tip" (default; light) or "backbone".
     - `steps_per_call`: cold sweeps run at most this many Newton (Broyden) iterations per compiled
       call; an element that needs more keeps its slot and continues from its iterate in the next
@@ -242,6 +258,9 @@ def sweep(
         if retry_with_load_steps > 1:
             eq, start = _retry_ramped(robot, eq, start, flat_joints, flat_loads, solver, retry_with_load_steps,
                                       samples, chunk, sharding)
+        if retry_from_zero_guess:
+            eq, start = _retry_zero_guess(robot, eq, start, flat_joints, flat_loads, solver, samples, chunk,
+                                          sharding)
     if not valid.all():
         eq = _blank(eq, ~valid)
     eq = jax.tree_util.tree_map(lambda x: jnp.asarray(x).reshape(batch_shape + x.shape[1:]), eq)
@@ -387,15 +406,12 @@ def _continuation(robot, solver, samples, joints, loads, batch_shape, axis, chun
     return eq, start
 
 
-def _retry_ramped(robot, eq, start, joints, loads, solver, load_steps, samples, chunk, sharding):
+def _retry(eq, start, joints, loads, fn, code, chunk, sharding):
+    """Solve the elements of `eq` that did not converge again with `fn(joints, loads)` (a batched
+    solve) and keep the new equilibria that converged, marked `code` in `start`."""
     failed = np.flatnonzero(~np.asarray(eq.converged))
     if failed.size == 0:
         return eq, start
-    ramped = dataclasses.replace(solver, load_steps=load_steps)
-
-    def fn(j, lo):
-        return _solve_batch(robot, j, lo, ramped, samples)
-
     # a power of two (padded) as the batch size: few distinct shapes, so few compilations over many sweeps
     size = min(chunk, max(8, 1 << (failed.size - 1).bit_length()))
     if sharding is not None:
@@ -411,5 +427,16 @@ def _retry_ramped(robot, eq, start, joints, loads, solver, load_steps, samples, 
 
     eq = jax.tree_util.tree_map(merge, eq, again)
     start = start.copy()
-    start[chosen] = RAMPED
+    start[chosen] = code
     return eq, start
+
+
+def _retry_ramped(robot, eq, start, joints, loads, solver, load_steps, samples, chunk, sharding):
+    ramped = dataclasses.replace(solver, load_steps=load_steps)
+    return _retry(eq, start, joints, loads, lambda j, lo: _solve_batch(robot, j, lo, ramped, samples), RAMPED,
+                  chunk, sharding)
+
+
+def _retry_zero_guess(robot, eq, start, joints, loads, solver, samples, chunk, sharding):
+    return _retry(eq, start, joints, loads, lambda j, lo: _solve_batch_zero_guess(robot, j, lo, solver, samples),
+                  ZERO_GUESS, chunk, sharding)

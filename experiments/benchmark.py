@@ -124,9 +124,9 @@ def main() -> None:
     def run_sweep(solver=fast, **kwargs):
         # first call compiles; the second, identical, is the steady state
         first = ctr.sweep(robot, joints, loads, solver=solver, chunk_size=chunk, progress=False,
-                          devices=devices, retry_with_load_steps=0, **kwargs)
+                          devices=devices, retry_with_load_steps=0, retry_from_zero_guess=False, **kwargs)
         second = ctr.sweep(robot, joints, loads, solver=solver, chunk_size=chunk, progress=False,
-                           devices=devices, retry_with_load_steps=0, **kwargs)
+                           devices=devices, retry_with_load_steps=0, retry_from_zero_guess=False, **kwargs)
         return first, second
 
     first, second = run_sweep()
@@ -166,7 +166,7 @@ def main() -> None:
           f"{float(np.mean(second.converged)):.2%}; iterations mean "
           f"{float(np.mean(second.equilibrium.num_newton_steps)):.2f}")
     cold = ctr.sweep(robot, joints, loads, solver=fast, chunk_size=chunk, progress=False, devices=devices,
-                     retry_with_load_steps=0)
+                     retry_with_load_steps=0, retry_from_zero_guess=False)
     print(f"  same grid cold: {count / cold.seconds:,.0f} equilibria/s (compile included)")
 
     # 3-tube robot with staggered transitions
@@ -205,7 +205,8 @@ def main() -> None:
         print(f"3 tubes, staggered ({3 * args.num_steps} steps over 7 segments), {solver3.method}: first call "
               f"{first_seconds:.2f} s, steady state {result.seconds:.2f} s = {args.batch / result.seconds:,.0f} "
               f"equilibria/s; converged {float(np.mean(result.converged)):.2%} "
-              f"({int(np.sum(result.start == ctr.RAMPED))} after load-ramping retries); against a 384-step "
+              f"({int(np.sum(result.start == ctr.RAMPED))} after load-ramping retries, "
+              f"{int(np.sum(result.start == ctr.ZERO_GUESS))} after zero-guess retries); against a 384-step "
               f"Newton solve ({count3} samples, {np.mean(reference3.converged):.1%} of them converged): the same "
               f"equilibrium (<= 1e-3 mm) for {np.mean(distance <= 1e-3):.2%}, median error "
               f"{np.median(distance):.1e} mm")

@@ -69,14 +69,39 @@ def test_continuation_and_ramping_recover_loads_a_cold_start_fails_on():
     forces = jnp.stack([jnp.zeros(6), jnp.linspace(0.0, 5.0, 6) * ei / length**2, jnp.zeros(6)], -1)
     joints = ctr.Joints(jnp.zeros(1), jnp.zeros(1))
     loads = ctr.Loads(tip_force=forces)
-    cold = ctr.sweep(robot, joints, loads, solver=SOLVER, retry_with_load_steps=0, progress=False)
+    cold = ctr.sweep(robot, joints, loads, solver=SOLVER, retry_with_load_steps=0, retry_from_zero_guess=False,
+                     progress=False)
     assert not bool(cold.converged[-1])
     path = ctr.sweep(robot, joints, loads, solver=SOLVER, continuation_axis=0, retry_with_load_steps=0,
-                     progress=False)
+                     retry_from_zero_guess=False, progress=False)
     assert bool(np.all(path.converged))
     retried = ctr.sweep(robot, joints, loads, solver=SOLVER, progress=False)
     assert bool(np.all(retried.converged)) and retried.start[-1] == ctr.RAMPED
     np.testing.assert_allclose(retried.equilibrium.tip_position, path.equilibrium.tip_position, atol=1e-9)
+
+
+def test_elements_the_default_guess_misses_are_retried_from_the_zero_guess():
+    # soft nylon tubes with long transmissions: at these relative rotations the default (torsionally
+    # rigid) guess does not converge and the zero guess does; the sweep must say which start it used
+    tubes = [ctr.Tube.from_geometry(length, 0.05, kappa, od, id_, 1935e6, shear_modulus=1935e6 / 4)
+             for length, kappa, od, id_ in ((0.14, 12.0, 3.30e-3, 2.792e-3), (0.22, 18.0, 2.64e-3, 2.132e-3))]
+    robot = ctr.Robot(tubes)
+    translation = jnp.asarray([0.04 + 0.05 - 0.14, 0.04 + 0.05 - 0.22])  # flush ends, 90 mm exposed
+    rotation = jnp.stack([jnp.zeros(3), jnp.asarray([0.0, 0.5, -0.5])], axis=1)
+    joints = ctr.Joints(jnp.broadcast_to(translation, (3, 2)), rotation)
+    # not even the load-ramping retry finds these two (default on)
+    without = ctr.sweep(robot, joints, solver=SOLVER, retry_from_zero_guess=False, progress=False)
+    missed = ~np.asarray(without.converged)
+    np.testing.assert_array_equal(missed, [False, True, True])  # the planar one converges from either guess
+    result = ctr.sweep(robot, joints, solver=SOLVER, progress=False)
+    assert bool(np.all(result.converged))
+    np.testing.assert_array_equal(result.start, np.where(missed, ctr.ZERO_GUESS, ctr.COLD))
+    for k in np.flatnonzero(missed):
+        single = ctr.solve(robot, ctr.Joints(translation, rotation[k]), solver=SOLVER, samples="tip",
+                           guess=jnp.zeros(4))
+        np.testing.assert_allclose(result.equilibrium.tip_position[k], single.tip_position, rtol=0, atol=1e-12)
+    ok = ~missed
+    np.testing.assert_array_equal(result.equilibrium.tip_position[ok], without.equilibrium.tip_position[ok])
 
 
 def test_sweep_grid_dataset_round_trips_through_netcdf(tmp_path):
@@ -152,9 +177,9 @@ def test_refilling_slots_change_nothing_but_speed():
     for method in ("newton", "broyden"):
         solver = ctr.ShootingSolver(num_steps=24, method=method)
         whole = ctr.sweep(robot, joints, loads, solver=solver, chunk_size=24, steps_per_call=100,
-                          retry_with_load_steps=0, progress=False)
+                          retry_with_load_steps=0, retry_from_zero_guess=False, progress=False)
         pieces = ctr.sweep(robot, joints, loads, solver=solver, chunk_size=8, steps_per_call=2,
-                           retry_with_load_steps=0, progress=False)
+                           retry_with_load_steps=0, retry_from_zero_guess=False, progress=False)
         steps = np.asarray(whole.equilibrium.num_newton_steps)
         assert bool(np.all(whole.valid)) and bool(np.mean(whole.converged) > 0.8)
         assert np.sum(steps > 2) >= 12  # many slots continue over calls
