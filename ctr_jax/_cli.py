@@ -450,8 +450,8 @@ class GridAxis:
 
 def solve_grid(robot, base_loads, solver, translation, rotation, tip_force, tip_moment, *,
                chunk_size=_DEFAULT_CHUNK, progress: bool = False) -> dict[str, Any]:
-    """Batched equilibria of M configurations by `ctr.sweep` (chunks, refilling slots, a retry with
-    load ramping for the failures).
+    """Batched equilibria of M configurations by `ctr.sweep` (chunks, refilling slots, retries of the
+    failures: load ramping, then the zero guess).
 
     **Arguments:**
     - `robot`, `base_loads` (its tip force and moment are replaced per point), `solver`.
