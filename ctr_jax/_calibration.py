@@ -36,7 +36,8 @@ from jaxtyping import Array, Bool, Float, Int
 from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
-from ._shooting import ShootingSolver, _configuration_checks, _configuration_flags, solve
+from ._shooting import ShootingSolver, _configuration_flags, _first_broken_rule, solve
+from ._sweep import _flatten_loads
 
 #: Robot parameters `calibrate` can fit, per tube (`"name"`: every tube, `"name[i]"`: tube i only,
 #: `"name[i,j]"`: one parameter shared by tubes i and j).
@@ -544,7 +545,7 @@ def _groups(robot: Robot, joints, loads) -> tuple[_Group, ...]:
             raise ValueError(f"loads[{index}]: batched loads must have a leading axis of length M = {m}, got "
                              f"{group_loads.tip_force.shape[0]}")
         if batched:  # the fields given unbatched apply to every measurement
-            group_loads = _broadcast_loads(group_loads, m)
+            group_loads = _flatten_loads(group_loads, (m,))
         groups.append(_Group(group_joints, group_loads, batched, n))
     return tuple(groups)
 
@@ -555,26 +556,12 @@ def _check_configurations(robot: Robot, groups) -> None:
         sub_robot = Robot(robot.tubes[: group.num_tubes])
         in_axes = (0, 0 if group.loads_batched else None)
         checks = jax.vmap(partial(_configuration_flags, sub_robot), in_axes=in_axes)(group.joints, group.loads)
-        failing = np.argwhere(~np.asarray(checks))
+        failing = np.flatnonzero(~np.all(np.asarray(checks), axis=1))
         if failing.size:
-            k, which = failing[0]
+            k = int(failing[0])
             loads = jax.tree.map(lambda x: x[k], group.loads) if group.loads_batched else group.loads
-            message = _configuration_checks(sub_robot, jax.tree.map(lambda x: x[k], group.joints), loads)[which][1]
+            message = _first_broken_rule(sub_robot, jax.tree.map(lambda x: x[k], group.joints), loads)
             raise ValueError(f"joints[{index}] (or loads), measurement {k}: {message}")
-
-
-_LOAD_FIELD_RANKS = {"tip_force": 1, "tip_moment": 1, "point_force_positions": 1, "point_forces": 2,
-                     "distributed_force": 1, "distributed_moment": 1, "tube_distributed_force": 2}
-
-
-def _broadcast_loads(loads: Loads, m: int) -> Loads:
-    """`loads` with every field that has no batch axis repeated along a leading axis of length m."""
-    for name, rank in _LOAD_FIELD_RANKS.items():
-        value = getattr(loads, name)
-        if value is not None and value.ndim == rank:
-            loads = eqx.tree_at(lambda x, name=name: getattr(x, name), loads,
-                                jnp.broadcast_to(value, (m,) + value.shape))
-    return loads
 
 
 def calibrate(

@@ -471,7 +471,7 @@ def solve_grid(robot, base_loads, solver, translation, rotation, tip_force, tip_
     import numpy as np
 
     from ctr_jax._joints import Joints
-    from ctr_jax._shooting import _configuration_checks
+    from ctr_jax._shooting import _first_broken_rule
     from ctr_jax._sweep import sweep as sweep_equilibria
 
     joints = Joints(jnp.asarray(translation, float), jnp.asarray(rotation, float))
@@ -481,8 +481,7 @@ def solve_grid(robot, base_loads, solver, translation, rotation, tip_force, tip_
     def first_broken_rule(k: int) -> str:
         point_loads = eqx.tree_at(lambda x: (x.tip_force, x.tip_moment), loads,
                                   (loads.tip_force[k], loads.tip_moment[k]))
-        checks = _configuration_checks(robot, jax.tree.map(lambda x: x[k], joints), point_loads)
-        return next(message for ok, message in checks if not bool(ok))
+        return _first_broken_rule(robot, jax.tree.map(lambda x: x[k], joints), point_loads)
 
     try:
         result = sweep_equilibria(robot, joints, loads, solver=solver, chunk_size=chunk_size, progress=progress)

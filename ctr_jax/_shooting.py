@@ -199,6 +199,13 @@ def _configuration_flags(robot: Robot, joints: Joints, loads: Loads) -> jax.Arra
     return jnp.stack([jnp.asarray(condition) for condition, _ in _configuration_checks(robot, joints, loads)])
 
 
+def _first_broken_rule(robot: Robot, joints: Joints, loads: Loads) -> str | None:
+    """The message of the first rule of `_configuration_checks` that concrete (unbatched) joints and
+    loads break, or None."""
+    return next((message for condition, message in _configuration_checks(robot, joints, loads)
+                 if not bool(condition)), None)
+
+
 def _configuration_checks(robot: Robot, joints: Joints, loads: Loads):
     """(condition that must hold, message) pairs that involve joint and load values."""
     beta = joints.translation
