@@ -5,6 +5,7 @@ Units: m, N m^2 (stiffness), 1/m (curvature), kg/m (linear density). Tube order:
 
 from __future__ import annotations
 
+import copy
 import math
 
 import equinox as eqx
@@ -31,6 +32,11 @@ class Tube(eqx.Module):
     - `bending_stiffness`: EI (N m^2), > 0. `torsional_stiffness`: GJ (N m^2), > 0.
     - `outer_diameter`, `inner_diameter`: m, NaN when unknown (used for nesting checks and weight).
     - `linear_density`: mass per unit length (kg/m), >= 0; only gravity loads use it.
+    - `name`: optional label (a string, or None), static: shown by `print`, written to robot files.
+      Robot files pass their tube names through. Part of the pytree structure (like any static field):
+      robots that differ only in names compile separately under `jax.jit`.
+
+    `print(tube)` shows a one-line summary in mm, 1/m and N m^2.
     """
 
     length: Float[Array, ""]
@@ -41,6 +47,7 @@ class Tube(eqx.Module):
     outer_diameter: Float[Array, ""]
     inner_diameter: Float[Array, ""]
     linear_density: Float[Array, ""]
+    name: str | None = eqx.field(static=True, default=None)
 
     def __init__(
         self,
@@ -53,7 +60,11 @@ class Tube(eqx.Module):
         outer_diameter=math.nan,
         inner_diameter=math.nan,
         linear_density=0.0,
+        name=None,
     ):
+        if name is not None and not isinstance(name, str):
+            raise TypeError(f"Tube.name: expected a string or None, got {name!r}")
+        self.name = name
         length = as_float_array(length, "Tube.length", ())
         curved_length = as_float_array(curved_length, "Tube.curved_length", ())
         curvature = as_float_array(curvature, "Tube.curvature", ())
@@ -145,6 +156,7 @@ class Tube(eqx.Module):
         shear_modulus=None,
         poisson_ratio=None,
         density=0.0,
+        name=None,
     ) -> Tube:
         """A tube from its cross-section and material: EI = E I, GJ = G J with
         I = pi (D^4 - d^4) / 64, J = 2 I, and G = E / (2 (1 + nu)) when `poisson_ratio` is given.
@@ -183,7 +195,27 @@ class Tube(eqx.Module):
             outer_diameter=od,
             inner_diameter=id_,
             linear_density=rho * area,
+            name=name,
         )
+
+    def with_name(self, name: str | None) -> Tube:
+        """A copy of this tube with another `name` (the arrays are shared)."""
+        if name is not None and not isinstance(name, str):
+            raise TypeError(f"Tube.name: expected a string or None, got {name!r}")
+        tube = copy.copy(self)
+        object.__setattr__(tube, "name", name)
+        return tube
+
+    def __repr__(self) -> str:
+        if not is_concrete(self):
+            return f"Tube(name={self.name!r}, traced)"
+        row = _tube_row(self)
+        label = f"{self.name!r}, " if self.name is not None else ""
+        return (f"Tube({label}L = {row['L [mm]']} mm, precurvature {row['precurvature']}, EI = {row['EI [N m^2]']} "
+                f"N m^2, GJ = {row['GJ [N m^2]']} N m^2, OD/ID = {row['OD/ID [mm]']} mm, "
+                f"{row['mass [g/m]']} g/m)")
+
+    __str__ = __repr__
 
 
 class Robot(eqx.Module):
@@ -193,6 +225,8 @@ class Robot(eqx.Module):
     each inner tube is at least as long as the tube around it (otherwise no joint values can put its
     distal end at or beyond the outer tube's), and, where diameters are known, an inner tube's outer
     diameter is below its outer tube's inner diameter.
+
+    `print(robot)` shows one row per tube (lengths in mm, precurvature in 1/m, stiffness in N m^2).
     """
 
     tubes: tuple[Tube, ...]
@@ -225,6 +259,16 @@ class Robot(eqx.Module):
         return len(self.tubes)
 
     @property
+    def tube_names(self) -> tuple[str, ...]:
+        """Each tube's `name`, or `tube{i}` where it has none."""
+        return tuple(t.name if t.name is not None else f"tube{i}" for i, t in enumerate(self.tubes))
+
+    def __repr__(self) -> str:
+        return robot_summary(self)
+
+    __str__ = __repr__
+
+    @property
     def lengths(self) -> Float[Array, " N"]:
         return jnp.stack([t.length for t in self.tubes])
 
@@ -239,3 +283,54 @@ class Robot(eqx.Module):
     @property
     def linear_density(self) -> Float[Array, " N"]:
         return jnp.stack([t.linear_density for t in self.tubes])
+
+
+# --------------------------------------------------------------------------------------- summaries
+
+def describe_precurvature(tube: Tube) -> str:
+    """The precurvature profile in words, e.g. `0-24 mm: straight; 24-84 mm: 16.67 1/m`, measured from
+    the tube's proximal end (kappa_x; `(kappa_x, kappa_y)` where kappa_y is not 0)."""
+    starts = np.asarray(tube.section_starts, float) * 1e3
+    kappa = np.asarray(tube.section_curvatures, float)
+    ends = np.append(starts[1:], float(tube.length) * 1e3)
+    parts = []
+    for start, end, (kx, ky) in zip(starts, ends, kappa):
+        if end <= start:  # an empty section (e.g. a tube curved over its whole length)
+            continue
+        if kx == 0 and ky == 0:
+            value = "straight"
+        elif ky == 0:
+            value = f"{kx:.4g} 1/m"
+        else:
+            value = f"({kx:.4g}, {ky:.4g}) 1/m"
+        if parts and parts[-1][2] == value:  # merge equal neighbours
+            parts[-1] = (parts[-1][0], end, value)
+        else:
+            parts.append((start, end, value))
+    return "; ".join(f"{a:g}-{b:g} mm: {v}" for a, b, v in parts)
+
+
+def _tube_row(tube: Tube) -> dict[str, str]:
+    od, id_ = float(tube.outer_diameter) * 1e3, float(tube.inner_diameter) * 1e3
+    return {
+        "L [mm]": f"{float(tube.length) * 1e3:g}",
+        "precurvature": describe_precurvature(tube),
+        "EI [N m^2]": f"{float(tube.bending_stiffness):.4g}",
+        "GJ [N m^2]": f"{float(tube.torsional_stiffness):.4g}",
+        "OD/ID [mm]": "-" if math.isnan(od) else f"{od:g}/{'-' if math.isnan(id_) else f'{id_:g}'}",
+        "mass [g/m]": f"{float(tube.linear_density) * 1e3:.4g}",
+    }
+
+
+def robot_summary(robot: Robot) -> str:
+    """The text of `print(robot)`: one row per tube, outermost first, in mm, 1/m, N m^2 and g/m."""
+    header = f"Robot: {robot.num_tubes} tube{'s' if robot.num_tubes != 1 else ''}, outermost first"
+    if not is_concrete(robot):
+        return header + " (traced values)"
+    rows = [{"tube": name, **_tube_row(tube)} for name, tube in zip(robot.tube_names, robot.tubes)]
+    columns = list(rows[0])
+    widths = {c: max(len(c), *(len(r[c]) for r in rows)) for c in columns}
+    lines = [header, "  " + "  ".join(c.ljust(widths[c]) for c in columns)]
+    lines += ["  " + "  ".join(r[c].ljust(widths[c]) for c in columns) for r in rows]
+    lines.append("  precurvature: from each tube's proximal end, kappa_x in its own material frame")
+    return "\n".join(line.rstrip() for line in lines)

@@ -200,8 +200,11 @@ def parse_robot_toml(text: str, where: str = "<string>", default_name: str = "ro
     tubes, tube_names = [], []
     for index, table in enumerate(tubes_data):
         key = f"tubes[{index}]"
-        tubes.append(_tube(table, where, key))
-        tube_names.append(_string(table, "name", where, key, f"tube{index}"))
+        tube = _tube(table, where, key)
+        if "name" in table:  # the file's tube names go into the tubes (Tube.name)
+            tube = tube.with_name(_string(table, "name", where, key, None))
+        tubes.append(tube)
+        tube_names.append(tube.name if tube.name is not None else f"tube{index}")
     if len(set(tube_names)) != len(tube_names):
         raise RobotFileError(f"{where}: tubes: tube names must be unique (got {tube_names})")
     robot = _wrap(lambda: Robot(tubes=tubes), where, "tubes")
@@ -472,7 +475,8 @@ def save_robot(
     - `joints`, `loads`: `{name: ctr.Joints}` and `{name: ctr.Loads}` without batch dimensions; names are
       TOML keys. Rotations are written in rad (exact round trip) with the degrees in a comment; a
       `tube_distributed_force` (e.g. from `ctr.gravity_force`) is written as its (N, 3) array.
-    - `name`, `description`, `tube_names`: free text (default name: the file's stem).
+    - `name`, `description`, `tube_names`: free text (default name: the file's stem; default tube names:
+      each tube's `Tube.name`; unnamed tubes of a robot without names are written without a name).
     """
     path = Path(path)
     text = robot_to_toml(robot, joints=joints, loads=loads, name=path.stem if name is None else name,
@@ -492,7 +496,8 @@ def robot_to_toml(
     """The TOML text `save_robot` writes (see there)."""
     if not isinstance(robot, Robot):
         raise TypeError(f"save_robot: robot: expected a ctr.Robot, got {type(robot).__name__}")
-    tube_names = tuple(tube_names) if tube_names else tuple(f"tube{i}" for i in range(robot.num_tubes))
+    named = bool(tube_names) or any(t.name is not None for t in robot.tubes)
+    tube_names = tuple(tube_names) if tube_names else robot.tube_names  # Tube.name, else tube{i}
     if len(tube_names) != robot.num_tubes:
         raise ValueError(f"save_robot: tube_names: expected {robot.num_tubes} names, got {len(tube_names)}")
     lines = ["# ctr_jax robot file: SI units (m, rad, N, N m, N m^2, 1/m, kg/m); tubes outermost first.",
@@ -500,7 +505,7 @@ def robot_to_toml(
     if description:
         lines.append(f"description = {_toml_string(description)}")
     for tube, tube_name in zip(robot.tubes, tube_names):
-        lines += ["", "[[tubes]]", f"name = {_toml_string(tube_name)}"]
+        lines += ["", "[[tubes]]"] + ([f"name = {_toml_string(tube_name)}"] if named else [])
         lines += [_assignment(k, v) for k, v in _tube_fields(tube)]
     for set_name, joint_set in (joints or {}).items():
         if not isinstance(joint_set, Joints):

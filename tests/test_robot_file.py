@@ -29,6 +29,11 @@ def assert_same_tree(a, b):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
+def named(robot, names):
+    """`robot` with these tube names (a robot file passes its names into Tube.name)."""
+    return ctr.Robot(tubes=[tube.with_name(name) for tube, name in zip(robot.tubes, names)])
+
+
 def test_presets_are_listed_and_load():
     assert {"huang2017", "nitinol3", "comet_nylon"} <= set(list_presets())
     for name in list_presets():
@@ -40,7 +45,7 @@ def test_presets_are_listed_and_load():
 
 def test_huang2017_preset_is_the_papers_robot():
     content = load_robot_file("huang2017")
-    assert_same_tree(content.robot, reference_robot())
+    assert_same_tree(content.robot, named(reference_robot(), ("outer", "inner")))
     for tube in content.robot.tubes:
         assert float(tube.length) == REFERENCE_LENGTH
         assert float(tube.section_curvatures[1, 0]) == REFERENCE_KAPPA
@@ -112,7 +117,7 @@ def test_general_robot_round_trips_and_solves_the_same(tmp_path):
     save_robot(robot, path, joints=joints, loads=loads, description='quotes " and \\ and ü',
                tube_names=("o", "i"))
     content = load_robot_file(path)
-    assert_same_tree(content.robot, robot)
+    assert_same_tree(content.robot, named(robot, ("o", "i")))
     assert_same_tree(content.joints["a"], joints["a"])
     assert_same_tree(content.loads["mixed"], loads["mixed"])
     assert content.description == 'quotes " and \\ and ü' and content.name == "general"
@@ -215,3 +220,27 @@ def test_save_rejects_batched_joints(tmp_path):
     batched = ctr.Joints(jnp.zeros((3, 2)), jnp.zeros((3, 2)))
     with pytest.raises(ValueError, match=r"joints\['b'\]: expected arrays of shape \(2,\)"):
         save_robot(reference_robot(), tmp_path / "x.toml", joints={"b": batched})
+
+
+def test_tube_names_pass_through_files_and_print_readably(tmp_path):
+    content = load_robot_file("nitinol3")
+    robot = content.robot
+    assert tuple(t.name for t in robot.tubes) == ("outer", "middle", "inner") == content.tube_names
+    assert robot.tube_names == content.tube_names
+    text = str(robot)
+    assert text.splitlines()[0] == "Robot: 3 tubes, outermost first"
+    assert "L [mm]" in text and "EI [N m^2]" in text and "OD/ID [mm]" in text
+    row = next(line for line in text.splitlines() if line.strip().startswith("outer"))
+    assert "100" in row and "0-60 mm: straight; 60-100 mm: 6.667 1/m" in row and "2/1.7" in row
+    assert "Tube('inner', L = 250 mm" in repr(robot.tubes[2])
+    # names survive a save and load; an unnamed robot stays unnamed
+    path = tmp_path / "named.toml"
+    save_robot(robot, path)
+    assert load_robot_file(path).robot.tube_names == ("outer", "middle", "inner")
+    unnamed = ctr.Robot(tubes=[t.with_name(None) for t in robot.tubes])
+    assert unnamed.tube_names == ("tube0", "tube1", "tube2") and "tube1" in str(unnamed)
+    save_robot(unnamed, path)
+    assert "name = " not in path.read_text().split("[[tubes]]", 1)[1]
+    assert_same_tree(load_robot(path), unnamed)
+    with pytest.raises(TypeError, match="Tube.name"):
+        ctr.Tube(0.1, 0.05, 10.0, 0.02, 0.015, name=3)
