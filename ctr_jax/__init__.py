@@ -13,6 +13,7 @@ from ._comet_data import load_comet_session as load_comet_session
 from ._derivatives import compliance as compliance
 from ._derivatives import jacobian as jacobian
 from ._derivatives import stiffness as stiffness
+from ._diagnostics import diagnose as diagnose
 from ._energy import EnergySolution as EnergySolution
 from ._energy import SaddleFreeNewton as SaddleFreeNewton
 from ._energy import potential_energy as potential_energy
@@ -21,6 +22,7 @@ from ._equilibrium import Equilibrium as Equilibrium
 from ._grid import sweep_grid as sweep_grid
 from ._integrate import RK4 as RK4
 from ._joints import Joints as Joints
+from ._joints import UnitWarning as UnitWarning
 from ._loads import STANDARD_GRAVITY as STANDARD_GRAVITY
 from ._loads import Loads as Loads
 from ._loads import gravity_force as gravity_force
@@ -57,3 +59,7 @@ def __getattr__(name):  # the plotting functions import matplotlib on first use,
 
         return getattr(_plot, name)
     raise AttributeError(f"module 'ctr_jax' has no attribute {name!r}")
+
+
+def __dir__():  # the lazy plotting functions too, for tab completion and dir(ctr_jax)
+    return sorted(set(globals()) | set(_PLOTTING))

@@ -284,10 +284,14 @@ def test_robot_rejects_diameters_that_do_not_nest(inner_od):
         ((0.0, 0.0), (0.0, math.inf), "Joints.rotation"),
         ((0.0, 0.0), (0.0, 0.0, 0.0), "Joints.rotation"),
         ((0.0, 0.0, 0.0), (0.0, 0.0), "Joints.rotation"),
+        ((0.0,), (0.0, 0.0, 0.0), "Joints.rotation"),  # the tube axis never broadcasts
+        (((0.0, 0.0),) * 3, ((0.0, 0.0),) * 2, "Joints.rotation"),  # batch dimensions 3 and 2
+        ((0.0, 0.0), 0.0, "Joints.rotation"),
         (0.0, 0.0, "Joints.translation"),
     ],
     ids=["beta-positive", "beta-slightly-positive", "beta-nan", "beta-inf", "alpha-nan", "alpha-inf",
-         "alpha-longer", "alpha-shorter", "scalars"],
+         "alpha-longer", "alpha-shorter", "one-beta-for-three-tubes", "batches-differ", "alpha-scalar",
+         "scalars"],
 )
 def test_joints_reject_bad_values(translation, rotation, name):
     with pytest.raises(ValueError, match=field(name)):
