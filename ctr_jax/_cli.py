@@ -65,8 +65,67 @@ def _main(
 
 
 def main() -> None:
-    """Entry point of the `ctr-jax` script."""
+    """Entry point of the `ctr-jax` script: JAX's persistent compilation cache on (see
+    `_enable_compilation_cache`), then the command."""
+    _enable_compilation_cache()
     app()
+
+
+_CACHE_OFF = ("", "0", "off", "none", "false", "no")
+
+
+def default_cache_dir() -> Path:
+    """The CLI's compilation cache folder: `$CTR_JAX_CACHE_DIR` if set, else `ctr_jax/jax` under the user's
+    cache directory (`$XDG_CACHE_HOME`, else `~/.cache`; `%LOCALAPPDATA%` on Windows, `~/Library/Caches`
+    on macOS)."""
+    setting = os.environ.get("CTR_JAX_CACHE_DIR")
+    if setting is not None and setting.strip().lower() not in _CACHE_OFF:
+        return Path(setting).expanduser()
+    if os.environ.get("XDG_CACHE_HOME"):
+        base = Path(os.environ["XDG_CACHE_HOME"])
+    elif sys.platform == "win32" and os.environ.get("LOCALAPPDATA"):
+        base = Path(os.environ["LOCALAPPDATA"])
+    elif sys.platform == "darwin":
+        base = Path.home() / "Library" / "Caches"
+    else:
+        base = Path.home() / ".cache"
+    return base / "ctr_jax" / "jax"
+
+
+def _enable_compilation_cache() -> Path | None:
+    """Turn on JAX's persistent compilation cache for this process, in `default_cache_dir()`, so that a
+    repeated command loads its compiled programs instead of compiling them again.
+
+    `CTR_JAX_CACHE_DIR=off` (or 0, none, empty) turns it off; a `JAX_COMPILATION_CACHE_DIR` set by the user
+    wins. The command line checks every input eagerly before it solves, so it also switches equinox's
+    traced checks (`eqx.error_if`) to their NaN mode unless `EQX_ON_ERROR` is set: their host callbacks
+    would otherwise keep the solver's program out of the persistent cache. Returns the folder, or None.
+    """
+    setting = os.environ.get("CTR_JAX_CACHE_DIR")
+    if setting is not None and setting.strip().lower() in _CACHE_OFF:
+        return None
+    import jax
+
+    configured = jax.config.jax_compilation_cache_dir
+    folder = Path(configured) if configured else default_cache_dir()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None  # a read-only home: run without the cache
+    if not configured:
+        jax.config.update("jax_compilation_cache_dir", str(folder))
+    # cache every program: the small eager ones of reading a robot file add up to ~0.5 s
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    if "EQX_ON_ERROR" not in os.environ:
+        try:
+            import equinox._errors as equinox_errors
+        except ImportError:  # pragma: no cover - another equinox layout: keep its checks, lose the cache
+            pass
+        else:
+            if getattr(equinox_errors, "EQX_ON_ERROR", None) == "raise":
+                equinox_errors.EQX_ON_ERROR = "nan"
+    return folder
 
 
 def _enable_float64() -> None:
@@ -142,7 +201,7 @@ class _Setup:
 
         import ctr_jax._robot_file as files
         from ctr_jax._joints import Joints
-        from ctr_jax._loads import Loads, gravity_force
+        from ctr_jax._loads import STANDARD_GRAVITY, Loads, gravity_force
         from ctr_jax._shooting import ShootingSolver
 
         self.file = files.load_robot_file(robot_source)
@@ -162,6 +221,7 @@ class _Setup:
         alpha = (jnp.deg2rad(jnp.asarray(_numbers(rotation_deg, "--rotation-deg", n, per_tube), float))
                  if rotation_deg is not None else jnp.asarray(joints.rotation, float))
         self.joints = Joints(translation=beta, rotation=alpha)
+        self.joint_options = translation is not None or rotation_deg is not None
 
         if load_set is None:
             loads, self.load_set = Loads(), None
@@ -176,15 +236,26 @@ class _Setup:
         if tip_moment is not None:
             changes["tip_moment"] = jnp.asarray(_numbers(tip_moment, "--tip-moment", 3, " MX,MY,MZ in N m"),
                                                 float)
-        if gravity:
+        # gravity: the flag and a load set with `gravity` apply it once (an error if they disagree)
+        flag_gravity = (0.0, 0.0, -STANDARD_GRAVITY) if gravity else None
+        set_gravity = self.file.load_gravity.get(load_set) if load_set is not None else None
+        self.gravity, self.gravity_source = set_gravity, f"load set {load_set!r}" if set_gravity else None
+        if flag_gravity is not None and set_gravity is not None:
+            if not all(math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12) for a, b in zip(flag_gravity,
+                                                                                      set_gravity)):
+                raise CLIError(f"--gravity: the load set {load_set!r} already applies gravity "
+                               f"{_vector(set_gravity)} m/s^2, --gravity would apply {_vector(flag_gravity)} "
+                               "m/s^2: drop one of them")
+            self.gravity_source = f"load set {load_set!r} and --gravity (applied once)"
+        elif flag_gravity is not None:
             try:
                 weight = gravity_force(robot)
             except ValueError as error:
                 raise CLIError(f"--gravity: {error}") from None
-            if loads.tube_distributed_force is not None:
+            if loads.tube_distributed_force is not None:  # the set's own per-tube forces, plus the weight
                 weight = weight + loads.tube_distributed_force
             changes["tube_distributed_force"] = weight
-        self.gravity = gravity
+            self.gravity, self.gravity_source = flag_gravity, "--gravity"
         self.loads = _replace_loads(loads, **changes)
         if num_steps < 1:
             raise CLIError(f"--num-steps: must be >= 1, got {num_steps}")
@@ -195,6 +266,11 @@ class _Setup:
     @property
     def robot(self):
         return self.file.robot
+
+
+def _vector(values, digits: int = 6) -> str:
+    """`(a, b, c)` with `digits` significant digits."""
+    return "(" + ", ".join(f"{v:.{digits}g}" for v in values) + ")"
 
 
 def _replace_loads(loads, **changes):
@@ -227,7 +303,7 @@ TipMomentOpt = Annotated[str | None, typer.Option(
     "--tip-moment", help="Tip moment MX,MY,MZ in N m, world frame (overrides the load set's).")]
 GravityOpt = Annotated[bool, typer.Option(
     "--gravity", help="Add the tubes' weight, standard gravity along -z (base pointing up); needs the "
-    "tubes' densities.")]
+    "tubes' densities. With a load set that already has gravity it is applied once.")]
 StepsOpt = Annotated[int, typer.Option("--num-steps", help="Integration steps along the robot.")]
 
 
@@ -265,6 +341,8 @@ def solve(
 
     from ctr_jax._shooting import solve as solve_equilibrium
 
+    for path, option in ((plot, "--plot"), (plot_profiles, "--plot-profiles")):
+        _check_figure_path(path, option)  # before the solve, not after it
     setup = _Setup(robot, joints, translation, rotation_deg, loads, tip_force, tip_moment, gravity, num_steps)
     eq = solve_equilibrium(setup.robot, setup.joints, setup.loads, solver=setup.solver)
     result = _solve_summary(setup, eq)
@@ -275,7 +353,7 @@ def solve(
     if plot is not None or plot_profiles is not None:
         from ctr_jax._plot import plot_backbone, plot_tube_profiles, save_figure
 
-        label = _load_label(setup.loads)
+        label = _load_label(setup.loads, setup.gravity)
         if plot is not None:
             save_figure(plot_backbone(eq, setup.robot, loads=setup.loads, tube_names=setup.file.tube_names,
                                       title=f"{setup.file.name}: {label}"), plot)
@@ -286,9 +364,28 @@ def solve(
                         plot_profiles)
             _note(f"wrote {plot_profiles}", json_output)
     if not bool(np.asarray(eq.converged)):
+        from ctr_jax._diagnostics import diagnose
+
         typer.echo("Error: the equilibrium solve did not converge (results above are not an equilibrium); "
                    "try other joints, smaller loads or --num-steps", err=True)
+        hints = diagnose(setup.robot, setup.joints, setup.loads)
+        if hints:
+            typer.echo("Likely causes:\n" + "\n".join(f"  - {hint}" for hint in hints), err=True)
         raise typer.Exit(EXIT_NOT_CONVERGED)
+
+
+_FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".svgz", ".eps", ".ps", ".jpg", ".jpeg", ".tif", ".tiff", ".webp")
+
+
+def _check_figure_path(path: Path | None, option: str) -> None:
+    """A figure file name matplotlib can write, checked before any work is done."""
+    if path is None:
+        return
+    if path.suffix.lower() not in _FIGURE_SUFFIXES:
+        raise CLIError(f"{option}: unsupported figure file type {path.suffix or '(no suffix)'!r} in {str(path)!r} "
+                       f"(use one of {', '.join(_FIGURE_SUFFIXES)})")
+    if path.is_dir():
+        raise CLIError(f"{option}: {str(path)!r} is a folder; give a file name such as backbone.png")
 
 
 def _note(message: str, quiet_stdout: bool) -> None:
@@ -296,8 +393,9 @@ def _note(message: str, quiet_stdout: bool) -> None:
     typer.echo(message, err=quiet_stdout)
 
 
-def _load_label(loads) -> str:
-    """Short description of a `Loads`, e.g. `F = (0, 5, 0) N`."""
+def _load_label(loads, gravity=None, short: bool = False) -> str:
+    """Short description of a `Loads`, e.g. `F = (0, 5, 0) N, tubes' weight (g = (0, 0, -9.81) m/s^2)`;
+    `gravity` (3,) m/s^2 when its `tube_distributed_force` is the tubes' weight."""
     import numpy as np
 
     parts = []
@@ -309,10 +407,16 @@ def _load_label(loads) -> str:
         parts.append("M = (" + ", ".join(f"{v:g}" for v in moment) + ") N m")
     if loads.num_point_forces:
         parts.append(f"{loads.num_point_forces} point force(s)")
-    distributed = (loads.tube_distributed_force is not None or np.any(np.asarray(loads.distributed_force))
-                   or np.any(np.asarray(loads.distributed_moment)))
-    if distributed:
-        parts.append("distributed loads")
+    if gravity is not None:
+        parts.append("tubes' weight" + ("" if short else f" (g = {_vector(gravity, 3)} m/s^2)"))
+    elif loads.tube_distributed_force is not None:
+        parts.append("per-tube distributed forces")
+    if np.any(np.asarray(loads.distributed_force)):
+        parts.append("distributed force (" + ", ".join(f"{v:g}" for v in np.asarray(loads.distributed_force))
+                     + ") N/m")
+    if np.any(np.asarray(loads.distributed_moment)):
+        parts.append("distributed moment (" + ", ".join(f"{v:g}" for v in np.asarray(loads.distributed_moment))
+                     + ") N m/m")
     return ", ".join(parts) if parts else "unloaded"
 
 
@@ -335,7 +439,8 @@ def _solve_summary(setup: _Setup, eq) -> dict[str, Any]:
         "rotation_deg": listed(np.rad2deg(np.asarray(setup.joints.rotation))),
         "tip_force": listed(setup.loads.tip_force),
         "tip_moment": listed(setup.loads.tip_moment),
-        "gravity": setup.gravity,
+        "gravity": None if setup.gravity is None else [float(g) for g in setup.gravity],
+        "gravity_source": setup.gravity_source,
         "converged": bool(np.asarray(eq.converged)),
         "num_newton_steps": int(np.asarray(eq.num_newton_steps)),
         "max_boundary_residual": float(np.max(np.abs(np.asarray(eq.boundary_residual)))),
@@ -349,11 +454,13 @@ def _solve_summary(setup: _Setup, eq) -> dict[str, Any]:
         "units": {"translation": "m", "rotation": "rad", "tip_force": "N", "tip_moment": "N m",
                   "tip_position": "m", "tip_rotation": "columns: the inner tube's material axes in world",
                   "tube_twist": "rad", "base_force": "N", "base_moment": "N m",
-                  "max_boundary_residual": "N m"},
+                  "max_boundary_residual": "N m", "gravity": "m/s^2 (the acceleration applied to the "
+                  "tubes' weight, null: none)"},
     }
 
 
 def _print_solve(setup: _Setup, result: dict[str, Any]) -> None:
+    from rich import box
     from rich.console import Console
     from rich.table import Table
 
@@ -363,18 +470,23 @@ def _print_solve(setup: _Setup, result: dict[str, Any]) -> None:
         return "(" + ", ".join(f"{v * scale:.{digits}f}" for v in values) + ")"
 
     names = result["tube_names"]
-    table = Table(title=f"{result['robot']} ({len(names)} tubes, {result['source']})", show_header=False,
-                  title_justify="left")
-    table.add_column(style="bold")
+    table = Table(title=f"{result['robot']} ({len(names)} tubes, {result['source']}; tubes {', '.join(names)})",
+                  show_header=False, title_justify="left", box=box.SIMPLE)
+    table.add_column(style="bold", no_wrap=True)
     table.add_column()
-    joints = f" (set {result['joint_set']})" if result["joint_set"] else ""
-    table.add_row("translation [mm]" + joints, vec(result["translation"], 1e3, 3))
+    if result["joint_set"]:
+        table.add_row("joint set", repr(result["joint_set"]) + (" (with options)" if _joints_overridden(setup)
+                                                                else ""))
+    table.add_row("translation [mm]", vec(result["translation"], 1e3, 3))
     table.add_row("rotation [deg]", vec(result["rotation_deg"], 1.0, 3))
-    load_set = f" (set {result['load_set']})" if result["load_set"] else ""
-    table.add_row("loads" + load_set, _load_label(setup.loads))
+    load_set = f"set {result['load_set']!r}: " if result["load_set"] else ""
+    table.add_row("loads", load_set + _load_label(setup.loads, setup.gravity, short=True))
+    if result["gravity"] is not None:
+        source = result["gravity_source"].replace("load set ", "set ").replace(" (applied once)", ", once")
+        table.add_row("gravity [m/s^2]", f"{_vector(result['gravity'], 4)}: {source}")
     status = "yes" if result["converged"] else "NO"
-    table.add_row("converged", f"{status} ({result['num_newton_steps']} Newton steps, max boundary residual "
-                               f"{result['max_boundary_residual']:.1e} N m)")
+    table.add_row("converged", f"{status}, {result['num_newton_steps']} Newton steps, residual "
+                               f"{result['max_boundary_residual']:.1e} N m")
     table.add_row("tip position [mm]", vec(result["tip_position"], 1e3))
     table.add_row("tip tangent", vec(result["tip_tangent"], 1.0, 5))
     rows = result["tip_rotation"]
@@ -383,6 +495,10 @@ def _print_solve(setup: _Setup, result: dict[str, Any]) -> None:
     table.add_row("base force [N]", vec(result["base_force"], 1.0, 5))
     table.add_row("base moment [N m]", vec(result["base_moment"], 1.0, 6))
     console.print(table)
+
+
+def _joints_overridden(setup: _Setup) -> bool:
+    return setup.joint_options
 
 
 # ------------------------------------------------------------------------------------------- sweep
@@ -579,7 +695,7 @@ def sweep_dataset(setup: _Setup, axes: Sequence[GridAxis], *, chunk_size: int = 
                                     tube_names=setup.file.tube_names),
         "fixed_translation_m": np.asarray(setup.joints.translation, float),
         "fixed_rotation_rad": np.asarray(setup.joints.rotation, float),
-        "loads": _load_label(setup.loads),
+        "loads": _load_label(setup.loads, setup.gravity),
         "load_set": setup.load_set or "",
         "num_steps": setup.solver.num_steps,
         "ctr_jax_version": version("ctr_jax"),
@@ -817,32 +933,54 @@ def presets(
 def info(robot: RobotArg) -> None:
     """Check a robot file and show its tubes (lengths, precurvature, stiffness), joint sets and load sets."""
     import numpy as np
+    from rich import box
     from rich.console import Console
     from rich.table import Table
 
     import ctr_jax._robot_file as files
+    from ctr_jax._diagnostics import diagnose
+    from ctr_jax._robot import describe_precurvature
 
     content = files.load_robot_file(robot)
     console = Console(highlight=False, markup=False)
-    table = Table(title=f"{content.name}: {content.description or content.source}", title_justify="left")
-    for column in ("tube", "L [mm]", "precurvature (from base) [mm: 1/m]", "EI [N m^2]", "GJ [N m^2]",
-                   "OD / ID [mm]", "kg/m"):
-        table.add_column(column)
-    for tube, name in zip(content.robot.tubes, content.tube_names):
-        starts, kappa = np.asarray(tube.section_starts) * 1e3, np.asarray(tube.section_curvatures)
-        sections = ", ".join(f"{s:g}: {k[0]:g}" + (f"/{k[1]:g}" if k[1] else "")
-                             for s, k in zip(starts, kappa))
-        od, id_ = float(tube.outer_diameter) * 1e3, float(tube.inner_diameter) * 1e3
-        table.add_row(name, f"{float(tube.length) * 1e3:g}", sections, f"{float(tube.bending_stiffness):.4g}",
-                      f"{float(tube.torsional_stiffness):.4g}",
-                      "-" if math.isnan(od) else f"{od:g} / {id_:g}", f"{float(tube.linear_density):.4g}")
-    console.print(table)
-    for set_name, joint_set in content.joints.items():
-        console.print(f"joints {set_name}: translation "
-                      f"{np.round(np.asarray(joint_set.translation) * 1e3, 3).tolist()} mm, rotation "
-                      f"{np.round(np.rad2deg(np.asarray(joint_set.rotation)), 3).tolist()} deg")
-    for set_name, load_set in content.loads.items():
-        console.print(f"loads {set_name}: {_load_label(load_set)}")
+    tubes = content.robot.tubes
+    console.print(f"{content.name}: {content.description or content.source}")
+    geometry = Table(title="tubes, outermost first", title_justify="left", box=box.SIMPLE_HEAD)
+    for column in ("tube", "L [mm]", "precurvature"):
+        geometry.add_column(column, no_wrap=column != "precurvature")
+    for tube, name in zip(tubes, content.tube_names):
+        geometry.add_row(name, f"{float(tube.length) * 1e3:g}", describe_precurvature(tube))
+    console.print(geometry)
+    console.print("precurvature: from each tube's base, about its own x axis (kappa_x, 1/m)")
+    material = Table(title="stiffness and mass", title_justify="left", box=box.SIMPLE_HEAD)
+    for column in ("tube", "EI [N m^2]", "GJ [N m^2]", "GJ/EI", "OD/ID [mm]", "E [GPa]", "mass [g/m]"):
+        material.add_column(column, no_wrap=True)
+    for tube, name in zip(tubes, content.tube_names):
+        ei, gj = float(tube.bending_stiffness), float(tube.torsional_stiffness)
+        od, id_ = float(tube.outer_diameter), float(tube.inner_diameter)
+        known = not (math.isnan(od) or math.isnan(id_))
+        modulus = ei / (math.pi * (od**4 - id_**4) / 64) / 1e9 if known else math.nan
+        material.add_row(name, f"{ei:.4g}", f"{gj:.4g}", f"{gj / ei:.3g}",
+                         f"{od * 1e3:g}/{id_ * 1e3:g}" if known else "-", f"{modulus:.3g}" if known else "-",
+                         f"{float(tube.linear_density) * 1e3:.4g}")
+    console.print(material)
+    if content.joints:
+        sets = Table(title="joint sets (the first is the default)", title_justify="left", box=box.SIMPLE_HEAD)
+        for column in ("joints", "translation [mm]", "rotation [deg]"):
+            sets.add_column(column)
+        for set_name, joint_set in content.joints.items():
+            sets.add_row(set_name, ", ".join(f"{v:g}" for v in np.round(np.asarray(joint_set.translation) * 1e3, 3)),
+                         ", ".join(f"{v:g}" for v in np.round(np.rad2deg(np.asarray(joint_set.rotation)), 3)))
+        console.print(sets)
+    if content.loads:
+        sets = Table(title="load sets", title_justify="left", box=box.SIMPLE_HEAD)
+        for column in ("loads", "what"):
+            sets.add_column(column)
+        for set_name, load_set in content.loads.items():
+            sets.add_row(set_name, _load_label(load_set, content.load_gravity.get(set_name)))
+        console.print(sets)
+    for hint in diagnose(content.robot, content.default_joints(), None):
+        console.print(f"warning: {hint}")
     console.print(f"presets: {', '.join(files.list_presets())}", style="dim")
 
 

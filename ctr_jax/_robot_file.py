@@ -104,6 +104,8 @@ class RobotFile:
     - `name`, `description`: free text (`name` defaults to the file's stem).
     - `tube_names`: one name per tube (default `tube0`, `tube1`, ...).
     - `source`: the file name or `preset NAME`, used in error messages.
+    - `load_gravity`: `{load set name: (gx, gy, gz)}` (m/s^2) for the load sets with `gravity`: their
+      `tube_distributed_force` is the tubes' weight under that acceleration.
     """
 
     robot: Robot
@@ -113,6 +115,7 @@ class RobotFile:
     description: str = ""
     tube_names: tuple[str, ...] = ()
     source: str = ""
+    load_gravity: dict[str, tuple[float, float, float]] = dataclasses.field(default_factory=dict)
 
     def default_joints(self) -> Joints:
         """The first joint set of the file, or all-zero translations and rotations when it has none."""
@@ -212,12 +215,14 @@ def parse_robot_toml(text: str, where: str = "<string>", default_name: str = "ro
         set_name: _joint_set(table, robot, where, f"joints.{set_name}")
         for set_name, table in _named_sets(data, "joints", where).items()
     }
-    loads = {
-        set_name: _load_set(table, robot, where, f"loads.{set_name}")
-        for set_name, table in _named_sets(data, "loads", where).items()
-    }
+    loads, load_gravity = {}, {}
+    for set_name, table in _named_sets(data, "loads", where).items():
+        loads[set_name] = _load_set(table, robot, where, f"loads.{set_name}")
+        acceleration = _gravity_of(table, where, f"loads.{set_name}")
+        if acceleration is not None:
+            load_gravity[set_name] = tuple(float(a) for a in acceleration)
     return RobotFile(robot=robot, joints=joints, loads=loads, name=name, description=description,
-                     tube_names=tuple(tube_names), source=where)
+                     tube_names=tuple(tube_names), source=where, load_gravity=load_gravity)
 
 
 def _wrap(build, where: str, key: str):
@@ -435,21 +440,26 @@ def _load_set(table, robot: Robot, where: str, key: str) -> Loads:
         raise RobotFileError(f"{where}: {key}: give either gravity or tube_distributed_force, not both")
     if "tube_distributed_force" in table:
         kwargs["tube_distributed_force"] = _array(table, "tube_distributed_force", where, key, (n, 3))
-    if "gravity" in table:
-        value = table["gravity"]
-        if value is True:
-            acceleration = np.array([0.0, 0.0, -STANDARD_GRAVITY])
-        elif value is False:
-            acceleration = None
-        else:
-            if not isinstance(value, list):
-                raise RobotFileError(f"{where}: {key}.gravity: must be true, false or a list of 3 numbers "
-                                     f"[gx, gy, gz] in m/s^2 (got {value!r})")
-            acceleration = _array(table, "gravity", where, key, (3,))
-        if acceleration is not None:
-            kwargs["tube_distributed_force"] = _wrap(lambda: gravity_force(robot, acceleration), where,
-                                                     f"{key}.gravity")
+    acceleration = _gravity_of(table, where, key)
+    if acceleration is not None:
+        kwargs["tube_distributed_force"] = _wrap(lambda: gravity_force(robot, acceleration), where,
+                                                 f"{key}.gravity")
     return _wrap(lambda: Loads(**kwargs), where, key)
+
+
+def _gravity_of(table, where: str, key: str) -> np.ndarray | None:
+    """The gravity acceleration (3,) m/s^2 of a load set's `gravity` key, or None (absent or false)."""
+    if "gravity" not in table:
+        return None
+    value = table["gravity"]
+    if value is True:
+        return np.array([0.0, 0.0, -STANDARD_GRAVITY])
+    if value is False:
+        return None
+    if not isinstance(value, list):
+        raise RobotFileError(f"{where}: {key}.gravity: must be true, false or a list of 3 numbers "
+                             f"[gx, gy, gz] in m/s^2 (got {value!r})")
+    return _array(table, "gravity", where, key, (3,))
 
 
 # ------------------------------------------------------------------------------------------- writing

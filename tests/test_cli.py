@@ -1,6 +1,10 @@
 """The `ctr-jax` command line through typer's test runner: reference values, netCDF sweeps, plots, errors."""
 
 import json
+import os
+import re
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -136,7 +140,7 @@ def test_presets_and_info(tmp_path):
     assert invoke("presets", "comet_nylon", "--out", copy).exit_code == 0
     assert load_robot(copy).num_tubes == 3
     result = invoke("info", copy)
-    assert result.exit_code == 0 and "joints home" in result.stdout
+    assert result.exit_code == 0 and re.search(r"home +0, -80, -160 +0, 0, 0", result.stdout)
 
 
 def test_every_command_has_help():
@@ -224,3 +228,141 @@ def test_solve_that_does_not_converge_exits_3(monkeypatch):
     assert result.exit_code == 3
     assert json.loads(result.stdout)["converged"] is False
     assert result.stderr.startswith("Error: the equilibrium solve did not converge")
+
+
+# ------------------------------------------------------------------ issue 17: what a new user trips over
+
+def exposed_weight(content, joint_set):
+    """The tubes' weight in front of the base (N): rho_i g (beta_i + L_i) summed over the tubes."""
+    robot, joints = content.robot, content.joints[joint_set]
+    exposed = np.asarray(joints.translation) + np.asarray(robot.lengths)
+    return float(np.sum(np.asarray(robot.linear_density) * exposed)) * 9.80665
+
+
+@pytest.mark.parametrize("args, source", [
+    (["--loads", "gravity"], "load set 'gravity'"),
+    (["--gravity"], "--gravity"),
+    (["--loads", "gravity", "--gravity"], "load set 'gravity' and --gravity (applied once)"),
+])
+def test_gravity_is_applied_once_and_reported(args, source):
+    from ctr_jax._robot_file import load_robot_file
+
+    result = invoke("solve", "nitinol3", "--joints", "home", "--num-steps", 16, *args, "--json")
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.stdout)
+    weight = exposed_weight(load_robot_file("nitinol3"), "home")
+    assert 0.0107 < weight < 0.0109
+    np.testing.assert_allclose(data["base_force"], [0.0, 0.0, -weight], rtol=1e-9, atol=1e-12)
+    assert data["gravity"] == [0.0, 0.0, -9.80665] and data["gravity_source"] == source
+
+
+def test_gravity_flag_and_a_different_load_set_gravity_is_an_error():
+    result = invoke("solve", "comet_nylon", "--loads", "gravity_horizontal", "--gravity")
+    assert result.exit_code == 1
+    assert result.stderr.startswith("Error: --gravity: the load set 'gravity_horizontal' already applies gravity")
+    result = invoke("solve", "huang2017", "--num-steps", 16, "--json")
+    assert json.loads(result.stdout)["gravity"] is None
+
+
+GPA_ROBOT = """
+[[tubes]]
+name = "only"
+length = 0.1
+curved_length = 0.04
+curvature = 6.666666666666667
+youngs_modulus = 55.0              # GPa by mistake: should be 55e9 Pa
+poisson_ratio = 0.33
+outer_diameter = 2.0e-3
+inner_diameter = 1.7e-3
+density = 6450.0
+[joints.home]
+translation = [-0.03]
+[loads.weight]
+gravity = true
+"""
+
+
+def test_solve_that_fails_says_the_likely_cause(tmp_path):
+    path = tmp_path / "gpa.toml"
+    path.write_text(GPA_ROBOT)
+    result = invoke("solve", path, "--loads", "weight", "--num-steps", 8)
+    assert result.exit_code == 3, result.output
+    assert result.stderr.startswith("Error: the equilibrium solve did not converge")
+    assert "Likely causes:" in result.stderr
+    assert "tube 'only': EI = 2.06e-11 N m^2 with OD/ID 2/1.7 mm means E = 55 Pa" in result.stderr
+    assert "was E given in GPa instead of Pa" in result.stderr
+    # `info` shows the same warning before anything is solved
+    result = invoke("info", path)
+    assert result.exit_code == 0 and "warning: tube 'only': EI = 2.06e-11" in result.stdout
+
+
+def test_unsupported_figure_type_is_reported_before_solving(monkeypatch):
+    import ctr_jax._shooting as shooting
+
+    def no_solve(*args, **kwargs):
+        raise AssertionError("solved before checking the output file names")
+
+    monkeypatch.setattr(shooting, "solve", no_solve)
+    for option in ("--plot", "--plot-profiles"):
+        result = invoke("solve", "huang2017", option, "x.jpgg")
+        assert result.exit_code == 1, result.output
+        assert result.stderr.startswith(f"Error: {option}: unsupported figure file type '.jpgg'")
+        assert result.stderr.count("\n") == 1
+
+
+def assert_fits_80_columns(text):
+    for line in text.splitlines():
+        assert len(line.rstrip()) <= 80, line
+
+
+def test_info_and_solve_tables_fit_80_columns_and_read_plainly():
+    for name in ("nitinol3", "huang2017", "comet_nylon"):
+        result = invoke("info", name)
+        assert result.exit_code == 0, result.output
+        assert_fits_80_columns(result.stdout)
+        assert "Error" not in result.stdout and "warning" not in result.stdout
+    text = invoke("info", "nitinol3").stdout
+    # each row on one line: no cell wraps
+    assert re.search(r"outer +100 +0-60 mm: straight; 60-100 mm: 6\.667 1/m", text)
+    assert re.search(r"home +-30, -70, -120 +0, 0, 0", text)
+    assert re.search(r"gravity +tubes' weight \(g = \(0, 0, -9\.81\) m/s\^2\)", text)
+    assert "0-84 mm: 16.67 1/m" in invoke("info", "huang2017").stdout  # fully curved: no empty section
+
+    result = invoke("solve", "nitinol3", "--joints", "home", "--loads", "gravity", "--gravity", "--num-steps", 16)
+    assert result.exit_code == 0, result.output
+    assert_fits_80_columns(result.stdout)
+    text = result.stdout
+    assert re.search(r"joint set +'home' *\n", text) and re.search(r"translation \[mm\] +\(-30\.000, -70", text)
+    assert re.search(r"loads +set 'gravity': tubes' weight", text)
+    assert re.search(r"gravity \[m/s\^2\] +\(0, 0, -9\.807\): set 'gravity' and --gravity, once", text)
+    assert re.search(r"converged +yes, \d+ Newton steps, residual", text)
+
+
+def clean_env(**changes):
+    """This process's environment without cache settings, plus `changes`."""
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("JAX_COMPILATION_CACHE_DIR", "EQX_ON_ERROR", "CTR_JAX_CACHE_DIR", "XDG_CACHE_HOME")}
+    return {**env, **changes}
+
+
+def test_the_command_line_keeps_its_compiled_programs(tmp_path):
+    """The real `ctr-jax` process (`python -m ctr_jax`) uses JAX's persistent compilation cache."""
+    args = ["solve", "huang2017", "--rotation-deg", "-30,30", "--tip-force", "0,5,0", "--num-steps", "8", "--json"]
+    env = clean_env(XDG_CACHE_HOME=str(tmp_path / "xdg"))
+    runs = [subprocess.run([sys.executable, "-m", "ctr_jax", *args], env=env, cwd=tmp_path, capture_output=True,
+                           text=True, timeout=300) for _ in range(2)]
+    for run in runs:
+        assert run.returncode == 0, run.stderr
+    folder = tmp_path / "xdg" / "ctr_jax" / "jax"
+    # the solver's program is cached (no host callbacks in it), not only the small eager ones
+    assert any(path.name.startswith("jit__solve") for path in folder.iterdir()), sorted(folder.iterdir())
+    assert json.loads(runs[1].stdout)["tip_position"] == json.loads(runs[0].stdout)["tip_position"]
+
+    # CTR_JAX_CACHE_DIR moves the cache, CTR_JAX_CACHE_DIR=off turns it off
+    check = ("import jax, ctr_jax._cli as cli; folder = cli._enable_compilation_cache(); "
+             "print(folder, jax.config.jax_compilation_cache_dir)")
+    elsewhere = tmp_path / "elsewhere"
+    for setting, expected in ((str(elsewhere), f"{elsewhere} {elsewhere}"), ("off", "None None")):
+        out = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True, timeout=120,
+                             env=clean_env(CTR_JAX_CACHE_DIR=setting))
+        assert out.stdout.strip() == expected, out.stderr
