@@ -33,10 +33,11 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
+from ._configuration import configuration_flags, first_broken_rule
 from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
-from ._shooting import ShootingSolver, _configuration_flags, _first_broken_rule, solve
+from ._shooting import ShootingSolver, solve
 from ._sweep import _flatten_loads
 
 #: Robot parameters `calibrate` can fit, per tube (`"name"`: every tube, `"name[i]"`: tube i only,
@@ -342,7 +343,7 @@ def _tip_positions_impl(z, problem: _Problem):
             # a trial translation offset may break the nesting order (e.g. flush tube ends): such a
             # measurement fails (large residual, the step is rejected) instead of raising
             shifted = joints.translation + translation_offset[:n]
-            valid = jnp.all(_configuration_flags(sub_robot, Joints(shifted, joints.rotation), loads))
+            valid = jnp.all(configuration_flags(sub_robot, Joints(shifted, joints.rotation), loads))
             excluded = excluded | ~valid
             rotation = jnp.where(excluded, jnp.zeros_like(joints.rotation),
                                  values.rotation_gain[:n] * joints.rotation + rotation_offset[:n])
@@ -555,12 +556,12 @@ def _check_configurations(robot: Robot, groups) -> None:
     for index, group in enumerate(groups):
         sub_robot = Robot(robot.tubes[: group.num_tubes])
         in_axes = (0, 0 if group.loads_batched else None)
-        checks = jax.vmap(partial(_configuration_flags, sub_robot), in_axes=in_axes)(group.joints, group.loads)
+        checks = jax.vmap(partial(configuration_flags, sub_robot), in_axes=in_axes)(group.joints, group.loads)
         failing = np.flatnonzero(~np.all(np.asarray(checks), axis=1))
         if failing.size:
             k = int(failing[0])
             loads = jax.tree.map(lambda x: x[k], group.loads) if group.loads_batched else group.loads
-            message = _first_broken_rule(sub_robot, jax.tree.map(lambda x: x[k], group.joints), loads)
+            message = first_broken_rule(sub_robot, jax.tree.map(lambda x: x[k], group.joints), loads)
             raise ValueError(f"joints[{index}] (or loads), measurement {k}: {message}")
 
 

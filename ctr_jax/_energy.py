@@ -40,14 +40,14 @@ import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
+from ._configuration import apply_checks, check_shapes, configuration_checks
 from ._equilibrium import Equilibrium
 from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
 from ._rotation import rotation_z
 from ._segments import StepGrid, breakpoints, distal_ends, num_breakpoints, step_grid
-from ._shooting import _check_shapes, _configuration_checks
-from ._validation import error_if, is_concrete
+from ._validation import error_if
 
 # -------------------------------------------------------------------------------------------------
 # small helpers
@@ -85,21 +85,17 @@ def _arc_functions(a2):
 
 def _check_loads(robot: Robot, joints: Joints, loads: Loads, caller: str) -> Joints:
     """Shape checks, the nesting/load checks of `ctr.solve`, and zero moments (see the module doc)."""
-    _check_shapes(robot, joints, loads)
-    checks = _configuration_checks(robot, joints, loads)
-    message = (f"{caller}: Loads.tip_moment and Loads.distributed_moment must be zero (a moment fixed "
-               "in the world frame has no work potential in 3D); use ctr.solve for moment loads")
-    moments_zero = jnp.all(loads.tip_moment == 0) & jnp.all(loads.distributed_moment == 0)
-    checks.append((moments_zero, message))
-    if is_concrete(robot, joints, loads):
-        for condition, text in checks:
-            if not bool(condition):
-                raise ValueError(text)
-        return joints
-    translation = joints.translation
-    for condition, text in checks:
-        translation = error_if(translation, jnp.logical_not(condition), text)
-    return Joints(translation, joints.rotation)
+    check_shapes(robot, joints, loads)
+    checks = configuration_checks(robot, joints, loads)
+    checks.append((moments_are_zero(loads),
+                   f"{caller}: Loads.tip_moment and Loads.distributed_moment must be zero (a moment fixed "
+                   "in the world frame has no work potential in 3D); use ctr.solve for moment loads"))
+    return apply_checks(checks, joints)
+
+
+def moments_are_zero(loads: Loads):
+    """True when the loads have an energy (no tip or distributed moment; see the module docstring)."""
+    return jnp.all(loads.tip_moment == 0) & jnp.all(loads.distributed_moment == 0)
 
 
 def _behind_base_bending_energy(robot: Robot, joints: Joints) -> Float[Array, ""]:
@@ -279,6 +275,10 @@ def _potential_energy(robot: Robot, joints: Joints, loads: Loads, eq: Equilibriu
     behind = (_behind_base_bending_energy(robot, joints)
               + _transmission_energy(robot, joints, theta[0]))
     return integral + behind - work
+
+
+# traced use inside other solves (e.g. `ctr.equilibria`): no eager checks
+potential_energy_traced = _potential_energy
 
 
 # -------------------------------------------------------------------------------------------------
@@ -532,8 +532,10 @@ def solve_energy(
     **Method:** `optx.minimise` with `SaddleFreeNewton`, an optimistix minimiser: Newton steps on
     the exact Hessian (forward-over-reverse autodiff) with its negative eigenvalues flipped, and a
     backtracking line search. It descends from the guess to a local minimum, turning away from
-    saddles (it stays on one only if the guess lies exactly on the saddle's stable manifold, e.g. an
-    exactly symmetric guess), and converges quadratically. The unknowns are dimensionless:
+    saddles, and converges quadratically. A guess on a saddle's stable manifold (e.g. an exactly
+    symmetric one, such as the straight shape of two identical tubes at 180 deg) converges to the
+    saddle itself: there, a negative Hessian eigenvalue restarts the descent from the saddle moved
+    along its eigenvector, with both signs, and the lower of the two minima is returned. The unknowns are dimensionless:
     omega_e sqrt(h_e L), u_ie sqrt(h_e L) and the base twist (theta_i(0) - alpha_i) sqrt(L / |beta_i|)
     (h_e: element size, L: tip arc length); a perturbation of norm 1 is then a curvature or torsion
     change of RMS 1/L over the robot, and Hessian eigenvalues are in joules and independent of the
@@ -576,32 +578,96 @@ def solve_energy(
 
 @eqx.filter_jit
 def _projected_unknowns(robot, joints, loads, num_nodes, guess):
-    return _project(guess, _discretisation(robot, joints, loads, num_nodes))
+    return project_onto_grid(robot, joints, loads, num_nodes, guess)
+
+
+def project_onto_grid(robot, joints, loads, num_nodes, eq: Equilibrium):
+    """Dimensionless unknowns of the `num_nodes` grid closest to the backbone-sampled `eq` (traced)."""
+    return _project(eq, _discretisation(robot, joints, loads, num_nodes))
 
 
 @eqx.filter_jit
 def _solve_energy(robot, joints, loads, num_nodes, y0, rigid, rtol, atol, max_steps) -> EnergySolution:
-    problem = _discretisation(robot, joints, loads, num_nodes)
-    y0 = jax.lax.stop_gradient(jnp.where(rigid, _rigid_guess(problem), y0))
+    return minimise_energy(robot, joints, loads, num_nodes, y0, rigid, rtol=rtol, atol=atol, max_steps=max_steps)
+
+
+# perturbation (norm of the dimensionless unknowns) along the negative-curvature direction at a saddle
+_SADDLE_ESCAPE_STEP = 0.5
+
+
+class _Minimum(eqx.Module):
+    y: Array
+    energy: Array  # scaled
+    gradient: Array
+    min_eigenvalue: Array  # scaled
+    min_eigenvector: Array
+    result: optx.RESULTS
+    num_steps: Array
+
+
+def _minimise(problem: _Discretisation, y0, rtol, atol, max_steps) -> _Minimum:
     solution = optx.minimise(_scaled_energy, SaddleFreeNewton(rtol=rtol, atol=atol), y0, args=problem,
                              max_steps=max_steps, throw=False)
     y, state = solution.value, solution.state
-    # the solver stops without stepping, so these belong to the returned unknowns
-    scale = problem.energy_scale
-    energy = state.value * scale
-    gradient_norm = jnp.linalg.norm(state.gradient) * scale
-    min_eigenvalue = state.min_eigenvalue * scale
+    # the solver stops without stepping, so the state's values belong to the returned unknowns
     result = optx.RESULTS.where(_resolved(y, problem), solution.result, optx.RESULTS.nonlinear_divergence)
-    converged = (result == optx.RESULTS.successful) & jnp.isfinite(energy)
-    equilibrium = _equilibrium(y, problem, converged, result, solution.stats["num_steps"])
+    return _Minimum(y=y, energy=state.value, gradient=state.gradient, min_eigenvalue=state.min_eigenvalue,
+                    min_eigenvector=state.min_eigenvector, result=result, num_steps=solution.stats["num_steps"])
+
+
+def _escape_saddle(problem: _Discretisation, first: _Minimum, rtol, atol, max_steps) -> _Minimum:
+    """At a stationary point with a negative Hessian eigenvalue, restart the descent from the point
+    moved along that eigenvector, both signs, and keep the lower of the minima found (if lower than
+    the saddle); elsewhere, `first` unchanged.
+
+    Written as a loop of at most one pass, so that under `jax.vmap` it runs only when some element
+    of the batch stopped at a saddle (a `lax.cond` would run both branches for every element)."""
+    def at_saddle(minimum):
+        return (minimum.result == optx.RESULTS.successful) & (minimum.min_eigenvalue < 0)
+
+    def escape(carry):
+        minimum, _ = carry
+        starts = minimum.y[None, :] + _SADDLE_ESCAPE_STEP * jnp.stack([1.0, -1.0])[:, None] * minimum.min_eigenvector
+        tries = jax.vmap(lambda y0: _minimise(problem, y0, rtol, atol, max_steps))(starts)
+        usable = (tries.result == optx.RESULTS.successful) & jnp.isfinite(tries.energy)
+        energies = jnp.where(usable, tries.energy, jnp.inf)
+        best = jnp.argmin(energies)
+        chosen = jax.tree_util.tree_map(lambda x: x[best], tries)
+        chosen = eqx.tree_at(lambda m: m.num_steps, chosen, minimum.num_steps + jnp.sum(tries.num_steps))
+        better = usable[best] & (energies[best] < minimum.energy)
+        kept = jax.tree_util.tree_map(lambda new, old: jnp.where(better, new, old), chosen, minimum)
+        return kept, jnp.array(True)
+
+    def keep_going(carry):
+        minimum, tried = carry
+        return at_saddle(minimum) & jnp.logical_not(tried)
+
+    return jax.lax.while_loop(keep_going, escape, (first, jnp.array(False)))[0]
+
+
+def minimise_energy(robot, joints, loads, num_nodes, y0, rigid, *, rtol, atol, max_steps) -> EnergySolution:
+    """The traced core of `solve_energy` (no input checks): descend from `y0` (dimensionless
+    unknowns; `rigid` (traced bool) replaces it by the torsionally rigid guess) to a local minimum,
+    escaping saddles (see `solve_energy`)."""
+    problem = _discretisation(robot, joints, loads, num_nodes)
+    y0 = jax.lax.stop_gradient(jnp.where(rigid, _rigid_guess(problem), y0))
+    minimum = _escape_saddle(problem, _minimise(problem, y0, rtol, atol, max_steps), rtol, atol, max_steps)
+    scale = problem.energy_scale
+    energy = minimum.energy * scale
+    gradient_norm = jnp.linalg.norm(minimum.gradient) * scale
+    min_eigenvalue = minimum.min_eigenvalue * scale
+    converged = (minimum.result == optx.RESULTS.successful) & jnp.isfinite(energy)
+    stable = converged & (min_eigenvalue > 0)
+    equilibrium = _equilibrium(minimum.y, problem, converged, minimum.result, minimum.num_steps, stable)
     return EnergySolution(equilibrium=equilibrium, energy=energy, min_hessian_eigenvalue=min_eigenvalue,
-                          stable=min_eigenvalue > 0, gradient_norm=gradient_norm, converged=converged)
+                          stable=stable, gradient_norm=gradient_norm, converged=converged)
 
 
-class _NewtonState(eqx.Module):
+class SaddleFreeNewtonState(eqx.Module):
     value: Float[Array, ""]
     gradient: Float[Array, " n"]
     min_eigenvalue: Float[Array, ""]
+    min_eigenvector: Float[Array, " n"]
     terminate: Bool[Array, ""]
     result: optx.RESULTS
 
@@ -626,7 +692,8 @@ class SaddleFreeNewton(optx.AbstractMinimiser):
 
     def init(self, fn, y, args, options, f_struct, aux_struct, tags):
         zero = jnp.zeros(f_struct.shape, f_struct.dtype)
-        return _NewtonState(value=zero, gradient=jnp.zeros_like(y), min_eigenvalue=zero,
+        return SaddleFreeNewtonState(value=zero, gradient=jnp.zeros_like(y), min_eigenvalue=zero,
+                                     min_eigenvector=jnp.zeros_like(y),
                             terminate=jnp.array(False), result=optx.RESULTS.successful)
 
     def step(self, fn, y, args, options, state, tags):
@@ -660,7 +727,8 @@ class SaddleFreeNewton(optx.AbstractMinimiser):
         new_y = jnp.where(done, y, y + step_size * direction)
         result = optx.RESULTS.where(failed | jnp.logical_not(jnp.all(jnp.isfinite(new_y))),
                                     optx.RESULTS.nonlinear_divergence, optx.RESULTS.successful)
-        state = _NewtonState(value=value, gradient=gradient, min_eigenvalue=eigenvalues[0],
+        state = SaddleFreeNewtonState(value=value, gradient=gradient, min_eigenvalue=eigenvalues[0],
+                                      min_eigenvector=vectors[:, 0],
                              terminate=done | (result != optx.RESULTS.successful), result=result)
         return new_y, state, aux
 
@@ -700,8 +768,9 @@ def _node_values(values, size, joined):
     return jnp.concatenate([first[None], at_distal_node])
 
 
-def _equilibrium(y, problem: _Discretisation, converged, result, num_steps) -> Equilibrium:
-    """The `Equilibrium` of the discrete conformation (fields as described in `solve_energy`)."""
+def _equilibrium(y, problem: _Discretisation, converged, result, num_steps, stable) -> Equilibrium:
+    """The `Equilibrium` of the discrete conformation (fields as described in `solve_energy`;
+    `stable` from the energy Hessian, `margin` NaN: no conjugate-point test here)."""
     grid, robot, joints = problem.grid, problem.robot, problem.joints
     shape = _conformation(y, problem)
     m = problem.num_elements
@@ -717,9 +786,7 @@ def _equilibrium(y, problem: _Discretisation, converged, result, num_steps) -> E
         curvature, shape.tube_angles, present, grid.precurvature[closes])
     moment_bishop = jnp.concatenate([bending, jnp.sum(gj * torsion, axis=1)[:, None]], axis=1)
     moment = jnp.einsum("pij,pj->pi", shape.rotations, moment_bishop)
-    segment_end = grid.segment_end[closes]
-    force = (grid.force_at_segment_end[closes]
-             + grid.force_rate[closes] * (segment_end - shape.nodes)[:, None])
+    force = grid.internal_force(shape.nodes, closes)
     # each tube's torsional moment at its distal end (the node closing its last element)
     end_node = jnp.sum(grid.present, axis=0).astype(jnp.int32)
     end_moment = gj * torsion[end_node, jnp.arange(problem.num_tubes)]
@@ -745,5 +812,8 @@ def _equilibrium(y, problem: _Discretisation, converged, result, num_steps) -> E
         converged=converged,
         result=result,
         num_newton_steps=jnp.asarray(num_steps),
+        stable=stable,
+        margin=jnp.full((), jnp.nan, shape.positions.dtype),
+        stabilised=jnp.zeros((), bool),
     )
 

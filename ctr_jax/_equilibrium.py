@@ -33,6 +33,13 @@ class Equilibrium(eqx.Module):
     - `shooting_unknowns` (N + 2,) N m: bending moment (x, y) and the N torsional moments at s = 0.
       `boundary_residual` (N + 2,) N m at the converged unknowns.
     - `converged` bool, `result` optimistix result code, `num_newton_steps` int.
+    - `stable` bool: converged and a strict local minimum of the potential energy by the
+      conjugate-point test (`ctr.stability`); False whenever that could not be established (not
+      converged, check switched off with `ShootingSolver(stability="off")`).
+    - `margin` (dimensionless): the conjugate-point margin, min over s of det J(s) (positive:
+      stable; NaN where the check is off). See `ctr.stability`.
+    - `stabilised` bool: the root found first was unstable (or not found) and this equilibrium was
+      reached by descending the energy from it (`ShootingSolver(stability="ensure")`, the default).
     """
 
     arc_length: Float[Array, " P"]
@@ -54,3 +61,6 @@ class Equilibrium(eqx.Module):
     converged: Bool[Array, ""]
     result: optx.RESULTS
     num_newton_steps: Int[Array, ""]
+    stable: Bool[Array, ""]
+    margin: Float[Array, ""]
+    stabilised: Bool[Array, ""]

@@ -156,3 +156,30 @@ class ShootingBroyden(optx.AbstractRootFinder):
     def postprocess(self, fn, y, aux, args, options, state, tags, result) -> tuple[Any, Any, dict]:
         del fn, args, options, state, tags, result
         return y, aux, {}
+
+
+class KnownRoot(optx.AbstractRootFinder):
+    """A root finder that takes no step: `y0` is already a root (found by any method: Newton,
+    Broyden, energy descent, continuation). `optx.root_find(fn, KnownRoot(), root,
+    adjoint=optx.ImplicitAdjoint())` returns `root` unchanged with the implicit-function-theorem
+    derivative attached, so that how a root was found never affects its derivatives."""
+
+    rtol: float = 0.0
+    atol: float = 0.0
+    norm: Callable[[PyTree], Scalar] = optx.max_norm
+
+    def init(self, fn, y, args, options, f_struct, aux_struct, tags):
+        del fn, y, args, options, f_struct, aux_struct, tags
+        return None
+
+    def step(self, fn, y, args, options, state, tags):
+        del options, tags
+        return y, state, fn(y, args)[1]
+
+    def terminate(self, fn, y, args, options, state, tags):
+        del fn, y, args, options, state, tags
+        return jnp.array(True), optx.RESULTS.successful
+
+    def postprocess(self, fn, y, aux, args, options, state, tags, result) -> tuple[Any, Any, dict]:
+        del fn, args, options, state, tags, result
+        return y, aux, {}

@@ -418,9 +418,9 @@ def _joint_set(table, robot: Robot, where: str, key: str) -> Joints:
 def check_configuration(robot: Robot, joints: Joints, loads: Loads, context: str) -> None:
     """Raise `RobotFileError("<context>: <rule>")` if joints and loads break a rule `ctr.solve` checks
     (nesting order, tube ends, point-force positions); concrete values only."""
-    from ._shooting import _configuration_checks  # the solver's own rules, so they cannot drift apart
+    from ._configuration import configuration_checks  # the solver's own rules, so they cannot drift apart
 
-    for condition, message in _configuration_checks(robot, joints, loads):
+    for condition, message in configuration_checks(robot, joints, loads):
         if not bool(condition):
             raise RobotFileError(f"{context}: {message}")
 

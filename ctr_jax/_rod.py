@@ -75,7 +75,7 @@ def rod_vector_field(s, y: RodState, args) -> RodState:
     omega_x, omega_y, bishop_kx, bishop_ky = bending_curvature(
         moment_bishop[:2], y.tube_phasors, step.precurvature, stiffness
     )
-    force = step.force_at_segment_end + step.force_rate * (step.segment_end - s)
+    force = step.internal_force(s)
     axial_distributed_moment = jnp.dot(tangent, constants.distributed_moment)
     # (u_i x u*_i)_z = (omega x Rz(theta_i) u*_i)_z, since rotations about z keep z-components
     torque_rate = (stiffness * (omega_x * bishop_ky - omega_y * bishop_kx)

@@ -46,6 +46,15 @@ class StepGrid(eqx.Module):
     segment_end: Float[Array, " M"]
     force_at_segment_end: Float[Array, "M 3"]
 
+    def internal_force(self, s, step=None):
+        """Internal force n(s) (world, N) at arc lengths `s`, on the steps that hold them: `step`
+        indexes the steps (default: all of them, one `s` per step; a scalar `s` on a single step
+        row also works inside the vector field)."""
+        if step is None:
+            return self.force_at_segment_end + self.force_rate * (self.segment_end - s)[..., None]
+        return (self.force_at_segment_end[step]
+                + self.force_rate[step] * (self.segment_end[step] - s)[..., None])
+
 
 def distal_ends(robot: Robot, joints: Joints) -> Float[Array, " N"]:
     """Arc length of every tube's distal end, beta_i + L_i (m)."""

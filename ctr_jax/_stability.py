@@ -7,26 +7,70 @@ no conjugate point along the robot: with J(s) = d(moments at s) / d(moments at s
 moment in the Bishop frame and every tube's torsional moment, frozen beyond its end; dead loads do
 not vary with the state), det J(s) must not vanish on (0, tip]. At s = 0, J = I.
 
-`Stability.margin` is the smallest det J over the samples (dimensionless, scaled moments): it is
-positive for a stable equilibrium and crosses zero where stability is lost (for two identical tubes
-at 180 deg, at L kappa sqrt(EI / GJ) = pi / 2). Its size is not a distance to instability in any
-physical unit; compare it along a path or a design parameter.
+The margin is the smallest det J over the samples (dimensionless, scaled moments), negative also
+where a symmetric test finds a conjugate point of even multiplicity (see `conjugate_point_test`):
+it is positive for a stable equilibrium and crosses zero where stability is lost (for two identical tubes at 180
+deg, at L kappa sqrt(EI / GJ) = pi / 2; for a straight cantilever under a compressive dead tip load,
+at P = pi^2 EI / (4 L^2)). Its size is not a distance to instability in any physical unit; compare
+it along a path or a design parameter.
+
+`ctr.solve` runs this test on every equilibrium it returns (`Equilibrium.stable`, `.margin`); the
+function `stability` here also returns det J(s) along the robot.
 """
 
 from __future__ import annotations
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
 from ._equilibrium import Equilibrium
-from ._integrate import integrate
 from ._joints import Joints
 from ._loads import Loads
+from ._problem import ShootingProblem, integrate_backbone, shooting_problem
 from ._robot import Robot
 from ._rotation import quaternion_to_matrix
-from ._shooting import ShootingSolver, _initial_state, shooting_problem, solve
+
+
+def conjugate_point_test(unknowns, problem: ShootingProblem, integrator: diffrax.AbstractERK):
+    """det J(s) at s = 0 and after every step (M + 1,), and the margin, for the scaled shooting
+    unknowns `unknowns` of `problem` (no derivative flows through either).
+
+    The margin is min_{s > 0} det J(s), made negative (-|min det J|) where a second, sign-robust
+    test finds a conjugate point: det J only changes sign at a conjugate point of odd multiplicity,
+    and symmetric configurations (a straight round rod under an axial load, whose two bending
+    directions buckle at once) have even ones. With Q(s) the Jacobian of the rotation perturbation
+    (Bishop frame, bending part) and of every tube's material angle, S(s) = Q(s)^T J(s) is symmetric
+    (the Jacobi fields of the conservative rod span a Lagrangian subspace; here to the discretisation
+    error), positive definite for small s > 0, and singular exactly where Q or J is; the first such
+    point is a conjugate point of the free-end problem (they precede the fixed-end ones). So the
+    equilibrium is stable iff S(s) is positive definite on every sample s > 0 (a Cholesky
+    factorisation succeeds) and det J(s) > 0 there.
+    """
+    unknowns = jax.lax.stop_gradient(unknowns)
+    problem = jax.lax.stop_gradient(problem)
+
+    def perturbations(x):
+        states = integrate_backbone(x, problem, integrator)
+        rotations = jax.vmap(quaternion_to_matrix)(states.quaternion)
+        bending = jnp.einsum("pji,pj->pi", rotations, states.moment)[:, :2]
+        moments = jnp.concatenate([bending, states.torsional_moments], axis=1) / problem.moment_scale
+        # rotation perturbation in the (unperturbed) Bishop frame: R = R0 (I + hat(phi)) to first order
+        relative = jnp.einsum("pji,pjk->pik", jax.lax.stop_gradient(rotations), rotations)
+        phi = 0.5 * jnp.stack([relative[:, 2, 1] - relative[:, 1, 2], relative[:, 0, 2] - relative[:, 2, 0],
+                               relative[:, 1, 0] - relative[:, 0, 1]], axis=-1)
+        angles = jnp.concatenate([phi[:, :2], states.tube_angles + phi[:, 2:]], axis=1)
+        return moments, angles
+
+    moments, angles = jax.jacfwd(perturbations)(unknowns)  # (M + 1, N + 2, N + 2) each
+    determinant = jnp.linalg.det(moments)
+    crossing = jnp.einsum("pki,pkj->pij", angles[1:], moments[1:])
+    symmetric = 0.5 * (crossing + jnp.swapaxes(crossing, 1, 2))
+    positive = jnp.all(jnp.isfinite(jnp.linalg.cholesky(symmetric)))
+    smallest = jnp.min(determinant[1:])
+    return determinant, jnp.where(positive, smallest, -jnp.abs(smallest))
 
 
 class Stability(eqx.Module):
@@ -49,31 +93,26 @@ def stability(
     joints: Joints,
     loads: Loads | None = None,
     *,
-    solver: ShootingSolver = ShootingSolver(),
+    solver=None,
     equilibrium: Equilibrium | None = None,
 ) -> Stability:
     """Stability of the equilibrium of `robot` at `joints` under `loads` (or of `equilibrium`, a
-    solution of the same problem, e.g. one found by continuation). Batch with `jax.vmap`."""
+    solution of the same problem, e.g. one found by continuation), with det J(s) along the robot.
+    `solver`: a `ShootingSolver` (default settings if None); its steps are the samples of det J.
+    Batch with `jax.vmap`."""
+    from ._shooting import ShootingSolver, solve  # the solve itself uses this module's test
+
+    solver = ShootingSolver() if solver is None else solver
     loads = Loads() if loads is None else loads
     if equilibrium is None:
         equilibrium = solve(robot, joints, loads, solver=solver)
-    problem = shooting_problem(robot, joints, loads, solver)
-    unknowns = jax.lax.stop_gradient(equilibrium.shooting_unknowns) / problem.moment_scale
-
-    def moments_along(x):
-        states = integrate(solver.integrator, _initial_state(x, problem), problem.constants, problem.grid,
-                           save_all=True)
-        rotations = jax.vmap(quaternion_to_matrix)(states.quaternion)
-        bending = jnp.einsum("pji,pj->pi", rotations, states.moment)[:, :2]
-        return jnp.concatenate([bending, states.torsional_moments], axis=1) / problem.moment_scale
-
-    jacobians = jax.jacfwd(moments_along)(unknowns)  # (P, N + 2, N + 2)
-    determinant = jnp.linalg.det(jacobians)
-    margin = jnp.min(determinant[1:])
+    problem = shooting_problem(robot, joints, loads, solver.num_steps)
+    determinant, margin = conjugate_point_test(equilibrium.shooting_unknowns / problem.moment_scale, problem,
+                                               solver.integrator)
     return Stability(
         stable=equilibrium.converged & (margin > 0),
         margin=margin,
-        arc_length=equilibrium.arc_length,
+        arc_length=jnp.concatenate([problem.grid.start[:1], problem.grid.start + problem.grid.size]),
         determinant=determinant,
         equilibrium=equilibrium,
     )

@@ -14,6 +14,7 @@ order, for the elements that did not converge otherwise.
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
 import time
 from collections.abc import Sequence
@@ -25,13 +26,26 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from ._configuration import configuration_flags
 from ._equilibrium import Equilibrium
 from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
-from ._shooting import ShootingSolver, _configuration_flags, _solve_traced, solve
+from ._shooting import ShootingSolver, solve_traced
 
-COLD, NEIGHBOUR, RAMPED, ZERO_GUESS = 0, 1, 2, 3
+
+class Start(enum.IntEnum):
+    """How an element of a sweep was started (`Sweep.start` holds these codes as ints)."""
+
+    COLD = 0  # from the default (torsionally rigid) guess
+    NEIGHBOUR = 1  # from its neighbour's solution along the continuation axis
+    RAMPED = 2  # retried with load ramping
+    ZERO_GUESS = 3  # retried from the zero guess
+    STABILISED = 4  # its root was unstable (or not found): energy descent to a stable equilibrium
+
+
+COLD, NEIGHBOUR, RAMPED, ZERO_GUESS, STABILISED = (Start.COLD, Start.NEIGHBOUR, Start.RAMPED, Start.ZERO_GUESS,
+                                                   Start.STABILISED)
 
 # iterations per compiled call of a cold sweep: most equilibria of the benchmark robots converge
 # within these (Newton: 2-tube 3-4, 3-tube 92% <= 8; Broyden: 2-tube <= 7, 3-tube 92% <= 12)
@@ -45,8 +59,9 @@ class Sweep(eqx.Module):
     """Result of `sweep`: arrays with the broadcast batch shape S in front.
 
     - `equilibrium`: an `Equilibrium` whose arrays have shape S + (their single-solve shape).
-    - `start` (S,) int: `COLD` (0), `NEIGHBOUR` (1), `RAMPED` (2) or `ZERO_GUESS` (3): how each element
-      was started.
+    - `start` (S,) int: a `ctr.Start` code, how each element was found: `COLD` (0), `NEIGHBOUR` (1),
+      `RAMPED` (2), `ZERO_GUESS` (3) or `STABILISED` (4: the root found was unstable, or none was, and
+      the energy descent reached a stable equilibrium; `ShootingSolver(stability="ensure")`).
     - `valid` (S,) bool: the element's joints and loads pass `ctr.solve`'s checks; invalid elements
       are not solved (NaN outputs, `converged` False) instead of stopping the whole sweep.
     - `seconds`: wall time of the whole sweep (s), compilation included.
@@ -62,21 +77,42 @@ class Sweep(eqx.Module):
         return self.equilibrium.converged
 
     @property
+    def stable(self):
+        """(S,) bool: converged and stable (conjugate-point test); False where not established."""
+        return self.equilibrium.stable
+
+    @property
+    def margin(self):
+        """(S,) the conjugate-point margin (positive: stable; NaN where not established)."""
+        return self.equilibrium.margin
+
+    @property
     def shape(self) -> tuple[int, ...]:
         return tuple(self.start.shape)
 
 
 @eqx.filter_jit
 def _solve_batch(robot, joints, loads, solver, samples):
-    """vmap of `solve` over a chunk; module-level so that repeated sweeps reuse the compilation."""
-    return jax.vmap(lambda j, lo: solve(robot, j, lo, solver=solver, samples=samples))(joints, loads)
+    """vmap of the solve over a chunk, not stabilised (a later pass does that for the elements that need
+    it); module-level so that repeated sweeps reuse the compilation."""
+    return jax.vmap(lambda j, lo: solve_traced(robot, j, lo, solver, None, samples, False, stabilise=False)[0])(
+        joints, loads)
 
 
 @eqx.filter_jit
 def _solve_batch_zero_guess(robot, joints, loads, solver, samples):
-    """vmap of `solve` over a chunk, every solve started from the zero guess (no base moments)."""
+    """vmap of the solve over a chunk, every solve started from the zero guess (no base moments)."""
     zero = jnp.zeros(robot.num_tubes + 2, joints.translation.dtype)
-    return jax.vmap(lambda j, lo: solve(robot, j, lo, solver=solver, samples=samples, guess=zero))(joints, loads)
+    return jax.vmap(lambda j, lo: solve_traced(robot, j, lo, solver, zero, samples, False, stabilise=False)[0])(
+        joints, loads)
+
+
+@eqx.filter_jit
+def _stabilise_batch(robot, joints, loads, solver, samples, unknowns):
+    """vmap over a chunk: the energy descent from each root `unknowns` (N m; not converged ones from
+    the torsionally rigid shape) to a stable equilibrium (`ShootingSolver.stability == "ensure"`)."""
+    return jax.vmap(lambda j, lo, u: solve_traced(robot, j, lo, solver, u, samples, False, stabilise=True,
+                                                  known_root=True)[0])(joints, loads, unknowns)
 
 
 @eqx.filter_jit
@@ -87,8 +123,8 @@ def _solve_slots(robot, joints, loads, solver, samples, guess, jacobian, step_ca
     broyden = solver.method == "broyden"
 
     def one(j, lo, g, jac, cap):
-        eq, final = _solve_traced(robot, j, lo, solver, g, samples, False, jacobian=jac if broyden else None,
-                                  step_cap=cap)
+        eq, final = solve_traced(robot, j, lo, solver, g, samples, False, stabilise=False,
+                                 jacobian=jac if broyden else None, step_cap=cap)
         return eq, (final if broyden else jac)
 
     return jax.vmap(one)(joints, loads, guess, jacobian, step_cap)
@@ -97,7 +133,7 @@ def _solve_slots(robot, joints, loads, solver, samples, guess, jacobian, step_ca
 @eqx.filter_jit
 def _valid_batch(robot, joints, loads):
     """Per element: do the joint and load values pass `ctr.solve`'s checks?"""
-    return jax.vmap(lambda j, lo: jnp.all(_configuration_flags(robot, j, lo)))(joints, loads)
+    return jax.vmap(lambda j, lo: jnp.all(configuration_flags(robot, j, lo)))(joints, loads)
 
 
 def _joint_batch_shape(joints: Joints) -> tuple[int, ...]:
@@ -261,6 +297,8 @@ def sweep(
         if retry_from_zero_guess:
             eq, start = _retry_zero_guess(robot, eq, start, flat_joints, flat_loads, solver, samples, chunk,
                                           sharding)
+        if solver.stability == "ensure":
+            eq, start = _stabilise(robot, eq, start, flat_joints, flat_loads, solver, samples, chunk, sharding)
     if not valid.all():
         eq = _blank(eq, ~valid)
     eq = jax.tree_util.tree_map(lambda x: jnp.asarray(x).reshape(batch_shape + x.shape[1:]), eq)
@@ -349,7 +387,9 @@ def _follow_lines(robot, joints, loads, solver, samples):
     broyden = solver.method == "broyden"
 
     def solve_one(j, lo, guess=None, jacobian=None):
-        eq, final = _solve_traced(robot, j, lo, solver, guess, samples, False, jacobian=jacobian)
+        # stabilised in the line, so that the next element continues from the stable branch
+        eq, final = solve_traced(robot, j, lo, solver, guess, samples, False,
+                                 stabilise=solver.stability == "ensure", jacobian=jacobian)
         return eq, (final if broyden else jnp.zeros((0, 0), eq.shooting_unknowns.dtype))
 
     def line_solve(line_joints, line_loads):
@@ -403,21 +443,27 @@ def _continuation(robot, solver, samples, joints, loads, batch_shape, axis, chun
     start = np.full(order.size, COLD)
     previous_converged = np.asarray(eq.converged)[order[:-1]]
     start[order[1:]] = np.where(previous_converged, NEIGHBOUR, COLD)
+    start[np.asarray(eq.stabilised).reshape(-1)] = STABILISED
     return eq, start
 
 
-def _retry(eq, start, joints, loads, fn, code, chunk, sharding):
-    """Solve the elements of `eq` that did not converge again with `fn(joints, loads)` (a batched
-    solve) and keep the new equilibria that converged, marked `code` in `start`."""
-    failed = np.flatnonzero(~np.asarray(eq.converged))
+def _retry(eq, start, joints, loads, fn, code, chunk, sharding, failed=None, extra=None):
+    """Solve the elements of `eq` that did not converge (or those flagged in `failed`) again with
+    `fn(joints, loads[, extra])` (a batched solve) and keep the new equilibria that converged (that are
+    stable, or converged where the old ones did not, when `failed` is given), marked `code` in `start`."""
+    stabilising = failed is not None
+    failed = np.flatnonzero(~np.asarray(eq.converged) if failed is None else failed)
     if failed.size == 0:
         return eq, start
     # a power of two (padded) as the batch size: few distinct shapes, so few compilations over many sweeps
     size = min(chunk, max(8, 1 << (failed.size - 1).bit_length()))
     if sharding is not None:
         size = _multiple_of(size, sharding.mesh.devices.size)
-    again = _chunked(fn, _take((joints, loads), failed), failed.size, size, sharding, lambda n: None)
+    inputs = _take((joints, loads), failed) + (() if extra is None else (extra[failed],))
+    again = _chunked(fn, inputs, failed.size, size, sharding, lambda n: None)
     improved = np.asarray(again.converged)
+    if stabilising:
+        improved = np.asarray(again.stable) | (improved & ~np.asarray(eq.converged)[failed])
     chosen = failed[improved]
 
     def merge(old, new):
@@ -440,3 +486,13 @@ def _retry_ramped(robot, eq, start, joints, loads, solver, load_steps, samples, 
 def _retry_zero_guess(robot, eq, start, joints, loads, solver, samples, chunk, sharding):
     return _retry(eq, start, joints, loads, lambda j, lo: _solve_batch_zero_guess(robot, j, lo, solver, samples),
                   ZERO_GUESS, chunk, sharding)
+
+
+def _stabilise(robot, eq, start, joints, loads, solver, samples, chunk, sharding):
+    """The energy descent for the elements whose root is unstable or was not found."""
+    unstable = ~np.asarray(eq.stable)
+    unknowns = np.where(np.asarray(eq.converged)[:, None], np.asarray(eq.shooting_unknowns), np.nan)
+    eq, start = _retry(eq, start, joints, loads,
+                       lambda j, lo, u: _stabilise_batch(robot, j, lo, solver, samples, u), STABILISED,
+                       chunk, sharding, failed=unstable, extra=unknowns)
+    return eq, start

@@ -47,8 +47,8 @@ def joints_deg(translation, rotation_deg) -> ctr.Joints:
                       rotation=jnp.deg2rad(jnp.asarray(rotation_deg, float)))
 
 
-def solver(num_steps=64, tol=1e-12) -> ctr.ShootingSolver:
-    return ctr.ShootingSolver(num_steps=num_steps, rtol=tol, atol=tol)
+def solver(num_steps=64, tol=1e-12, stability="ensure") -> ctr.ShootingSolver:
+    return ctr.ShootingSolver(num_steps=num_steps, rtol=tol, atol=tol, stability=stability)
 
 
 def np_(x):

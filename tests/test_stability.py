@@ -20,7 +20,8 @@ def identical_pair(length):
 def test_straight_pair_at_half_turn_loses_stability_at_the_analytic_length(ratio):
     """Two identical tubes at 180 deg: stable iff L kappa sqrt(EI/GJ) < pi/2; the margin is
     cos(pi/2 L / L_crit) there (the relative-twist Jacobi field), so it changes sign within 1%."""
-    st = ctr.stability(identical_pair(ratio * CRITICAL_LENGTH), joints_deg((0, 0), (0, 180)), solver=solver(64))
+    st = ctr.stability(identical_pair(ratio * CRITICAL_LENGTH), joints_deg((0, 0), (0, 180)),
+                       solver=solver(64, stability="check"))
     np.testing.assert_allclose(st.equilibrium.tip_position[:2], 0.0, atol=1e-14)
     assert bool(st.stable) == (ratio < 1)
     np.testing.assert_allclose(st.margin, np.cos(np.pi / 2 * ratio), atol=1e-6)
@@ -28,7 +29,7 @@ def test_straight_pair_at_half_turn_loses_stability_at_the_analytic_length(ratio
 
 def test_paper_robot_straight_equilibrium_is_unstable_and_bent_ones_are_stable():
     robot = reference_robot()
-    straight = ctr.stability(robot, joints_deg((0, 0), (0, 180)), solver=solver(64))
+    straight = ctr.stability(robot, joints_deg((0, 0), (0, 180)), solver=solver(64, stability="check"))
     assert not bool(straight.stable) and float(straight.margin) < 0
     # continuation from 170 deg lands on a bent branch at 180 deg (shared/reference: tip x = +/-6.4068 mm)
     near = ctr.solve(robot, joints_deg((0, 0), (0, 170)), solver=solver(64))
@@ -55,7 +56,7 @@ def test_conjugate_point_test_agrees_with_the_energy_hessian():
     robot = three_tube_robot()
     joints = joints_deg((0.0, -0.02, -0.045), (0, 120, -100))
     loads = ctr.Loads(tip_force=jnp.array([0.2, -0.3, 0.1]))
-    settings = solver(64)
+    settings = solver(64, stability="check")
     unstable = ctr.stability(robot, joints, loads, solver=settings)
     assert bool(unstable.equilibrium.converged) and not bool(unstable.stable)
     minimum = ctr.solve_energy(robot, joints, loads, num_nodes=65)
