@@ -26,6 +26,9 @@ from ._joints import UnitWarning as UnitWarning
 from ._loads import STANDARD_GRAVITY as STANDARD_GRAVITY
 from ._loads import Loads as Loads
 from ._loads import gravity_force as gravity_force
+from ._multiplicity import Equilibria as Equilibria
+from ._multiplicity import count_stable_equilibria as count_stable_equilibria
+from ._multiplicity import equilibria as equilibria
 from ._robot import Robot as Robot
 from ._robot import Tube as Tube
 from ._robot_file import RobotFile as RobotFile
@@ -44,7 +47,9 @@ from ._stability import stability as stability
 from ._sweep import COLD as COLD
 from ._sweep import NEIGHBOUR as NEIGHBOUR
 from ._sweep import RAMPED as RAMPED
+from ._sweep import STABILISED as STABILISED
 from ._sweep import ZERO_GUESS as ZERO_GUESS
+from ._sweep import Start as Start
 from ._sweep import Sweep as Sweep
 from ._sweep import sweep as sweep
 
