@@ -783,8 +783,13 @@ def plot_command(
     out: Annotated[Path | None, typer.Option(
         "--out", "-o", help="Figure file (.png, .pdf, .svg); default: RESULTS with the suffix .png.")] = None,
     title: Annotated[str | None, typer.Option("--title", help="Figure title.")] = None,
+    marker: Annotated[str | None, typer.Option(
+        "--marker", "-m", help="Swept coordinate (at most 8 values) drawn with a marker shape per value, e.g. "
+        "tip_force_y. Default: the first swept tip force or moment with 2-8 values.")] = None,
 ) -> None:
-    """Workspace scatter of a sweep: tip positions (3-D, top and side views) coloured by a variable."""
+    """Workspace scatter of a sweep: tip positions (3-D, top and side views) coloured by a variable, a
+    marker shape per swept tip-force level."""
+    _check_figure_path(out, "--out")
     import xarray as xr
 
     from ctr_jax._plot import plot_sweep, save_figure
@@ -797,7 +802,7 @@ def plot_command(
     except (OSError, ValueError) as error:
         raise CLIError(f"{results}: cannot read as netCDF ({_one_line(error)})") from None
     out = results.with_suffix(".png") if out is None else out
-    save_figure(plot_sweep(dataset, color, title=title), out)
+    save_figure(plot_sweep(dataset, color, title=title, marker=marker), out)
     typer.echo(f"wrote {out}")
 
 

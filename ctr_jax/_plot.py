@@ -23,6 +23,7 @@ __all__ = ["plot_backbone", "plot_sweep", "plot_tube_profiles", "plot_workspace"
            "unbatch"]
 
 _TUBE_STYLES = ("-", "--", ":", "-.")
+_GROUP_MARKERS = ("o", "^", "s", "D", "v", "P", "X", "*")
 _MM = 1e3
 
 
@@ -106,12 +107,22 @@ def _set_equal_3d(ax, points_mm: np.ndarray, zoom: float = 1.0) -> None:
     ax.set_ylim(centre[1] - ranges[1] / 2, centre[1] + ranges[1] / 2)
     ax.set_zlim(centre[2] - ranges[2] / 2, centre[2] + ranges[2] / 2)
     ax.set_box_aspect(tuple(ranges), zoom=zoom)
+    # ticks in proportion to each axis's drawn length, so that a narrow axis (equal scales) does not
+    # crowd its labels into each other
+    from matplotlib.ticker import MaxNLocator
+
+    largest = float(np.max(ranges))
+    for axis, extent in zip((ax.xaxis, ax.yaxis, ax.zaxis), ranges):
+        bins = int(np.clip(round(8 * extent / largest), 1, 8))
+        axis.set_major_locator(MaxNLocator(nbins=bins, steps=[1, 2, 2.5, 5, 10], min_n_ticks=2))
+    ax.tick_params(labelsize=8, pad=1)
+    ax.tick_params(axis="z", pad=4)
 
 
 def _label_3d(ax) -> None:
-    ax.set_xlabel("x [mm]", labelpad=8)
-    ax.set_ylabel("y [mm]", labelpad=8)
-    ax.set_zlabel("z [mm]", labelpad=8)
+    ax.set_xlabel("x [mm]", labelpad=4)
+    ax.set_ylabel("y [mm]", labelpad=4)
+    ax.set_zlabel("z [mm]", labelpad=10)  # clear of the z tick labels
 
 
 def _force_arrows(eq: Equilibrium, loads: Loads) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -282,6 +293,8 @@ def plot_workspace(
     converged=None,
     title: str | None = None,
     cmap: str = "viridis",
+    groups=None,
+    group_label: str = "",
 ) -> Figure:
     """Workspace cloud: tip positions in 3-D and in two projections, coloured by `values`.
 
@@ -289,6 +302,8 @@ def plot_workspace(
     - `tip_positions`: (M, 3) m, world frame.
     - `values`: (M,) numbers to colour by (None: the tip's z); `value_label` names them, with units.
     - `converged`: (M,) bool; points that did not converge are left out and counted in the title.
+    - `groups`: (M,) values with a few distinct levels (e.g. the tip force of each point), drawn with a
+      marker shape each and listed in a second legend titled `group_label` (at most 8 levels).
 
     **Returns:** the `Figure` (3-D view, top view x-y, side view y-z; axes in mm, equal scales).
     """
@@ -305,6 +320,16 @@ def plot_workspace(
         if converged.shape[0] != tips.shape[0]:
             raise ValueError(f"converged: expected {tips.shape[0]} flags, got {converged.shape[0]}")
         keep &= converged
+    if groups is not None:
+        groups = np.asarray(groups, float).reshape(-1)
+        if groups.shape[0] != tips.shape[0]:
+            raise ValueError(f"groups: expected {tips.shape[0]} values (one per tip position), got "
+                             f"{groups.shape[0]}")
+        groups = groups[keep]
+        levels = np.unique(groups)
+        if levels.size > len(_GROUP_MARKERS):
+            raise ValueError(f"groups: at most {len(_GROUP_MARKERS)} levels can get a marker each, got "
+                             f"{levels.size}")
     dropped = int(np.sum(~keep))
     tips, values = tips[keep] * _MM, values[keep]
     if tips.shape[0] == 0:
@@ -317,15 +342,28 @@ def plot_workspace(
     top, side = fig.add_axes((0.38, 0.11, 0.23, 0.74)), fig.add_axes((0.67, 0.11, 0.23, 0.74))
     colorbar_ax = fig.add_axes((0.93, 0.11, 0.012, 0.74))
     size = float(np.clip(3000.0 / tips.shape[0], 2.0, 25.0))
-    style = dict(c=values, cmap=cmap, vmin=vmin, vmax=vmax, s=size, linewidths=0)
-    points = ax3d.scatter(*tips.T, **style)
+    style = dict(cmap=cmap, vmin=vmin, vmax=vmax, linewidths=0)
+    if groups is None:
+        subsets = [(np.ones(tips.shape[0], bool), "o", None)]
+    else:  # a marker per level; open markers are hard to see, so all are filled
+        subsets = [(groups == level, _GROUP_MARKERS[k], level) for k, level in enumerate(levels)]
+        size = max(size, 12.0)
+
+    def scatter(ax, i=None):
+        drawn = None
+        for mask, marker, _ in subsets:
+            coords = tips[mask].T if i is None else (tips[mask, i[0]], tips[mask, i[1]])
+            drawn = ax.scatter(*coords, c=values[mask], marker=marker, s=size, **style)
+        return drawn
+
+    points = scatter(ax3d)
     ax3d.scatter([0], [0], [0], color="k", marker="s", s=25)
     _set_equal_3d(ax3d, np.concatenate([tips, np.zeros((1, 3))]), zoom=0.85)
     _label_3d(ax3d)
     ax3d.view_init(elev=20, azim=-50)
     ax3d.set_title("3-D view")
     for ax, (i, j), name in ((top, (0, 1), "top view"), (side, (1, 2), "side view")):
-        ax.scatter(tips[:, i], tips[:, j], **style)
+        scatter(ax, (i, j))
         ax.scatter([0], [0], color="k", marker="s", s=25, label="base")
         ax.set_xlabel("xyz"[i] + " [mm]")
         ax.set_ylabel("xyz"[j] + " [mm]")
@@ -335,6 +373,11 @@ def plot_workspace(
         ax.legend(loc="best", fontsize=8)
     colorbar = fig.colorbar(points, cax=colorbar_ax)
     colorbar.set_label(value_label)
+    if groups is not None:
+        handles = [Line2D([], [], ls="", marker=marker, color="0.35", markersize=7, label=f"{level:g}")
+                   for _, marker, level in subsets]
+        ax3d.legend(handles=handles, title=group_label or None, loc="upper left", fontsize=8,
+                    title_fontsize=8, bbox_to_anchor=(0.0, 1.0))
     heading = title if title is not None else "Workspace (tip positions)"
     note = f"{tips.shape[0]} points" + (f", {dropped} not converged or invalid, not shown" if dropped else "")
     fig.suptitle(f"{heading} - {note}")
@@ -387,7 +430,8 @@ def _sweep_variable(dataset, name: str):
     return values, label
 
 
-def plot_sweep(dataset, color: str | None = None, *, title: str | None = None) -> Figure:
+def plot_sweep(dataset, color: str | None = None, *, title: str | None = None,
+               marker: str | None = None) -> Figure:
     """Workspace cloud of a sweep dataset (as written by `ctr-jax sweep`) coloured by one variable.
 
     **Arguments:**
@@ -395,6 +439,8 @@ def plot_sweep(dataset, color: str | None = None, *, title: str | None = None) -
     - `color`: a swept coordinate (e.g. `rotation_deg_1`) or a variable, with `[i]` or `[x]` to pick an
       entry of an extra dimension (`tube_twist[1]`, `tip_position[z]`) and a `_deg` suffix for degrees of
       a radian variable (`tube_twist_deg[0]`). Default: the last swept coordinate.
+    - `marker`: a swept coordinate of at most 8 values drawn with a marker shape each (second legend).
+      Default: the first swept load (`tip_force_*`, `tip_moment_*`) with 2-8 values, else none.
 
     **Returns:** the `Figure` of `plot_workspace`.
     """
@@ -410,5 +456,16 @@ def plot_sweep(dataset, color: str | None = None, *, title: str | None = None) -
     converged = np.asarray(dataset["converged"].values, bool) & np.asarray(valid, bool)
     robot_name = dataset.attrs.get("robot_name", "")
     heading = title if title is not None else f"Workspace{f' of {robot_name}' if robot_name else ''}"
+    if marker is None:
+        marker = next((str(d) for d in grid_dims if str(d).startswith(("tip_force", "tip_moment"))
+                       and 2 <= dataset.sizes[d] <= len(_GROUP_MARKERS) and str(d) != color), None)
+    groups, group_label = None, ""
+    if marker is not None:
+        if marker not in grid_dims:
+            raise ValueError(f"--marker: {marker!r} is not a swept coordinate (choose from: "
+                             f"{', '.join(map(str, grid_dims))})")
+        groups = dataset[marker].broadcast_like(dataset["converged"]).transpose(*grid_dims).values.reshape(-1)
+        units = dataset[marker].attrs.get("units", "")
+        group_label = marker + (f" [{units}]" if units else "")
     return plot_workspace(tips, values.reshape(-1), value_label=label, converged=converged.reshape(-1),
-                          title=heading)
+                          title=heading, groups=groups, group_label=group_label)

@@ -176,6 +176,7 @@ BAD_ROBOT = "[[tubes]]\nlength = 0.1\ncurved_length = 0.05\ncurvature = 'abc'\nb
     (["sweep", "huang2017", "--grid", "translation[inner]=-0.02,-0.01", "--out", "x.nc"],
      "Error: no grid point has valid joints: Joints.translation: nesting order broken"),
     (["plot", "missing.nc"], "Error: missing.nc: no such file"),
+    (["plot", "missing.nc", "--out", "w.jpgg"], "Error: --out: unsupported figure file type '.jpgg'"),
     (["plot", "NOT_NETCDF"], "Error: NOT_NETCDF: cannot read as netCDF"),
     (["presets", "nope"], "Error: no preset named 'nope'"),
 ])

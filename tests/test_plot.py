@@ -134,3 +134,63 @@ def test_bad_arguments(huang):
         plot_tube_profiles([1.0])
     with pytest.raises(ValueError, match="no converged"):
         plot_workspace(np.zeros((3, 3)), converged=np.zeros(3, bool))
+
+
+def crowded_tick_labels(ax, renderer):
+    """Axes (0 x, 1 y, 2 z) of a drawn 3-D axes whose neighbouring tick labels overlap: the labels' sizes
+    against the displacement on screen between neighbouring ticks (mplot3d's label boxes are not
+    placed on screen, so their positions cannot be compared directly)."""
+    from mpl_toolkits.mplot3d import proj3d
+
+    limits = [ax.get_xlim3d(), ax.get_ylim3d(), ax.get_zlim3d()]
+    crowded = []
+    for index, axis in enumerate((ax.xaxis, ax.yaxis, ax.zaxis)):
+        low, high = sorted(limits[index])
+        pairs = [(loc, label) for loc, label in zip(axis.get_ticklocs(), axis.get_ticklabels())
+                 if low <= loc <= high and label.get_text()]
+        assert len(pairs) >= 2, index
+        screen = []
+        for loc, _ in pairs:
+            point = [lim[0] for lim in limits]
+            point[index] = loc
+            x, y, _ = proj3d.proj_transform(*point, ax.get_proj())
+            screen.append(ax.transData.transform((x, y)))
+        sizes = [label.get_window_extent(renderer) for _, label in pairs]
+        for k in range(len(pairs) - 1):
+            dx, dy = np.abs(screen[k + 1] - screen[k])
+            if dx < 0.5 * (sizes[k].width + sizes[k + 1].width) and dy < 0.5 * (sizes[k].height + sizes[k + 1].height):
+                crowded.append(index)
+                break
+    return crowded
+
+
+def test_backbone_tick_labels_stay_apart_on_a_narrow_axis(huang):
+    """Issue 17: at the default size the narrow (equal-scale) x axis crowded its tick labels together, and
+    the z tick labels ran into the z axis label."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    content, _, equilibria = huang
+    nitinol = load_robot_file("nitinol3")
+    narrow = ctr.solve(nitinol.robot, nitinol.joints["home"], solver=ctr.ShootingSolver(num_steps=16))
+    for eq, robot, loads in ((equilibria[1], content.robot, content.loads["fy_5N"]), (narrow, nitinol.robot, None)):
+        fig = plot_backbone(eq, robot, loads=loads)
+        canvas = FigureCanvasAgg(fig)
+        canvas.draw()
+        ax = fig.axes[0]
+        assert crowded_tick_labels(ax, canvas.get_renderer()) == []
+        assert ax.zaxis.labelpad >= 10  # the z label clear of the z tick labels
+
+
+def test_workspace_marks_the_tip_force_levels():
+    """Issue 17: colour shows one variable (twist); the swept tip force gets a marker shape per level."""
+    fig = plot_sweep(synthetic_sweep(), "tube_twist_deg[inner]")
+    legend = fig.axes[0].get_legend()
+    assert legend.get_title().get_text() == "tip_force_y [N]"
+    assert [t.get_text() for t in legend.get_texts()] == ["0", "1", "2"]
+    paths = {id(c.get_paths()[0]) for c in fig.axes[1].collections[:3]}
+    assert len(paths) == 3  # three marker shapes in the top view
+    # marker=None picks nothing when the only swept load is the colour
+    assert fig.axes[0].get_legend() is not None
+    assert plot_sweep(synthetic_sweep(), "tip_force_y").axes[0].get_legend() is None
+    with pytest.raises(ValueError, match="--marker: 'spin' is not a swept coordinate"):
+        plot_sweep(synthetic_sweep(), marker="spin")
