@@ -1,0 +1,121 @@
+"""Physical equilibria: stability verdicts against the energy Hessian and analytic thresholds, the
+descent from unstable roots to stable ones, saddle escape, and the multiplicity of equilibria."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ctr_jax as ctr
+from ctr_jax import _energy
+from helpers import REFERENCE_EI, REFERENCE_GJ, REFERENCE_KAPPA, joints_deg, reference_robot, solver
+
+CRITICAL_LENGTH = np.pi / 2 / (REFERENCE_KAPPA * np.sqrt(REFERENCE_EI / REFERENCE_GJ))
+BENT_TIP_X_MM = 6.4068  # shared/reference/huang2017-table1.md, outer 0 / inner 180 deg
+HALF_TURN = joints_deg((0, 0), (0, 180))
+
+
+def hessian_min_eigenvalue(robot, joints, loads, eq, num_nodes=33):
+    """Smallest eigenvalue (J) of the discrete energy's Hessian at the conformation `eq` projected onto
+    the energy grid: an independent stability test (the Ritz discretisation of the energy)."""
+    return float(_hessian_min_eigenvalue(robot, joints, loads, eq, num_nodes))
+
+
+@eqx.filter_jit
+def _hessian_min_eigenvalue(robot, joints, loads, eq, num_nodes):
+    problem = _energy._discretisation(robot, joints, loads, num_nodes)
+    y = _energy._project(eq, problem)
+    hessian = jax.hessian(_energy._scaled_energy)(y, problem)
+    return jnp.linalg.eigvalsh(hessian)[0] * problem.energy_scale
+
+
+def test_solve_energy_escapes_the_straight_saddle_at_half_turn():
+    """From its default (straight, symmetric) start the minimiser reaches the saddle; it must step off
+    it along the negative-curvature direction and return one of the two bent minima."""
+    minimum = ctr.solve_energy(reference_robot(), HALF_TURN)
+    assert bool(minimum.converged) and bool(minimum.stable) and float(minimum.min_hessian_eigenvalue) > 0
+    # second order in the element size: 64 elements leave ~0.01 mm
+    np.testing.assert_allclose(abs(float(minimum.equilibrium.tip_position[0])) * 1e3, BENT_TIP_X_MM, atol=0.03)
+
+
+def test_default_solve_replaces_the_straight_saddle_by_a_bent_minimum():
+    check = ctr.solve(reference_robot(), HALF_TURN, solver=solver(64, stability="check"))
+    assert bool(check.converged) and not bool(check.stable) and float(check.margin) < 0
+    np.testing.assert_allclose(check.tip_position[0], 0.0, atol=1e-12)
+    eq = ctr.solve(reference_robot(), HALF_TURN, solver=solver(64))
+    assert bool(eq.converged) and bool(eq.stable) and bool(eq.stabilised) and float(eq.margin) > 0
+    np.testing.assert_allclose(abs(float(eq.tip_position[0])) * 1e3, BENT_TIP_X_MM, atol=1e-3)
+    np.testing.assert_allclose(float(eq.tip_position[2]) * 1e3, 83.5793, atol=1e-3)
+    # a stable root is returned as it is
+    plain = ctr.solve(reference_robot(), joints_deg((0, 0), (-30, 30)), solver=solver(64))
+    assert bool(plain.stable) and not bool(plain.stabilised)
+
+
+def test_switching_the_check_off_never_reads_as_stable():
+    eq = ctr.solve(reference_robot(), joints_deg((0, 0), (-30, 30)), solver=solver(64, stability="off"))
+    assert bool(eq.converged) and not bool(eq.stable) and np.isnan(float(eq.margin))
+
+
+@pytest.mark.parametrize("ratio", [0.9, 1.1])
+def test_stability_flags_agree_with_the_energy_hessian_on_both_sides_of_the_threshold(ratio):
+    """Two identical tubes at 180 deg, straight: stable below L kappa sqrt(EI/GJ) = pi/2, not above.
+    The conjugate-point verdict and the sign of the energy Hessian must agree on both sides."""
+    length = ratio * CRITICAL_LENGTH
+    tube = ctr.Tube(length=length, curved_length=length, curvature=REFERENCE_KAPPA,
+                    bending_stiffness=REFERENCE_EI, torsional_stiffness=REFERENCE_GJ)
+    robot = ctr.Robot(tubes=(tube, tube))
+    eq = ctr.solve(robot, HALF_TURN, solver=solver(32, stability="check"))
+    np.testing.assert_allclose(eq.tip_position[:2], 0.0, atol=1e-12)
+    eigenvalue = hessian_min_eigenvalue(robot, HALF_TURN, ctr.Loads(), eq)
+    assert bool(eq.stable) == (ratio < 1) == (eigenvalue > 0)
+
+
+@pytest.mark.parametrize("ratio", [0.95, 1.05])
+def test_straight_cantilever_buckles_at_the_euler_load(ratio):
+    """A straight round tube under a compressive dead tip load P: stable iff P < pi^2 EI / (4 L^2).
+    Both bending directions buckle at once (a double conjugate point, where det J does not change
+    sign): the margin must change sign anyway, and so must the energy Hessian."""
+    ei, gj, length = 0.02, 0.015, 0.1
+    tube = ctr.Tube(length=length, curved_length=length, curvature=0.0, bending_stiffness=ei, torsional_stiffness=gj)
+    robot = ctr.Robot(tubes=(tube,))
+    joints = ctr.Joints(jnp.zeros(1), jnp.zeros(1))
+    load = ctr.Loads(tip_force=jnp.array([0.0, 0.0, -ratio * np.pi**2 * ei / (4 * length**2)]))
+    eq = ctr.solve(robot, joints, load, solver=solver(32, stability="check"))
+    assert bool(eq.converged)
+    np.testing.assert_allclose(eq.tip_position, [0.0, 0.0, length], atol=1e-12)
+    assert bool(eq.stable) == (ratio < 1) == (float(eq.margin) > 0)
+    assert (hessian_min_eigenvalue(robot, joints, load, eq, num_nodes=65) > 0) == (ratio < 1)
+
+
+def test_transmission_lengths_move_the_half_turn_threshold():
+    """With a straight transmission of length T behind the base (beta = -T), the straight half-turn
+    state of two identical tubes with an exposed curved length L loses stability where
+    lambda T tan(lambda L) = 1 (lambda = kappa sqrt(EI/GJ); linearised relative twist), i.e. at
+    T = 0.258 L for L = 0.8 L_crit. The verdict must follow that threshold and the energy Hessian."""
+    length = 0.8 * CRITICAL_LENGTH  # stable without a transmission
+    lam = REFERENCE_KAPPA * np.sqrt(REFERENCE_EI / REFERENCE_GJ)
+    threshold = 1 / (lam * np.tan(lam * length))
+    for transmission in (0.7 * threshold, 1.3 * threshold):
+        tube = ctr.Tube(length=length + transmission, curved_length=length, curvature=REFERENCE_KAPPA,
+                        bending_stiffness=REFERENCE_EI, torsional_stiffness=REFERENCE_GJ)
+        robot = ctr.Robot(tubes=(tube, tube))
+        joints = joints_deg((-transmission, -transmission), (0, 180))
+        eq = ctr.solve(robot, joints, solver=solver(32, stability="check"))
+        assert bool(eq.converged)
+        np.testing.assert_allclose(eq.tip_position[:2], 0.0, atol=1e-12)
+        eigenvalue = hessian_min_eigenvalue(robot, joints, ctr.Loads(), eq)
+        expected = transmission < threshold
+        assert bool(eq.stable) == expected == (eigenvalue > 0), (transmission, float(eq.margin), eigenvalue)
+
+
+def test_equilibria_finds_both_bent_minima_and_the_straight_saddle():
+    found = ctr.equilibria(reference_robot(), HALF_TURN, num_starts=16, solver=ctr.ShootingSolver(num_steps=64))
+    assert found.count == 3 and found.num_stable == 2
+    bent = found.tip_position[found.stable]
+    np.testing.assert_allclose(np.sort(bent[:, 0]) * 1e3, [-BENT_TIP_X_MM, BENT_TIP_X_MM], atol=1e-3)
+    straight = found.tip_position[~found.stable][0]
+    np.testing.assert_allclose(straight * 1e3, [0.0, 0.0, 84.0], atol=1e-9)
+    # lowest energy first: the two minima share the lowest energy, the saddle is above them
+    assert found.energy[0] == pytest.approx(found.energy[1], rel=1e-9) and found.energy[2] > found.energy[1]
+    assert np.all(found.margin[found.stable] > 0) and np.all(found.margin[~found.stable] < 0)
