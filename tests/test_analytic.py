@@ -177,9 +177,14 @@ def test_axial_tip_moment_twists_the_whole_tube_including_the_transmission(trans
 def test_load_ramping_recovers_a_load_that_a_cold_start_fails_on():
     robot, joints = single(straight_tube())
     loads = ctr.Loads(tip_force=jnp.array([0.0, 5.0 * EI / L**2, 0.0]))
-    cold = ctr.solve(robot, joints, loads, solver=solver(64))
-    assert not bool(cold.converged)  # failure is reported, not hidden
+    cold = ctr.solve(robot, joints, loads, solver=solver(64, stability="check"))
+    assert not bool(cold.converged) and not bool(cold.stable)  # failure is reported, not hidden
     ramped = ctr.solve(robot, joints, loads, solver=ctr.ShootingSolver(num_steps=64, load_steps=2))
-    assert bool(ramped.converged)
+    assert bool(ramped.converged) and bool(ramped.stable) and not bool(ramped.stabilised)
     deflection, along = elastica_tip(5.0)
     np.testing.assert_allclose(ramped.tip_position, [0.0, deflection * L, along * L], atol=1e-7)
+    # by default the failed search is followed by the descent of the energy from the straight shape,
+    # which reaches the same (unique, stable) elastica
+    rescued = ctr.solve(robot, joints, loads, solver=solver(64))
+    assert bool(rescued.converged) and bool(rescued.stable) and bool(rescued.stabilised)
+    np.testing.assert_allclose(rescued.tip_position, [0.0, deflection * L, along * L], atol=1e-7)

@@ -462,9 +462,9 @@ def test_jitted_solve_rejects_bad_configuration(request, robot_name, kwargs, pat
 
 
 # one vmapped solve (one compilation) for the two batch tests below
-def _batched_solve(robot, translation, rotation, tip_force):
+def _batched_solve(robot, translation, rotation, tip_force, solver=SOLVER):
     solve = jax.vmap(lambda b, a, f: ctr.solve(robot, ctr.Joints(b, a), ctr.Loads(tip_force=f),
-                                               solver=SOLVER))
+                                               solver=solver))
     return jax.block_until_ready(solve(translation, rotation, tip_force))
 
 
@@ -492,7 +492,11 @@ def test_throw_on_non_convergence(robot, joints):
 def test_converged_flag_is_per_batch_element(robot, joints):
     batch = lambda x: jnp.stack([jnp.asarray(x)] * 2)  # noqa: E731
     tip_forces = jnp.array([[0.0, 0.0, 0.0], [0.0, 500.0, 0.0]])
-    eq = _batched_solve(robot, batch(joints.translation), batch(joints.rotation), tip_forces)
+    # the search alone fails at 500 N (the default descent to a stable equilibrium would find the robot
+    # pulled straight along the force: see test_physical_equilibria)
+    check_only = ctr.ShootingSolver(num_steps=SOLVER.num_steps, stability="check")
+    eq = _batched_solve(robot, batch(joints.translation), batch(joints.rotation), tip_forces, check_only)
     np.testing.assert_array_equal(np.asarray(eq.converged), [True, False])
+    np.testing.assert_array_equal(np.asarray(eq.stable), [True, False])
     # the converged element is the usual unloaded reference solution (scipy_reference: mm)
     np.testing.assert_allclose(eq.tip_position[0] * 1e3, [0.0, -47.2835, 61.9023], atol=2e-3)
