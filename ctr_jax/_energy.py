@@ -645,13 +645,20 @@ def _escape_saddle(problem: _Discretisation, first: _Minimum, rtol, atol, max_st
     return jax.lax.while_loop(keep_going, escape, (first, jnp.array(False)))[0]
 
 
-def minimise_energy(robot, joints, loads, num_nodes, y0, rigid, *, rtol, atol, max_steps) -> EnergySolution:
+def minimise_energy(robot, joints, loads, num_nodes, y0, rigid, *, rtol, atol, max_steps,
+                    escape_saddles=True) -> EnergySolution:
     """The traced core of `solve_energy` (no input checks): descend from `y0` (dimensionless
-    unknowns; `rigid` (traced bool) replaces it by the torsionally rigid guess) to a local minimum,
-    escaping saddles (see `solve_energy`)."""
+    unknowns; `rigid` (traced bool) replaces it by the torsionally rigid guess) to a local minimum.
+    `escape_saddles` (static): restart from a saddle along its negative-curvature direction (see
+    `solve_energy`); without it (cheaper to compile) the start is moved off any exact symmetry by a
+    fixed perturbation of size 1e-3, which the negative curvature of a saddle amplifies."""
     problem = _discretisation(robot, joints, loads, num_nodes)
     y0 = jax.lax.stop_gradient(jnp.where(rigid, _rigid_guess(problem), y0))
-    minimum = _escape_saddle(problem, _minimise(problem, y0, rtol, atol, max_steps), rtol, atol, max_steps)
+    if escape_saddles:
+        minimum = _escape_saddle(problem, _minimise(problem, y0, rtol, atol, max_steps), rtol, atol, max_steps)
+    else:
+        pattern = jnp.sin(1.0 + jnp.arange(y0.shape[0], dtype=y0.dtype) * 2.399963229728653)  # golden angle
+        minimum = _minimise(problem, y0 + 1e-3 * pattern, rtol, atol, max_steps)
     scale = problem.energy_scale
     energy = minimum.energy * scale
     gradient_norm = jnp.linalg.norm(minimum.gradient) * scale

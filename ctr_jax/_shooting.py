@@ -31,6 +31,7 @@ from ._configuration import (
     configuration_flags,
     first_broken_rule,
 )
+from ._diagnostics import diagnose
 from ._energy import minimise_energy, moments_are_zero, project_onto_grid
 from ._equilibrium import Equilibrium
 from ._integrate import RK4
@@ -199,7 +200,8 @@ def _descend_to_stable(robot, joints, loads, problem, solver, root: _Root) -> _R
         start = jnp.where(root.converged, project_onto_grid(robot, joints, loads, nodes, backbone), 0.0)
         start = jnp.where(jnp.all(jnp.isfinite(start)), start, 0.0)
         minimum = minimise_energy(robot, joints, loads, nodes, start, jnp.logical_not(root.converged),
-                                  rtol=tolerance, atol=tolerance, max_steps=_DESCENT_MAX_STEPS)
+                                  rtol=tolerance, atol=tolerance, max_steps=_DESCENT_MAX_STEPS,
+                                  escape_saddles=False)
         guess = minimum.equilibrium.shooting_unknowns / problem.moment_scale
         guess = jnp.where(jnp.all(jnp.isfinite(guess)), guess, root.unknowns)
         polished = _search(problem, solver, guess, None)
@@ -267,20 +269,41 @@ def solve(
         guess = guess.shooting_unknowns
     ensure = solver.stability == "ensure"
     if is_concrete(robot, joints, loads, guess):
+        # checked now: the compiled solve carries no run-time checks (no host callbacks, so that JAX's
+        # persistent compilation cache can keep it, and it compiles faster)
         apply_checks(configuration_checks(robot, joints, loads), joints)
         if ensure:
             # the descent is compiled (and run) only for configurations that need it
-            first = _solve(robot, joints, loads, solver, guess, samples, False, False)
+            first = _solve(robot, joints, loads, solver, guess, samples, False, False, True)
             if bool(first.stable) or not bool(moments_are_zero(loads)):
-                return _raise_if_failed(first, solver) if throw else first
-        return _solve(robot, joints, loads, solver, guess, samples, throw, ensure)
-    return _solve(robot, joints, loads, solver, guess, samples, throw, ensure)
+                if throw:
+                    _raise_now(first, solver, robot, joints, loads)
+                return first
+        eq = _solve(robot, joints, loads, solver, guess, samples, False, ensure, True)
+        if throw:
+            _raise_now(eq, solver, robot, joints, loads)
+        return eq
+    return _solve(robot, joints, loads, solver, guess, samples, throw, ensure, False)
 
 
 _FAILED = ("ctr.solve: the shooting (Newton) solve did not converge; try a warm start (guess=), "
            "load ramping, more ShootingSolver.max_newton_steps, or check the loads")
 _UNSTABLE = ("ctr.solve: the equilibrium found is unstable (conjugate-point test) and no stable one was "
              "reached (energy descent needs loads without moments); check Equilibrium.stable")
+
+
+def _raise_now(eq: Equilibrium, solver: ShootingSolver, robot, joints, loads) -> None:
+    """`throw=True` for a concrete result: a plain exception, with the likely causes where visible."""
+    message = None
+    if not bool(eq.converged):
+        message = _FAILED
+    elif solver.stability == "ensure" and not bool(eq.stable):
+        message = _UNSTABLE
+    if message is not None:
+        hints = diagnose(robot, joints, loads)
+        if hints:
+            message += "\nLikely causes:\n" + "\n".join(f"- {hint}" for hint in hints)
+        raise eqx.EquinoxRuntimeError(message)
 
 
 def _raise_if_failed(eq: Equilibrium, solver: ShootingSolver) -> Equilibrium:
@@ -291,12 +314,13 @@ def _raise_if_failed(eq: Equilibrium, solver: ShootingSolver) -> Equilibrium:
 
 
 @eqx.filter_jit
-def _solve(robot, joints, loads, solver, guess, samples, throw, stabilise) -> Equilibrium:
-    return solve_traced(robot, joints, loads, solver, guess, samples, throw, stabilise=stabilise)[0]
+def _solve(robot, joints, loads, solver, guess, samples, throw, stabilise, checked) -> Equilibrium:
+    return solve_traced(robot, joints, loads, solver, guess, samples, throw, stabilise=stabilise,
+                        checked=checked)[0]
 
 
 def solve_traced(robot, joints, loads, solver, guess, samples, throw, *, stabilise, jacobian=None, step_cap=None,
-                 known_root=False):
+                 known_root=False, checked=False):
     """`solve` without its eager checks (traced checks only), plus the final Jacobian approximation
     of the scaled shooting map (`method="broyden"`; None for Newton).
 
@@ -304,8 +328,10 @@ def solve_traced(robot, joints, loads, solver, guess, samples, throw, *, stabili
     `jacobian` starts Broyden from it (where it is finite; else from the exact one); `step_cap`
     (traced int) stops this call's iterations early (`converged` False, `num_newton_steps` ==
     `step_cap`: continue from `shooting_unknowns`). `known_root=True` takes `guess` as the root
-    (no search; `converged` from its residual): `ctr.sweep` stabilises the roots it found that way."""
-    joints = apply_checks(configuration_checks(robot, joints, loads), joints)
+    (no search; `converged` from its residual): `ctr.sweep` stabilises the roots it found that way.
+    `checked=True`: the caller has checked the joints and loads already (no run-time checks)."""
+    if not checked:
+        joints = apply_checks(configuration_checks(robot, joints, loads), joints)
     problem = shooting_problem(robot, joints, loads, solver.num_steps)
     fixed = jax.lax.stop_gradient(problem)  # the search sees no derivatives; stage 3 attaches them
     dtype = problem.grid.start.dtype

@@ -4,8 +4,10 @@ Along a path of joint values (e.g. the inner tube rotated from 0 to 360 deg with
 each equilibrium is solved from its predecessor's (continuation), and its stability margin is
 computed (`ctr.stability`). A robot above the stability threshold reaches a fold where the tracked
 branch loses stability (the margin crosses zero) and ceases to exist; the next solve lands on
-another branch: the robot snaps. `trace_path` reports every such event with the path parameter at
-the fold (the margin's zero, interpolated between samples) and the tip jump.
+another branch: the robot snaps. With `ShootingSolver(stability="ensure")` (the default) the solve
+after the fold lands on a stable branch: where the continuation's root is unstable, the energy is
+descended from it (as the robot would move). `trace_path` reports every snap with the path parameter
+at the fold (the margin's zero, interpolated between samples) and the tip jump.
 """
 
 from __future__ import annotations
@@ -21,7 +23,6 @@ from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
 from ._shooting import ShootingSolver, solve
-from ._stability import stability
 
 
 class Snap(eqx.Module):
@@ -52,16 +53,15 @@ def _follow(robot, path_joints, loads, solver):
     def step(previous, joint):
         guess = jnp.where(previous.converged, previous.shooting_unknowns, jnp.nan)
         eq = solve(robot, Joints(*joint), loads, solver=solver, guess=guess)
-        # past a fold the neighbour's solution may be a poor start: fall back to the default guess
-        # (a real branch: one path is not batched)
-        eq = jax.lax.cond(eq.converged, lambda: eq, lambda: solve(robot, Joints(*joint), loads, solver=solver))
+        # past a fold the neighbour's solution may be a poor start: fall back to the default guess (a
+        # real branch: one path is not batched). With "ensure" the solve has already descended the
+        # energy from the rigid shape after a failed search.
+        if solver.stability != "ensure":
+            eq = jax.lax.cond(eq.converged, lambda: eq, lambda: solve(robot, Joints(*joint), loads, solver=solver))
         return eq, eq
 
     _, rest = jax.lax.scan(step, first, (path_joints.translation[1:], path_joints.rotation[1:]))
-    path = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, rest)
-    margins = jax.vmap(lambda j, r, eq: stability(robot, Joints(j, r), loads, solver=solver, equilibrium=eq))(
-        path_joints.translation, path_joints.rotation, path)
-    return path, margins
+    return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, rest)
 
 
 def trace_path(
@@ -83,15 +83,20 @@ def trace_path(
     count = joints.translation.shape[0]
     parameter = np.arange(count, dtype=float) if parameter is None else np.asarray(parameter, float)
 
-    path, margins = _follow(robot, joints, loads, solver)
-    margin = np.asarray(margins.margin)
-    stable = np.asarray(margins.stable)
+    if solver.stability == "off":
+        raise ValueError("trace_path: ShootingSolver.stability must be 'ensure' or 'check' (snaps are found "
+                         "from the stability margin)")
+    path = _follow(robot, joints, loads, solver)
+    margin = np.asarray(path.margin)
+    stable = np.asarray(path.stable)
+    stabilised = np.asarray(path.stabilised)
     tip = np.asarray(path.tip_position)
     steps = np.linalg.norm(np.diff(tip, axis=0), axis=1)
     typical = np.median(steps) if steps.size else 0.0
     snaps: list[Snap] = []
     for k in range(1, count):
-        jumped = steps[k - 1] > jump_factor * max(typical, 1e-12)
+        # a jump of the tip, or the continuation's root was unstable and the descent left the branch
+        jumped = steps[k - 1] > jump_factor * max(typical, 1e-12) or (stabilised[k] and steps[k - 1] > 2 * typical)
         lost = margin[k - 1] > 0 and margin[k] <= 0
         if not (jumped or (lost and steps[k - 1] > 2 * typical)):
             continue

@@ -42,19 +42,23 @@ def tube_specs(robot):
 
 
 THREE_TUBE_CASES = [
-    # translation (m), rotation (deg), tip force (N), tip moment (N m), point force at s (m)
-    ((0.0, -0.02, -0.045), (0, 120, -100), (0.2, -0.3, 0.1), (0.0, 0.0, 0.0), None),
-    ((-0.01, -0.03, -0.08), (30, -60, 170), (0.0, 0.5, -0.4), (0.005, -0.002, 0.003), None),
-    ((0.0, -0.05, -0.07), (-45, 45, 90), (-0.3, 0.0, 0.0), (0.0, 0.0, 0.01), 0.09),
-    ((-0.04, -0.04, -0.04), (10, 10, 200), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), None),
+    # translation (m), rotation (deg), tip force (N), tip moment (N m), point force at s (m), and whether
+    # the root that both solvers reach from their default guesses is stable (conjugate-point test; the
+    # first is the unstable root the default descent replaces, see test_physical_equilibria)
+    ((0.0, -0.02, -0.045), (0, 120, -100), (0.2, -0.3, 0.1), (0.0, 0.0, 0.0), None, False),
+    ((-0.01, -0.03, -0.08), (30, -60, 170), (0.0, 0.5, -0.4), (0.005, -0.002, 0.003), None, False),
+    ((0.0, -0.05, -0.07), (-45, 45, 90), (-0.3, 0.0, 0.0), (0.0, 0.0, 0.01), 0.09, True),
+    ((-0.04, -0.04, -0.04), (10, 10, 200), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), None, False),
     # the two inner tubes end together at the tip; a point force exactly at a tube end
-    ((-0.05, -0.1, -0.1), (0, 90, -90), (0.0, 0.2, 0.0), (0.0, 0.0, 0.0), 0.1),
+    ((-0.05, -0.1, -0.1), (0, 90, -90), (0.0, 0.2, 0.0), (0.0, 0.0, 0.0), 0.1, True),
 ]
 
 
-@pytest.mark.parametrize("translation, rotation_deg, force, moment, point_at", THREE_TUBE_CASES)
+@pytest.mark.parametrize("translation, rotation_deg, force, moment, point_at, stable", THREE_TUBE_CASES)
 def test_three_tubes_with_transitions_match_independent_adaptive_solve(translation, rotation_deg, force,
-                                                                        moment, point_at):
+                                                                        moment, point_at, stable):
+    """The same root as an independent SciPy solve (stability test only: no root is replaced here), and
+    the stability verdict documented per case."""
     robot = three_tube_robot()
     point = dict(point_force_positions=(), point_forces=())
     if point_at is not None:
@@ -63,8 +67,8 @@ def test_three_tubes_with_transitions_match_independent_adaptive_solve(translati
                       distributed_force=jnp.array([0.0, -0.5, 0.0]),
                       point_force_positions=jnp.asarray(point["point_force_positions"], float).reshape(-1),
                       point_forces=jnp.asarray(point["point_forces"], float).reshape(-1, 3))
-    eq = ctr.solve(robot, joints_deg(translation, rotation_deg), loads, solver=solver(128))
-    assert bool(eq.converged)
+    eq = ctr.solve(robot, joints_deg(translation, rotation_deg), loads, solver=solver(128, stability="check"))
+    assert bool(eq.converged) and bool(eq.stable) == stable
     reference = solve_equilibrium(
         tubes=tube_specs(robot), translation=translation, rotation=np.deg2rad(rotation_deg),
         tip_force=force, tip_moment=moment, distributed_force=(0.0, -0.5, 0.0), **point)
