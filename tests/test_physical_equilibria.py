@@ -119,3 +119,28 @@ def test_equilibria_finds_both_bent_minima_and_the_straight_saddle():
     # lowest energy first: the two minima share the lowest energy, the saddle is above them
     assert found.energy[0] == pytest.approx(found.energy[1], rel=1e-9) and found.energy[2] > found.energy[1]
     assert np.all(found.margin[found.stable] > 0) and np.all(found.margin[~found.stable] < 0)
+
+
+def test_soft_robot_sweep_finds_unstable_roots_and_ends_on_stable_equilibria():
+    """`comet_nylon` (soft nylon tubes, long transmissions) at random joints over the full circle: many
+    roots from the default guess are unstable; the default sweep replaces them (start STABILISED), and
+    every element it calls stable is a minimum of the energy by the independent Hessian test."""
+    robot = ctr.load_robot("comet_nylon")
+    rng = np.random.default_rng(3)
+    n = 16
+    middle = rng.uniform(-0.080, -0.060, n)
+    inner = np.maximum(rng.uniform(-0.160, -0.110, n), middle - 0.080)
+    joints = ctr.Joints(jnp.asarray(np.stack([np.zeros(n), middle, inner], 1)),
+                        jnp.asarray(rng.uniform(-np.pi, np.pi, (n, 3))))
+    settings = ctr.ShootingSolver(num_steps=24)
+    plain = ctr.sweep(robot, joints, solver=ctr.ShootingSolver(num_steps=24, stability="check"), progress=False)
+    assert np.sum(np.asarray(plain.converged) & ~np.asarray(plain.stable)) >= 3  # unstable roots are found
+    result = ctr.sweep(robot, joints, solver=settings, progress=False, samples="backbone")
+    stable = np.asarray(result.stable)
+    assert stable.mean() >= 0.9 and np.sum(result.start == ctr.STABILISED) >= 3
+    assert np.all(np.asarray(result.margin)[stable] > 0)
+    eqs = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[stable], result.equilibrium)
+    picked = ctr.Joints(joints.translation[stable], joints.rotation[stable])
+    minima = jax.jit(jax.vmap(lambda j, eq: ctr.solve_energy(robot, j, num_nodes=33, guess=eq)))(picked, eqs)
+    moved = np.linalg.norm(np.asarray(minima.equilibrium.tip_position - eqs.tip_position), axis=1)
+    assert np.all(np.asarray(minima.converged & minima.stable)) and np.all(moved < 5e-4)
