@@ -88,7 +88,8 @@ class Calibration(eqx.Module):
     - `covariance` (P, P): sigma^2 (J^T W J)^-1 over those entries (units as named), with J the
       Jacobian of the residuals at the solution and sigma^2 = sum_k w_k |r_k|^2 / (3M - P) the residual
       variance (pseudo-inverse where J^T W J is singular).
-    - `solve_converged` (M,) bool: the equilibrium solve converged at the fitted parameters.
+    - `solve_converged` (M,) bool: the equilibrium solve converged at the fitted parameters (on a
+      stable equilibrium, with the solver's default `stability="ensure"`).
     - `used` (M,) bool: the measurement entered the fit (its solve converged at the starting values;
       those that did not are left out, whatever their weight).
     - `converged` bool: the least-squares solve converged and so did the equilibrium solve of every
@@ -356,7 +357,9 @@ def _tip_positions_impl(z, problem: _Problem):
             loads = jax.tree.map(lambda x: jnp.where(excluded, jnp.zeros_like(x), x), loads)
             guess = jnp.where(excluded, jnp.zeros_like(guess), guess)
             eq = solve(sub_robot, joints, loads, solver=problem.solver, samples="tip", guess=guess)
-            ok = eq.converged & ~excluded
+            # a prediction is the robot's shape only if it is stable (with the default "ensure" the
+            # solve has descended to a stable equilibrium where it could; what is left is a failure)
+            ok = eq.converged & ~excluded & (eq.stable if problem.solver.stability == "ensure" else True)
             return (jnp.where(ok, eq.tip_position + eq.tip_rotation @ tool, jnp.nan),
                     jnp.where(ok, jax.lax.stop_gradient(eq.shooting_unknowns), jnp.nan))
 
@@ -772,7 +775,8 @@ def predict_tip_positions(
     `calibrate`), with its fitted joint offsets and rotation gains, tip offsets, tip mass and
     registration. `gravity`: the acceleration in the robot frame (default: the fitted
     `parameters["gravity"]` if the calibration had gravity, else none; it also weighs the fitted
-    `tip_mass`). `guesses`: as in `calibrate`. NaN where a solve failed."""
+    `tip_mass`). `guesses`: as in `calibrate`. NaN where a solve failed (or, with the solver's default
+    `stability="ensure"`, found no stable equilibrium)."""
     robot = calibration.robot
     n = robot.num_tubes
     if gravity is None:
