@@ -1,9 +1,12 @@
 """Shared robots and small utilities for the tests."""
 
+import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 import ctr_jax as ctr
+from ctr_jax import _energy
 
 REFERENCE_EI = 0.0202
 REFERENCE_GJ = 0.0156
@@ -53,3 +56,18 @@ def solver(num_steps=64, tol=1e-12, stability="ensure") -> ctr.ShootingSolver:
 
 def np_(x):
     return np.asarray(x)
+
+
+def hessian_min_eigenvalue(robot, joints, loads, eq, num_nodes=33):
+    """Smallest eigenvalue (J) of the discrete energy's Hessian at the conformation `eq` projected onto
+    the energy grid: a stability test independent of the conjugate-point one (the Ritz discretisation
+    of the energy, `ctr.solve_energy`'s)."""
+    return float(_hessian_min_eigenvalue(robot, joints, loads, eq, num_nodes))
+
+
+@eqx.filter_jit
+def _hessian_min_eigenvalue(robot, joints, loads, eq, num_nodes):
+    problem = _energy._discretisation(robot, joints, loads, num_nodes)
+    y = _energy._project(eq, problem)
+    hessian = jax.hessian(_energy._scaled_energy)(y, problem)
+    return jnp.linalg.eigvalsh(hessian)[0] * problem.energy_scale

@@ -23,13 +23,15 @@ from helpers import (
     REFERENCE_EI,
     REFERENCE_KAPPA,
     REFERENCE_LENGTH,
+    hessian_min_eigenvalue,
     joints_deg,
     reference_robot,
     solver,
     three_tube_robot,
 )
 
-SHOOTING = solver(128)  # the converged reference: RK4 error ~1e-10 m here
+# the converged reference (RK4 error ~1e-10 m here); roots kept as found (no descent to a stable one)
+SHOOTING = solver(128, stability="check")
 ZERO_GUESS = jnp.zeros(4)  # reference-robot shooting always gets an array guess: one compilation
 REFERENCE_GRIDS = (32, 64)  # elements (each grid size compiles once: keep them few)
 THREE_TUBE_GRIDS = (32, 64)
@@ -80,7 +82,8 @@ def sampled_conformation(arc_length, curvature, angles, torsion, positions):
         tube_present=jnp.ones((p, n), bool), internal_moment=zeros((p, 3)), internal_force=zeros((p, 3)),
         base_force=zeros(3), base_moment=zeros(3), tip_position=positions[-1], tip_rotation=jnp.eye(3),
         tube_twist=zeros(n), shooting_unknowns=zeros(n + 2), boundary_residual=zeros(n + 2),
-        converged=jnp.array(True), result=optx.RESULTS.successful, num_newton_steps=jnp.array(0))
+        converged=jnp.array(True), result=optx.RESULTS.successful, num_newton_steps=jnp.array(0),
+        stable=jnp.array(False), margin=jnp.array(jnp.nan), stabilised=jnp.array(False))
 
 
 def test_potential_energy_of_an_analytic_conformation_is_fourth_order_accurate():
@@ -268,10 +271,13 @@ def test_straight_paper_robot_at_0_180_is_unstable_and_the_energy_method_finds_t
     robot = reference_robot()
     coarse, fine = REFERENCE_GRIDS[-2], REFERENCE_GRIDS[-1]
     straight = ctr.solve(robot, BIFURCATION_JOINTS, None, solver=SHOOTING, guess=ZERO_GUESS)
-    at_straight = solve_energy(robot, BIFURCATION_JOINTS, None, num_nodes=fine + 1, guess=straight)
-    assert bool(at_straight.converged) and not bool(at_straight.stable)
-    assert float(at_straight.min_hessian_eigenvalue) < -1e-3
-    np.testing.assert_allclose(at_straight.equilibrium.tip_position, [0, 0, REFERENCE_LENGTH], atol=1e-12)
+    assert not bool(straight.stable)
+    # the straight conformation is a saddle of the discrete energy ...
+    assert hessian_min_eigenvalue(robot, BIFURCATION_JOINTS, ctr.Loads(), straight, fine + 1) < -1e-3
+    # ... which the minimiser does not stop at: started exactly on it, it escapes to a bent minimum
+    escaped = solve_energy(robot, BIFURCATION_JOINTS, None, num_nodes=fine + 1, guess=straight)
+    assert bool(escaped.converged) and bool(escaped.stable)
+    np.testing.assert_allclose(abs(float(escaped.equilibrium.tip_position[0])) * 1e3, 6.4068, atol=0.02)
 
     for sign in (1.0, -1.0):
         # bend the straight conformation slightly toward +-x (omega_y), the unstable direction

@@ -1,33 +1,25 @@
 """Physical equilibria: stability verdicts against the energy Hessian and analytic thresholds, the
 descent from unstable roots to stable ones, saddle escape, and the multiplicity of equilibria."""
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import ctr_jax as ctr
-from ctr_jax import _energy
-from helpers import REFERENCE_EI, REFERENCE_GJ, REFERENCE_KAPPA, joints_deg, reference_robot, solver
+from helpers import (
+    REFERENCE_EI,
+    REFERENCE_GJ,
+    REFERENCE_KAPPA,
+    hessian_min_eigenvalue,
+    joints_deg,
+    reference_robot,
+    solver,
+)
 
 CRITICAL_LENGTH = np.pi / 2 / (REFERENCE_KAPPA * np.sqrt(REFERENCE_EI / REFERENCE_GJ))
 BENT_TIP_X_MM = 6.4068  # shared/reference/huang2017-table1.md, outer 0 / inner 180 deg
 HALF_TURN = joints_deg((0, 0), (0, 180))
-
-
-def hessian_min_eigenvalue(robot, joints, loads, eq, num_nodes=33):
-    """Smallest eigenvalue (J) of the discrete energy's Hessian at the conformation `eq` projected onto
-    the energy grid: an independent stability test (the Ritz discretisation of the energy)."""
-    return float(_hessian_min_eigenvalue(robot, joints, loads, eq, num_nodes))
-
-
-@eqx.filter_jit
-def _hessian_min_eigenvalue(robot, joints, loads, eq, num_nodes):
-    problem = _energy._discretisation(robot, joints, loads, num_nodes)
-    y = _energy._project(eq, problem)
-    hessian = jax.hessian(_energy._scaled_energy)(y, problem)
-    return jnp.linalg.eigvalsh(hessian)[0] * problem.energy_scale
 
 
 def test_solve_energy_escapes_the_straight_saddle_at_half_turn():
