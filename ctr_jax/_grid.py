@@ -48,7 +48,8 @@ def sweep_grid(
     **Returns:** a Dataset with one dimension per axis (coordinates: the swept values) and variables
     `tip_position` (..., xyz) m, `tip_rotation` (..., row, col), `tube_twist` (..., tube) rad,
     `base_force` and `base_moment` (..., xyz) (the wrench on the actuation unit), `converged`,
-    `start` (0 cold, 1 neighbour, 2 load ramping, 3 zero guess), `num_newton_steps`. It saves with
+    `stable`, `margin` (the stability verdict), `start` (a `ctr.Start` code: 0 cold, 1 neighbour,
+    2 load ramping, 3 zero guess, 4 stabilised), `num_newton_steps`. It saves with
     `.to_netcdf(path)` or `.to_zarr(path)`.
     """
     import xarray as xr
@@ -96,8 +97,12 @@ def sweep_grid(
         "base_force": (dims + ["xyz"], np.asarray(eq.base_force), {"units": "N"}),
         "base_moment": (dims + ["xyz"], np.asarray(eq.base_moment), {"units": "N m"}),
         "converged": (dims, np.asarray(eq.converged)),
+        "stable": (dims, np.asarray(eq.stable),
+                   {"description": "converged and stable (conjugate-point test); False where not established"}),
+        "margin": (dims, np.asarray(eq.margin), {"description": "conjugate-point margin (> 0: stable)"}),
         "start": (dims, np.asarray(result.start),
-                  {"description": "0 default guess, 1 neighbour, 2 load ramping, 3 zero guess"}),
+                  {"description": "0 default guess, 1 neighbour, 2 load ramping, 3 zero guess, "
+                   "4 stabilised (energy descent from an unstable root)"}),
         "num_newton_steps": (dims, np.asarray(eq.num_newton_steps)),
     }
     coords.update(xyz=("xyz", ["x", "y", "z"]), tube=("tube", np.arange(n)))

@@ -116,6 +116,9 @@ def test_sweep_grid_dataset_round_trips_through_netcdf(tmp_path):
                                atol=1e-14)
     np.testing.assert_allclose(data["base_moment"].sel(rotation_deg_1=45.0, tip_force_1=1.0), single.base_moment,
                                atol=1e-14)
+    # the stability verdict travels with the dataset (every point of this grid is stable)
+    assert bool(data["stable"].all()) and bool((data["margin"] > 0).all())
+    assert float(data["margin"].sel(rotation_deg_1=45.0, tip_force_1=1.0)) == float(single.margin)
     path = tmp_path / "sweep.nc"
     data.to_netcdf(path)
     with xr.open_dataset(path) as loaded:
