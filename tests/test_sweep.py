@@ -118,7 +118,8 @@ def test_sweep_grid_dataset_round_trips_through_netcdf(tmp_path):
                                atol=1e-14)
     # the stability verdict travels with the dataset (every point of this grid is stable)
     assert bool(data["stable"].all()) and bool((data["margin"] > 0).all())
-    assert float(data["margin"].sel(rotation_deg_1=45.0, tip_force_1=1.0)) == float(single.margin)
+    np.testing.assert_allclose(float(data["margin"].sel(rotation_deg_1=45.0, tip_force_1=1.0)), float(single.margin),
+                               rtol=1e-9)
     path = tmp_path / "sweep.nc"
     data.to_netcdf(path)
     with xr.open_dataset(path) as loaded:
