@@ -64,3 +64,11 @@ class Equilibrium(eqx.Module):
     stable: Bool[Array, ""]
     margin: Float[Array, ""]
     stabilised: Bool[Array, ""]
+
+    def to_xarray(self, batch_dims=None):
+        """This equilibrium as an `xarray.Dataset` in the library's one layout (units as attributes;
+        `.to_netcdf(path)` saves it). `batch_dims`: names of the leading batch dimensions, if any
+        (default `batch_0`, ...)."""
+        from ._dataset import equilibrium_dataset
+
+        return equilibrium_dataset(self, batch_dims)

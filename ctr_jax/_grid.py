@@ -45,14 +45,14 @@ def sweep_grid(
     - `sweep_options`: passed to `ctr.sweep` (solver, chunk_size, progress, devices,
       continuation_axis, ...).
 
-    **Returns:** a Dataset with one dimension per axis (coordinates: the swept values) and variables
-    `tip_position` (..., xyz) m, `tip_rotation` (..., row, col), `tube_twist` (..., tube) rad,
-    `base_force` and `base_moment` (..., xyz) (the wrench on the actuation unit), `converged`,
-    `stable`, `margin` (the stability verdict), `start` (a `ctr.Start` code: 0 cold, 1 neighbour,
-    2 load ramping, 3 zero guess, 4 stabilised), `num_newton_steps`. It saves with
+    **Returns:** `Sweep.to_xarray` of the sweep: a Dataset with one dimension per axis (coordinates:
+    the swept values) and the library's variables (`ctr_jax._dataset`), among them `tip_position`
+    (..., xyz) m, `tip_rotation` (..., row, col), `tube_twist` (..., tube) rad, `base_force` and
+    `base_moment` (..., xyz) (the wrench on the actuation unit), `converged`, `stable`, `margin`
+    (the stability verdict), `start` (a `ctr.Start` code: 0 cold, 1 neighbour, 2 load ramping,
+    3 zero guess, 4 stabilised), `valid`, `num_newton_steps`. It saves with
     `.to_netcdf(path)` or `.to_zarr(path)`.
     """
-    import xarray as xr
 
     n = robot.num_tubes
     joints = Joints(jnp.zeros(n), jnp.zeros(n)) if joints is None else joints
@@ -86,24 +86,7 @@ def sweep_grid(
         tube_distributed_force=loads.tube_distributed_force,
     )
     result = sweep(robot, grid_joints, grid_loads, **sweep_options)
-    eq = result.equilibrium
     dims = [re.sub(r"\[(\d+)\]$", r"_\1", name) for name in names]
     coords = {dim: (dim, v, {"units": _UNITS[parse_axis(name)[0]]}) for dim, name, v in zip(dims, names, values)}
-    data = {
-        "tip_position": (dims + ["xyz"], np.asarray(eq.tip_position), {"units": "m", "frame": "world"}),
-        "tip_rotation": (dims + ["row", "col"], np.asarray(eq.tip_rotation),
-                         {"description": "innermost tube's material frame at the tip, columns in world"}),
-        "tube_twist": (dims + ["tube"], np.asarray(eq.tube_twist), {"units": "rad"}),
-        "base_force": (dims + ["xyz"], np.asarray(eq.base_force), {"units": "N"}),
-        "base_moment": (dims + ["xyz"], np.asarray(eq.base_moment), {"units": "N m"}),
-        "converged": (dims, np.asarray(eq.converged)),
-        "stable": (dims, np.asarray(eq.stable),
-                   {"description": "converged and stable (conjugate-point test); False where not established"}),
-        "margin": (dims, np.asarray(eq.margin), {"description": "conjugate-point margin (> 0: stable)"}),
-        "start": (dims, np.asarray(result.start),
-                  {"description": "0 default guess, 1 neighbour, 2 load ramping, 3 zero guess, "
-                   "4 stabilised (energy descent from an unstable root)"}),
-        "num_newton_steps": (dims, np.asarray(eq.num_newton_steps)),
-    }
-    coords.update(xyz=("xyz", ["x", "y", "z"]), tube=("tube", np.arange(n)))
-    return xr.Dataset(data, coords=coords, attrs={"seconds": result.seconds, "library": "ctr_jax"})
+    return result.to_xarray(dims, coords)
+

@@ -90,6 +90,18 @@ class Sweep(eqx.Module):
     def shape(self) -> tuple[int, ...]:
         return tuple(self.start.shape)
 
+    def to_xarray(self, dims=None, coords=None):
+        """The sweep as an `xarray.Dataset` in the library's one layout (the `Equilibrium` variables
+        plus `start` and `valid`; units as attributes; `.to_netcdf(path)` or `.to_zarr(path)` saves
+        it). `dims`: names of the batch dimensions (default `batch_0`, ...); `coords`: their values."""
+        from ._dataset import START_DESCRIPTION, equilibrium_dataset
+
+        data = equilibrium_dataset(self.equilibrium, dims, coords, {"seconds": self.seconds})
+        batch = list(data["converged"].dims)
+        data["start"] = (batch, np.asarray(self.start), {"description": START_DESCRIPTION})
+        data["valid"] = (batch, np.asarray(self.valid), {"description": "joints and loads pass ctr.solve's checks"})
+        return data
+
 
 @eqx.filter_jit
 def _solve_batch(robot, joints, loads, solver, samples):

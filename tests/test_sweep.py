@@ -192,3 +192,24 @@ def test_refilling_slots_change_nothing_but_speed():
         ok = np.asarray(whole.converged)
         np.testing.assert_allclose(pieces.equilibrium.tip_position[ok], whole.equilibrium.tip_position[ok],
                                    rtol=0, atol=1e-13)
+
+
+def test_equilibrium_and_sweep_save_in_the_one_dataset_layout(tmp_path):
+    robot = reference_robot()
+    eq = ctr.solve(robot, ctr.Joints(jnp.zeros(2), jnp.deg2rad(jnp.array([-30.0, 30.0]))), solver=SOLVER)
+    data = eq.to_xarray()
+    assert data["positions"].dims == ("sample", "xyz") and data["positions"].attrs["units"] == "m"
+    assert data["tube_twist"].dims == ("tube",) and data["tube_twist"].attrs["units"] == "rad"
+    np.testing.assert_allclose(data["tip_position"], eq.tip_position)
+    assert bool(data["stable"]) == bool(eq.stable)
+    data.to_netcdf(tmp_path / "equilibrium.nc")
+    with xr.open_dataset(tmp_path / "equilibrium.nc") as loaded:
+        xr.testing.assert_allclose(loaded.load(), data)
+    rotation = jnp.deg2rad(jnp.array([[0.0, 0.0], [0.0, 45.0], [0.0, 90.0]]))
+    result = ctr.sweep(robot, ctr.Joints(jnp.zeros_like(rotation), rotation), solver=SOLVER, progress=False)
+    swept = result.to_xarray(dims=["case"], coords={"case": ("case", [0.0, 45.0, 90.0], {"units": "deg"})})
+    assert swept["tip_position"].dims == ("case", "xyz") and swept["start"].dims == ("case",)
+    np.testing.assert_array_equal(swept["valid"], True)
+    np.testing.assert_allclose(swept["tip_position"].sel(case=45.0), result.equilibrium.tip_position[1])
+    # the same variables as one equilibrium, with the batch dimension in front
+    assert set(data.data_vars) <= set(swept.data_vars)
