@@ -106,6 +106,11 @@ def stability(
     loads = Loads() if loads is None else loads
     if equilibrium is None:
         equilibrium = solve(robot, joints, loads, solver=solver)
+    return _stability(robot, joints, loads, solver, equilibrium)
+
+
+@eqx.filter_jit
+def _stability(robot, joints, loads, solver, equilibrium) -> Stability:
     problem = shooting_problem(robot, joints, loads, solver.num_steps)
     determinant, margin = conjugate_point_test(equilibrium.shooting_unknowns / problem.moment_scale, problem,
                                                solver.integrator)
