@@ -55,10 +55,12 @@ def two_tube_robot():
     return ctr.Robot(tubes=(reference_robot().tubes[0], inner))
 
 
-# translations away from 0 so that central differences stay admissible and transmissions twist
+# translations away from 0 so that central differences stay admissible and transmissions twist; stable
+# equilibria (margin ~1), so that every perturbed solve stays on the branch (the 3-tube configuration at
+# (0, 120, -100) deg, used here before, is an unstable root: test_stability documents it)
 CASES = [
     ("two-tube", two_tube_robot, (-0.005, -0.02), (-30.0, 50.0), (0.5, 1.0, -0.3)),
-    ("three-tube", three_tube_robot, (-0.003, -0.02, -0.045), (0.0, 120.0, -100.0), (0.2, -0.3, 0.1)),
+    ("three-tube", three_tube_robot, (-0.003, -0.02, -0.045), (0.0, 60.0, -50.0), (0.2, -0.3, 0.1)),
 ]
 
 

@@ -69,7 +69,9 @@ def test_continuation_and_ramping_recover_loads_a_cold_start_fails_on():
     forces = jnp.stack([jnp.zeros(6), jnp.linspace(0.0, 5.0, 6) * ei / length**2, jnp.zeros(6)], -1)
     joints = ctr.Joints(jnp.zeros(1), jnp.zeros(1))
     loads = ctr.Loads(tip_force=forces)
-    cold = ctr.sweep(robot, joints, loads, solver=SOLVER, retry_with_load_steps=0, retry_from_zero_guess=False,
+    # the search alone (no retries, no descent to a stable equilibrium) fails on the largest load
+    search_only = ctr.ShootingSolver(num_steps=SOLVER.num_steps, stability="check")
+    cold = ctr.sweep(robot, joints, loads, solver=search_only, retry_with_load_steps=0, retry_from_zero_guess=False,
                      progress=False)
     assert not bool(cold.converged[-1])
     path = ctr.sweep(robot, joints, loads, solver=SOLVER, continuation_axis=0, retry_with_load_steps=0,
@@ -89,15 +91,17 @@ def test_elements_the_default_guess_misses_are_retried_from_the_zero_guess():
     translation = jnp.asarray([0.04 + 0.05 - 0.14, 0.04 + 0.05 - 0.22])  # flush ends, 90 mm exposed
     rotation = jnp.stack([jnp.zeros(3), jnp.asarray([0.0, 0.5, -0.5])], axis=1)
     joints = ctr.Joints(jnp.broadcast_to(translation, (3, 2)), rotation)
-    # not even the load-ramping retry finds these two (default on)
-    without = ctr.sweep(robot, joints, solver=SOLVER, retry_from_zero_guess=False, progress=False)
+    # not even the load-ramping retry finds these two (default on); the retries are tested here, so the
+    # descent to a stable equilibrium (the last pass of a default sweep) is left out
+    search_only = ctr.ShootingSolver(num_steps=SOLVER.num_steps, stability="check")
+    without = ctr.sweep(robot, joints, solver=search_only, retry_from_zero_guess=False, progress=False)
     missed = ~np.asarray(without.converged)
     np.testing.assert_array_equal(missed, [False, True, True])  # the planar one converges from either guess
-    result = ctr.sweep(robot, joints, solver=SOLVER, progress=False)
+    result = ctr.sweep(robot, joints, solver=search_only, progress=False)
     assert bool(np.all(result.converged))
     np.testing.assert_array_equal(result.start, np.where(missed, ctr.ZERO_GUESS, ctr.COLD))
     for k in np.flatnonzero(missed):
-        single = ctr.solve(robot, ctr.Joints(translation, rotation[k]), solver=SOLVER, samples="tip",
+        single = ctr.solve(robot, ctr.Joints(translation, rotation[k]), solver=search_only, samples="tip",
                            guess=jnp.zeros(4))
         np.testing.assert_allclose(result.equilibrium.tip_position[k], single.tip_position, rtol=0, atol=1e-12)
     ok = ~missed
