@@ -586,8 +586,8 @@ def solve_grid(robot, base_loads, solver, translation, rotation, tip_force, tip_
     import jax.numpy as jnp
     import numpy as np
 
+    from ctr_jax._configuration import first_broken_rule as rule_broken_by
     from ctr_jax._joints import Joints
-    from ctr_jax._shooting import _first_broken_rule
     from ctr_jax._sweep import sweep as sweep_equilibria
 
     joints = Joints(jnp.asarray(translation, float), jnp.asarray(rotation, float))
@@ -597,7 +597,7 @@ def solve_grid(robot, base_loads, solver, translation, rotation, tip_force, tip_
     def first_broken_rule(k: int) -> str:
         point_loads = eqx.tree_at(lambda x: (x.tip_force, x.tip_moment), loads,
                                   (loads.tip_force[k], loads.tip_moment[k]))
-        return _first_broken_rule(robot, jax.tree.map(lambda x: x[k], joints), point_loads)
+        return rule_broken_by(robot, jax.tree.map(lambda x: x[k], joints), point_loads)
 
     try:
         result = sweep_equilibria(robot, joints, loads, solver=solver, chunk_size=chunk_size, progress=progress)

@@ -10,13 +10,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._configuration import apply_checks, check_shapes, configuration_checks
 from ._energy import moments_are_zero, potential_energy_traced
 from ._equilibrium import Equilibrium
 from ._joints import Joints
 from ._loads import Loads
 from ._problem import rigid_guess, shooting_problem
 from ._robot import Robot
-from ._shooting import ShootingSolver, solve, solve_traced
+from ._shooting import ShootingSolver, solve_traced
 
 _CHECK_ONLY = ShootingSolver(stability="check")
 
@@ -90,8 +91,8 @@ def equilibria(
     if not isinstance(num_starts, int) or num_starts < 1:
         raise ValueError(f"equilibria.num_starts: expected an int >= 1, got {num_starts!r}")
     check = eqx.tree_at(lambda s: s.stability, solver, "check") if solver.stability == "off" else solver
-    solve(robot, joints, loads, solver=ShootingSolver(num_steps=check.num_steps, stability="off",
-                                                      max_newton_steps=1))  # eager input checks
+    check_shapes(robot, joints, loads)
+    apply_checks(configuration_checks(robot, joints, loads), joints)
     eqs, energy = _solve_from_starts(robot, joints, loads, check, num_starts, jax.random.PRNGKey(seed))
     eqs, energy = jax.tree_util.tree_map(np.asarray, (eqs, energy))
     keys = np.concatenate([eqs.tip_position, eqs.tube_twist], axis=1)

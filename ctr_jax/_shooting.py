@@ -22,14 +22,9 @@ import jax.numpy as jnp
 import optimistix as optx
 
 from ._configuration import (
-    NESTING_TOLERANCE as NESTING_TOLERANCE,
-)
-from ._configuration import (
     apply_checks,
     check_shapes,
     configuration_checks,
-    configuration_flags,
-    first_broken_rule,
 )
 from ._diagnostics import diagnose
 from ._energy import minimise_energy, moments_are_zero, project_onto_grid
@@ -52,10 +47,6 @@ from ._robot import Robot
 from ._segments import num_breakpoints
 from ._stability import conjugate_point_test
 from ._validation import error_if, is_concrete
-
-# kept for older imports (the rules now live in `_configuration.py`)
-_configuration_flags = configuration_flags
-_first_broken_rule = first_broken_rule
 
 _DEFAULT_TOLERANCE = {jnp.dtype("float64"): 1e-8, jnp.dtype("float32"): 1e-4}
 # `converged` also requires the returned boundary residual (scaled) below this multiple of atol.
