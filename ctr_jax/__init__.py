@@ -29,6 +29,7 @@ from ._loads import gravity_force as gravity_force
 from ._multiplicity import Equilibria as Equilibria
 from ._multiplicity import count_stable_equilibria as count_stable_equilibria
 from ._multiplicity import equilibria as equilibria
+from ._multiplicity import snap_risk_map as snap_risk_map
 from ._robot import Robot as Robot
 from ._robot import Tube as Tube
 from ._robot_file import RobotFile as RobotFile
@@ -55,7 +56,7 @@ from ._sweep import sweep as sweep
 
 __version__ = importlib.metadata.version("ctr_jax")
 
-_PLOTTING = ("plot_backbone", "plot_tube_profiles", "plot_workspace", "plot_sweep")
+_PLOTTING = ("plot_backbone", "plot_tube_profiles", "plot_workspace", "plot_sweep", "plot_snap_risk")
 
 
 def __getattr__(name):  # the plotting functions import matplotlib on first use, not at `import ctr_jax`

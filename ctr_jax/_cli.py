@@ -31,6 +31,7 @@ __all__ = ["app", "main"]
 
 EXIT_ERROR = 1
 EXIT_NOT_CONVERGED = 3
+EXIT_UNSTABLE = 4
 _DEFAULT_CHUNK = 256
 
 app = typer.Typer(
@@ -335,7 +336,9 @@ def solve(
     Example: ctr-jax solve huang2017 --rotation-deg -30,30 --tip-force 0,5,0
 
     The base wrench is the internal force and moment at s = 0 (what the robot exerts on the actuation
-    unit), world frame. Exit code 3 when the Newton solve did not converge. Runs in float64.
+    unit), world frame. Exit code 3 when the Newton solve did not converge, 4 when the equilibrium is
+    unstable (by default an unstable root is replaced by a stable one where the energy descent finds
+    it). Runs in float64.
     """
     import numpy as np
 
@@ -372,6 +375,11 @@ def solve(
         if hints:
             typer.echo("Likely causes:\n" + "\n".join(f"  - {hint}" for hint in hints), err=True)
         raise typer.Exit(EXIT_NOT_CONVERGED)
+    if not bool(np.asarray(eq.stable)):
+        typer.echo("Error: the equilibrium found is unstable (a shape the robot cannot hold) and no stable "
+                   "one was reached from it; try `ctr.equilibria` in Python to list the equilibria of "
+                   "this configuration", err=True)
+        raise typer.Exit(EXIT_UNSTABLE)
 
 
 _FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".svgz", ".eps", ".ps", ".jpg", ".jpeg", ".tif", ".tiff", ".webp")
@@ -444,6 +452,9 @@ def _solve_summary(setup: _Setup, eq) -> dict[str, Any]:
         "converged": bool(np.asarray(eq.converged)),
         "num_newton_steps": int(np.asarray(eq.num_newton_steps)),
         "max_boundary_residual": float(np.max(np.abs(np.asarray(eq.boundary_residual)))),
+        "stable": bool(np.asarray(eq.stable)),
+        "stability_margin": float(np.asarray(eq.margin)) if np.isfinite(np.asarray(eq.margin)) else None,
+        "stabilised": bool(np.asarray(eq.stabilised)),
         "tip_position": listed(eq.tip_position),
         "tip_rotation": rotation.tolist(),
         "tip_tangent": rotation[:, 2].tolist(),
@@ -454,7 +465,10 @@ def _solve_summary(setup: _Setup, eq) -> dict[str, Any]:
         "units": {"translation": "m", "rotation": "rad", "tip_force": "N", "tip_moment": "N m",
                   "tip_position": "m", "tip_rotation": "columns: the inner tube's material axes in world",
                   "tube_twist": "rad", "base_force": "N", "base_moment": "N m",
-                  "max_boundary_residual": "N m", "gravity": "m/s^2 (the acceleration applied to the "
+                  "max_boundary_residual": "N m",
+                  "stability_margin": "1 (conjugate-point margin: > 0 stable; NaN: not tested)",
+                  "stabilised": "true: the first root found was unstable and the energy was descended "
+                                "to this stable equilibrium", "gravity": "m/s^2 (the acceleration applied to the "
                   "tubes' weight, null: none)"},
     }
 
@@ -487,6 +501,10 @@ def _print_solve(setup: _Setup, result: dict[str, Any]) -> None:
     status = "yes" if result["converged"] else "NO"
     table.add_row("converged", f"{status}, {result['num_newton_steps']} Newton steps, residual "
                                f"{result['max_boundary_residual']:.1e} N m")
+    if result["converged"]:
+        verdict = "yes" if result["stable"] else "NO (the robot cannot hold this shape)"
+        how = ", after an energy descent from an unstable root" if result["stabilised"] else ""
+        table.add_row("stable", f"{verdict}, margin {result['stability_margin']:.3g}{how}")
     table.add_row("tip position [mm]", vec(result["tip_position"], 1e3))
     table.add_row("tip tangent", vec(result["tip_tangent"], 1.0, 5))
     rows = result["tip_rotation"]
@@ -579,7 +597,8 @@ def solve_grid(robot, base_loads, solver, translation, rotation, tip_force, tip_
     `converged` False and the outputs NaN there; `invalid_reason` names the first broken rule.
 
     **Returns:** numpy arrays: `tip_position` (M, 3) m, `tip_rotation` (M, 3, 3), `tube_twist` (M, N) rad,
-    `converged` (M,), `valid` (M,), `num_newton_steps` (M,), `base_force` (M, 3) N, `base_moment` (M, 3) N m.
+    `converged` (M,), `valid` (M,), `num_newton_steps` (M,), `base_force` (M, 3) N, `base_moment` (M, 3) N m,
+    `stable` (M,) and `margin` (M,) (the stability verdict), `start` (M,) (a `ctr.Start` code).
     """
     import equinox as eqx
     import jax
@@ -611,7 +630,9 @@ def solve_grid(robot, base_loads, solver, translation, rotation, tip_force, tip_
     return {"tip_position": np.asarray(eq.tip_position), "tip_rotation": np.asarray(eq.tip_rotation),
             "tube_twist": np.asarray(eq.tube_twist), "converged": np.asarray(eq.converged) & valid,
             "num_newton_steps": np.asarray(eq.num_newton_steps), "base_force": np.asarray(eq.base_force),
-            "base_moment": np.asarray(eq.base_moment), "valid": valid, "invalid_reason": reason}
+            "base_moment": np.asarray(eq.base_moment), "valid": valid, "invalid_reason": reason,
+            "stable": np.asarray(eq.stable) & valid, "margin": np.asarray(eq.margin),
+            "start": np.asarray(result.start)}
 
 
 def sweep_dataset(setup: _Setup, axes: Sequence[GridAxis], *, chunk_size: int = _DEFAULT_CHUNK,
@@ -620,12 +641,14 @@ def sweep_dataset(setup: _Setup, axes: Sequence[GridAxis], *, chunk_size: int = 
 
     Coordinates: one dimension per swept variable (in the order given), plus `xyz`, `frame_axis` and `tube`.
     Variables: `tip_position` (..., xyz) m, `tip_rotation` (..., xyz, frame_axis), `tube_twist`
-    (..., tube) rad, `converged`, `valid`, `num_newton_steps`, `base_force` (..., xyz) N, `base_moment`
-    (..., xyz) N m, and the full joint values `translation`, `rotation` (..., tube) m and rad.
+    (..., tube) rad, `converged`, `valid`, `stable`, `margin`, `start`, `num_newton_steps`, `base_force`
+    (..., xyz) N, `base_moment` (..., xyz) N m, and the full joint values `translation`, `rotation`
+    (..., tube) m and rad.
     """
     import numpy as np
     import xarray as xr
 
+    from ctr_jax._dataset import START_DESCRIPTION
     from ctr_jax._robot_file import robot_to_toml
 
     names = [axis.name for axis in axes]
@@ -673,6 +696,10 @@ def sweep_dataset(setup: _Setup, axes: Sequence[GridAxis], *, chunk_size: int = 
                                    "minus the base rotation"}),
         ("converged", (), {"long_name": "Newton solve converged (and the joints are valid)"}),
         ("valid", (), {"long_name": "joint values satisfy the nesting rules (else not solved)"}),
+        ("stable", (), {"long_name": "converged and stable (conjugate-point test); False where not "
+                         "established"}),
+        ("margin", (), {"long_name": "conjugate-point stability margin (> 0: stable)"}),
+        ("start", (), {"long_name": START_DESCRIPTION}),
         ("num_newton_steps", (), {"long_name": "Newton iterations"}),
         ("base_force", ("xyz",), {"units": "N", "long_name": "internal force at s = 0 (on the actuation "
                                   "unit)"}),
@@ -740,7 +767,8 @@ def sweep(
 
     Values not swept come from the joint and load options (as in `solve`). The dataset has one dimension
     per --grid (coordinates = the swept values) and the variables tip_position (m, with an xyz dimension),
-    tip_rotation, tube_twist (rad), converged, valid, num_newton_steps, base_force (N), base_moment (N m).
+    tip_rotation, tube_twist (rad), converged, valid, stable, margin, start, num_newton_steps, base_force
+    (N), base_moment (N m).
     Points whose joints break the nesting rules are not solved (valid = False). Runs in float64.
     """
     import numpy as np
@@ -756,10 +784,76 @@ def sweep(
     _write_netcdf(dataset, out)
     converged = int(np.sum(dataset["converged"].values))
     total = int(dataset["converged"].size)
+    stable = int(np.sum(dataset["stable"].values))
     typer.echo(f"wrote {out}: {total} points ({' x '.join(str(a.values.size) for a in axes)}), "
-               f"{converged} converged, {dataset.attrs['solve_seconds']:.1f} s")
+               f"{converged} converged, {stable} stable, {dataset.attrs['solve_seconds']:.1f} s")
     if "invalid_points" in dataset.attrs:
         typer.echo(f"warning: {dataset.attrs['invalid_points']}", err=True)
+
+
+@app.command("snap-risk")
+@_cli_errors
+def snap_risk(
+    robot: RobotArg,
+    grid: Annotated[list[str], typer.Option(
+        "--grid", "-g", help="A swept joint NAME[INDEX]=START:STOP:COUNT (inclusive) or NAME[INDEX]=A,B,C; "
+        "NAME is translation (m), rotation_deg (deg) or rotation (rad), INDEX a tube index or name. One or "
+        "two of them.", show_default=False)],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Figure file (.png, .pdf, .svg) of the map.",
+                                      show_default=False)],
+    data: Annotated[Path | None, typer.Option("--data", help="Also save the map as netCDF (.nc).")] = None,
+    joints: JointsOpt = None,
+    translation: TranslationOpt = None,
+    rotation_deg: RotationOpt = None,
+    loads: LoadsOpt = None,
+    tip_force: TipForceOpt = None,
+    tip_moment: TipMomentOpt = None,
+    gravity: GravityOpt = False,
+    num_steps: StepsOpt = 32,
+    num_starts: Annotated[int, typer.Option("--num-starts", help="Shooting starts per grid point.")] = 16,
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar on stderr.")
+                        ] = True,
+) -> None:
+    """Map the number of stable equilibria over a joint grid (the snap-risk map of a design).
+
+    Example: ctr-jax snap-risk huang2017 --grid "rotation_deg[0]=-180:180:25" --grid
+    "rotation_deg[1]=-180:180:25" --out snap_risk.png
+
+    At each point the equilibria are solved from --num-starts starts (`ctr.equilibria`) and the distinct
+    stable ones counted: 1 one shape, 2 or more the robot can snap between shapes there. More starts find
+    more (finding all is not guaranteed). Joints not swept and the loads come from the options (as in
+    `solve`). Runs in float64.
+    """
+    import numpy as np
+
+    from ctr_jax._multiplicity import snap_risk_map
+    from ctr_jax._plot import plot_snap_risk, save_figure
+
+    _check_figure_path(out, "--out")
+    if data is not None and data.suffix.lower() not in (".nc", ".nc4", ".netcdf"):
+        raise CLIError(f"--data: expected a netCDF file name ending in .nc, got {str(data)!r}")
+    if num_starts < 1:
+        raise CLIError(f"--num-starts: must be >= 1, got {num_starts}")
+    setup = _Setup(robot, joints, translation, rotation_deg, loads, tip_force, tip_moment, gravity, num_steps,
+                   check_joints=False)
+    axes = [GridAxis(spec, setup.file.tube_names) for spec in grid]
+    if not 1 <= len(axes) <= 2:
+        raise CLIError(f"--grid: give one or two joint axes, got {len(axes)}")
+    if any(axis.kind not in ("translation", "rotation", "rotation_deg") for axis in axes):
+        raise CLIError("--grid: only joint axes (translation, rotation_deg, rotation) in a snap-risk map")
+    named = {f"{axis.kind}[{axis.index}]": axis.values for axis in axes}
+    if len(named) != len(axes):
+        raise CLIError("--grid: the same variable swept twice")
+    dataset = snap_risk_map(setup.robot, named, joints=setup.joints, loads=setup.loads, num_starts=num_starts,
+                            solver=setup.solver, progress=progress)
+    save_figure(plot_snap_risk(dataset, title=f"{setup.file.name}: stable equilibria found "
+                               f"({num_starts} starts per point)"), out)
+    if data is not None:
+        _write_netcdf(dataset, data)
+    counts = dataset["num_stable"].values
+    typer.echo(f"wrote {out}{f' and {data}' if data is not None else ''}: {counts.size} points, "
+               f"{int(np.sum(counts >= 2))} with 2 or more stable equilibria, {int(np.sum(counts == 1))} with "
+               f"one, {int(np.sum(counts == 0))} with none found, {int(np.sum(counts < 0))} not valid")
 
 
 def _write_netcdf(dataset, path: Path) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 from collections.abc import Mapping
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
@@ -54,9 +55,21 @@ def sweep_grid(
     `.to_netcdf(path)` or `.to_zarr(path)`.
     """
 
+    loads = Loads() if loads is None else loads
+    dims, coords, fields = grid_fields(robot, axes, joints, loads)
+    grid_joints = Joints(jnp.asarray(fields["translation"]), jnp.asarray(fields["rotation"]))
+    grid_loads = eqx.tree_at(lambda x: (x.tip_force, x.tip_moment), loads,
+                             (jnp.asarray(fields["tip_force"]), jnp.asarray(fields["tip_moment"])))
+    result = sweep(robot, grid_joints, grid_loads, **sweep_options)
+    return result.to_xarray(dims, coords)
+
+
+def grid_fields(robot: Robot, axes: Mapping[str, np.ndarray], joints: Joints | None, loads: Loads):
+    """The outer product of `axes` (see `sweep_grid`): dimension names ('rotation_deg[1]' ->
+    'rotation_deg_1'), their coordinates, and the full `translation`, `rotation` (..., N) and
+    `tip_force`, `tip_moment` (..., 3) numpy arrays of the grid (SI units, rad)."""
     n = robot.num_tubes
     joints = Joints(jnp.zeros(n), jnp.zeros(n)) if joints is None else joints
-    loads = Loads() if loads is None else loads
     if not axes:
         raise ValueError("sweep_grid: axes: give at least one axis")
     names = list(axes)
@@ -78,15 +91,7 @@ def sweep_grid(
         expand = [1] * len(shape)
         expand[axis] = axis_values.size
         fields[target][..., index] = np.broadcast_to(grid_values.reshape(expand), shape)
-    grid_joints = Joints(jnp.asarray(fields["translation"]), jnp.asarray(fields["rotation"]))
-    grid_loads = Loads(
-        tip_force=jnp.asarray(fields["tip_force"]), tip_moment=jnp.asarray(fields["tip_moment"]),
-        point_force_positions=loads.point_force_positions, point_forces=loads.point_forces,
-        distributed_force=loads.distributed_force, distributed_moment=loads.distributed_moment,
-        tube_distributed_force=loads.tube_distributed_force,
-    )
-    result = sweep(robot, grid_joints, grid_loads, **sweep_options)
     dims = [re.sub(r"\[(\d+)\]$", r"_\1", name) for name in names]
     coords = {dim: (dim, v, {"units": _UNITS[parse_axis(name)[0]]}) for dim, name, v in zip(dims, names, values)}
-    return result.to_xarray(dims, coords)
+    return dims, coords, fields
 

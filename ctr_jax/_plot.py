@@ -19,7 +19,7 @@ from ._equilibrium import Equilibrium
 from ._loads import Loads
 from ._robot import Robot
 
-__all__ = ["plot_backbone", "plot_sweep", "plot_tube_profiles", "plot_workspace", "save_figure",
+__all__ = ["plot_backbone", "plot_snap_risk", "plot_sweep", "plot_tube_profiles", "plot_workspace", "save_figure",
            "unbatch"]
 
 _TUBE_STYLES = ("-", "--", ":", "-.")
@@ -469,3 +469,49 @@ def plot_sweep(dataset, color: str | None = None, *, title: str | None = None,
         group_label = marker + (f" [{units}]" if units else "")
     return plot_workspace(tips, values.reshape(-1), value_label=label, converged=converged.reshape(-1),
                           title=heading, groups=groups, group_label=group_label)
+
+
+def _axis_label(dataset, dim: str) -> tuple[np.ndarray, str]:
+    """Coordinate values of `dim` in display units (mm for translations) and the axis label."""
+    values = np.asarray(dataset[dim].values, float)
+    units = dataset[dim].attrs.get("units", "")
+    if units == "m":
+        return values * _MM, f"{dim} [mm]"
+    return values, f"{dim} [{units}]" if units else dim
+
+
+def plot_snap_risk(dataset, *, title: str | None = None) -> Figure:
+    """The snap-risk map of `ctr.snap_risk_map`: the number of stable equilibria over one or two joint
+    axes (a step plot for one axis, an image for two; grey: joints not valid). Where it is 2 or more
+    the robot can hold more than one shape and snap between them. **Returns:** the `Figure`."""
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+
+    counts = np.asarray(dataset["num_stable"].values)
+    dims = list(dataset["num_stable"].dims)
+    if len(dims) not in (1, 2):
+        raise ValueError(f"plot_snap_risk: expected a map over 1 or 2 axes, got dimensions {dims} (select a "
+                         "slice with dataset.isel(...))")
+    fig = Figure(figsize=(6.4, 5.0), layout="constrained")
+    ax = fig.add_subplot()
+    x, xlabel = _axis_label(dataset, dims[-1])
+    if len(dims) == 1:
+        shown = np.where(counts >= 0, counts, np.nan)
+        ax.step(x, shown, where="mid", color="C3")
+        ax.set_ylabel("stable equilibria found")
+        ax.set_yticks(range(0, int(np.nanmax(np.append(shown, 1))) + 2))
+        ax.axhline(1.5, color="0.6", lw=0.8, ls="--")
+    else:
+        y, ylabel = _axis_label(dataset, dims[0])
+        top = max(int(counts.max()), 2)
+        colors = ["0.85", "white", "#c6dbef"] + [f"C{k}" for k in (1, 3, 4, 5, 6)][: top - 1]
+        cmap = ListedColormap(colors[: top + 2])
+        norm = BoundaryNorm(np.arange(-1.5, top + 1.5), cmap.N)
+        image = ax.pcolormesh(x, y, counts, cmap=cmap, norm=norm, shading="nearest")
+        bar = fig.colorbar(image, ax=ax, ticks=range(-1, top + 1))
+        bar.ax.set_yticklabels(["not valid"] + [str(k) for k in range(top + 1)])
+        bar.set_label("stable equilibria found")
+        ax.set_ylabel(ylabel)
+    ax.set_xlabel(xlabel)
+    num_starts = dataset.attrs.get("num_starts")
+    ax.set_title(title or f"snap risk: >= 2 stable shapes ({num_starts} starts per point)")
+    return fig

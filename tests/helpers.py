@@ -12,6 +12,9 @@ REFERENCE_EI = 0.0202
 REFERENCE_GJ = 0.0156
 REFERENCE_KAPPA = 1 / 0.060
 REFERENCE_LENGTH = 0.084
+# two identical fully curved tubes of the reference section lose the straight half-turn shape's
+# stability above this length (Rucker et al. 2010: lambda L = pi/2, lambda = kappa sqrt(EI/GJ))
+CRITICAL_LENGTH = np.pi / 2 / (REFERENCE_KAPPA * np.sqrt(REFERENCE_EI / REFERENCE_GJ))
 
 # shared/reference/huang2017-table1.md:
 # (tip force [N], alpha outer/inner [deg], tip [mm], twist outer/inner [deg])
@@ -71,3 +74,30 @@ def _hessian_min_eigenvalue(robot, joints, loads, eq, num_nodes):
     y = _energy._project(eq, problem)
     hessian = jax.hessian(_energy._scaled_energy)(y, problem)
     return jnp.linalg.eigvalsh(hessian)[0] * problem.energy_scale
+
+
+def twin_tube_robot(ratio: float) -> ctr.Robot:
+    """Two identical fully curved tubes of the reference section, `ratio` times CRITICAL_LENGTH long."""
+    length = ratio * CRITICAL_LENGTH
+    tube = ctr.Tube(length=length, curved_length=length, curvature=REFERENCE_KAPPA,
+                    bending_stiffness=REFERENCE_EI, torsional_stiffness=REFERENCE_GJ)
+    return ctr.Robot(tubes=(tube, tube))
+
+
+def fold_angle_deg(ratio: float) -> float:
+    """Independent of ctr_jax: the largest relative base rotation (deg) reached along the branch of the
+    twin-tube robot (`twin_tube_robot(ratio)`) that starts straight-aligned at 0 deg, i.e. the fold where
+    the robot snaps. The relative twist psi obeys psi'' = lambda^2 sin(psi), psi'(L) = 0 (scipy,
+    adaptive, shot from the tip angle)."""
+    from scipy.integrate import solve_ivp
+
+    lam = REFERENCE_KAPPA * np.sqrt(REFERENCE_EI / REFERENCE_GJ)
+    length = ratio * CRITICAL_LENGTH
+
+    def base_angle(tip_angle):
+        sol = solve_ivp(lambda s, y: [y[1], lam**2 * np.sin(y[0])], (length, 0.0), [tip_angle, 0.0],
+                        rtol=1e-11, atol=1e-12)
+        return sol.y[0, -1]
+
+    tip_angles = np.linspace(0.0, np.pi, 2001)
+    return float(np.rad2deg(max(base_angle(p) for p in tip_angles)))

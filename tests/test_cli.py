@@ -39,7 +39,7 @@ def test_solve_json_matches_the_reference_table(joint_set, load_args, tip_mm, tw
     result = invoke("solve", "huang2017", "--joints", joint_set, *load_args, "--json")
     assert result.exit_code == 0, result.output
     data = json.loads(result.stdout)
-    assert data["converged"] is True
+    assert data["converged"] is True and data["stable"] is True and data["stability_margin"] > 0
     np.testing.assert_allclose(np.asarray(data["tip_position"]) * 1e3, tip_mm, rtol=0, atol=1e-3)
     np.testing.assert_allclose(data["tube_twist_deg"], twist_deg, rtol=0, atol=6e-4)
     np.testing.assert_allclose(np.rad2deg(data["tube_twist"]), data["tube_twist_deg"], rtol=1e-12)
@@ -59,6 +59,7 @@ def test_solve_explicit_joints_and_readable_output(tmp_path):
     assert result.exit_code == 0, result.output
     assert "tip position [mm]" in result.stdout and "(0.0000, -31.4903, 74.2967)" in result.stdout
     assert "converged" in result.stdout and "base moment [N m]" in result.stdout
+    assert "stable" in result.stdout and "yes, margin" in result.stdout
     for path in (plot, profiles):
         assert path.read_bytes().startswith(PNG_SIGNATURE) and path.stat().st_size > 10_000
 
@@ -92,7 +93,7 @@ def test_sweep_writes_a_labelled_netcdf_and_plot_reads_it(tmp_path):
     result = invoke("sweep", "huang2017", "--rotation-deg", "-30,0", "--grid",
                     "rotation_deg[inner]=-90:150:9", "--grid", "tip_force[y]=0,2.5,5", "--out", out)
     assert result.exit_code == 0, result.output
-    assert "27 points (9 x 3), 27 converged" in result.stdout
+    assert "27 points (9 x 3), 27 converged, 27 stable" in result.stdout
     with xr.open_dataset(out) as opened:
         ds = opened.load()
     assert ds["tip_position"].dims == ("rotation_deg_1", "tip_force_y", "xyz")
@@ -102,7 +103,8 @@ def test_sweep_writes_a_labelled_netcdf_and_plot_reads_it(tmp_path):
     np.testing.assert_allclose(ds["tip_force_y"], [0, 2.5, 5])
     assert list(ds["xyz"].values) == ["x", "y", "z"] and list(ds["tube"].values) == ["outer", "inner"]
     assert ds["tip_position"].attrs["units"] == "m" and ds["rotation_deg_1"].attrs["units"] == "deg"
-    assert bool(ds["converged"].all()) and bool(ds["valid"].all())
+    assert bool(ds["converged"].all()) and bool(ds["valid"].all()) and bool(ds["stable"].all())
+    assert bool((ds["margin"] > 0).all()) and ds["start"].dims == ("rotation_deg_1", "tip_force_y")
     tip = ds["tip_position"].sel(rotation_deg_1=30.0, tip_force_y=5.0).values * 1e3
     np.testing.assert_allclose(tip, (0, -31.4903, 74.2967), atol=1e-3)
     tip = ds["tip_position"].sel(rotation_deg_1=30.0, tip_force_y=0.0).values * 1e3

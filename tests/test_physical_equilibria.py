@@ -8,16 +8,18 @@ import pytest
 
 import ctr_jax as ctr
 from helpers import (
+    CRITICAL_LENGTH,
     REFERENCE_EI,
     REFERENCE_GJ,
     REFERENCE_KAPPA,
+    fold_angle_deg,
     hessian_min_eigenvalue,
     joints_deg,
     reference_robot,
     solver,
+    twin_tube_robot,
 )
 
-CRITICAL_LENGTH = np.pi / 2 / (REFERENCE_KAPPA * np.sqrt(REFERENCE_EI / REFERENCE_GJ))
 BENT_TIP_X_MM = 6.4068  # shared/reference/huang2017-table1.md, outer 0 / inner 180 deg
 HALF_TURN = joints_deg((0, 0), (0, 180))
 
@@ -111,6 +113,44 @@ def test_equilibria_finds_both_bent_minima_and_the_straight_saddle():
     # lowest energy first: the two minima share the lowest energy, the saddle is above them
     assert found.energy[0] == pytest.approx(found.energy[1], rel=1e-9) and found.energy[2] > found.energy[1]
     assert np.all(found.margin[found.stable] > 0) and np.all(found.margin[~found.stable] < 0)
+
+
+SNAP_RISK_ROTATIONS = (90.0, 150.0, 165.0, 180.0, 195.0, 210.0)  # relative rotations, deg
+
+
+def test_snap_risk_map_counts_two_stable_shapes_only_inside_the_fold_band(tmp_path):
+    """Twin tubes 1.3 times the critical length: two stable shapes exactly where the relative rotation
+    lies within the fold band (180 +- (fold - 180) deg, the fold from the independent scalar problem
+    of `helpers.fold_angle_deg`: 200.2 deg), one elsewhere."""
+    robot = twin_tube_robot(1.3)
+    half_band = fold_angle_deg(1.3) - 180.0
+    expected = [2 if abs(r - 180.0) < half_band else 1 for r in SNAP_RISK_ROTATIONS]
+    assert expected == [1, 1, 2, 2, 2, 1]  # the points straddle both edges of the band
+    settings = ctr.ShootingSolver(num_steps=32)
+    risk = ctr.snap_risk_map(robot, {"rotation_deg[1]": np.asarray(SNAP_RISK_ROTATIONS)}, num_starts=16,
+                             solver=settings)
+    assert risk["num_stable"].dims == ("rotation_deg_1",)
+    np.testing.assert_array_equal(risk["num_stable"].values, expected)
+    # the same map from the command line (same settings: the compiled solves are reused), with a figure
+    import xarray as xr
+    from typer.testing import CliRunner
+
+    from ctr_jax._cli import app
+
+    path, figure, data = tmp_path / "twin.toml", tmp_path / "risk.png", tmp_path / "risk.nc"
+    ctr.save_robot(robot, path)
+    grid = "rotation_deg[1]=" + ",".join(str(r) for r in SNAP_RISK_ROTATIONS)
+    result = CliRunner().invoke(app, ["snap-risk", str(path), "--grid", grid, "--out", str(figure), "--data",
+                                      str(data), "--no-progress"])
+    assert result.exit_code == 0, result.output
+    assert "6 points, 3 with 2 or more stable equilibria, 3 with one" in result.stdout
+    assert figure.stat().st_size > 10_000
+    with xr.open_dataset(data) as opened:
+        np.testing.assert_array_equal(opened["num_stable"].values, expected)
+    # joints that break the nesting rules are marked -1, not solved
+    bad = ctr.count_stable_equilibria(robot, ctr.Joints(jnp.asarray([[0.0, -0.01]]), jnp.zeros((1, 2))),
+                                      num_starts=16, solver=settings)
+    np.testing.assert_array_equal(bad, [-1])
 
 
 def test_soft_robot_sweep_finds_unstable_roots_and_ends_on_stable_equilibria():

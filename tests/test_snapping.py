@@ -4,37 +4,16 @@ import jax.numpy as jnp
 import numpy as np
 
 import ctr_jax as ctr
-from helpers import REFERENCE_EI, REFERENCE_GJ, REFERENCE_KAPPA
+from helpers import fold_angle_deg, twin_tube_robot
 
-CRITICAL_LENGTH = np.pi / 2 / (REFERENCE_KAPPA * np.sqrt(REFERENCE_EI / REFERENCE_GJ))
 ANGLES = np.linspace(0.0, 360.0, 121)
 
 
 def trace(ratio):
-    length = ratio * CRITICAL_LENGTH
-    tube = ctr.Tube(length=length, curved_length=length, curvature=REFERENCE_KAPPA,
-                    bending_stiffness=REFERENCE_EI, torsional_stiffness=REFERENCE_GJ)
-    robot = ctr.Robot(tubes=(tube, tube))
+    robot = twin_tube_robot(ratio)
     rotation = jnp.deg2rad(jnp.stack([jnp.zeros(ANGLES.size), jnp.asarray(ANGLES)], -1))
     return ctr.trace_path(robot, ctr.Joints(jnp.zeros_like(rotation), rotation), parameter=ANGLES,
                           solver=ctr.ShootingSolver(num_steps=24))
-
-
-def fold_angle_deg(ratio):
-    """Largest base angle alpha reached along the branch of tip angles psi_L from 0 (scipy, adaptive)."""
-    from scipy.integrate import solve_ivp
-
-    lam = REFERENCE_KAPPA * np.sqrt(REFERENCE_EI / REFERENCE_GJ)
-    length = ratio * CRITICAL_LENGTH
-
-    def base_angle(tip_angle):
-        sol = solve_ivp(lambda s, y: [y[1], lam**2 * np.sin(y[0])], (length, 0.0), [tip_angle, 0.0],
-                        rtol=1e-11, atol=1e-12)
-        return sol.y[0, -1]
-
-    tip_angles = np.linspace(0.0, np.pi, 2001)
-    alphas = np.array([base_angle(p) for p in tip_angles])
-    return np.rad2deg(alphas.max())
 
 
 def test_no_snap_below_the_threshold_and_one_fold_above():
