@@ -60,3 +60,37 @@ def test_broyden_continuation_reuses_the_neighbours_jacobian_and_agrees():
     # measured), besides the exact Jacobian that the cold start forms first
     warm_steps = np.mean(warm.equilibrium.num_newton_steps[1:])
     assert warm_steps < np.mean(cold_broyden.equilibrium.num_newton_steps[1:]) - 0.75, warm_steps
+
+
+def test_broyden_and_newton_end_on_the_same_stable_equilibrium_with_stability_ensure():
+    """16 random staggered 3-tube configurations (the benchmark's 3-tube workload: staggered
+    translations, outer rotation random and the others within +/-120 deg of it, tip forces up to
+    2 N), default stability="ensure": wherever both methods converge they end on the same
+    equilibrium (tips within 1e-9 m) and both call it stable. Measured on this batch (float64): all 16
+    converge with both, tips apart at most 6e-11 m; for 2 of them (#0 and #12) Newton's own result
+    is `stabilised` (its search, without `max_step`, did not end on a stable root) and the
+    stabilising pass lands on the stable root that Broyden's search found."""
+    robot = three_tube_robot()
+    rng = np.random.default_rng(3)
+    n = 16
+    beta1 = rng.uniform(-0.03, 0.0, n)
+    beta2 = beta1 - rng.uniform(0.0, 0.04, n)
+    beta3 = beta2 - rng.uniform(0.0, 0.04, n)
+    outer = rng.uniform(-np.pi, np.pi, (n, 1))
+    rotation = np.concatenate([outer, outer + rng.uniform(-1, 1, (n, 2)) * np.deg2rad(120)], 1)
+    direction = rng.normal(size=(n, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    force = direction * rng.uniform(0, 2.0, (n, 1))
+    both = 0
+    for i in range(n):  # single solves: the programs of test_broyden_three_tubes_and_implicit_derivative
+        joints = ctr.Joints(jnp.asarray([beta1[i], beta2[i], beta3[i]]), jnp.asarray(rotation[i]))
+        loads = ctr.Loads(tip_force=jnp.asarray(force[i]))
+        broyden = ctr.solve(robot, joints, loads, solver=BROYDEN, samples="tip")
+        newton = ctr.solve(robot, joints, loads, solver=NEWTON, samples="tip")
+        if not (bool(broyden.converged) and bool(newton.converged)):
+            continue
+        both += 1
+        assert bool(broyden.stable) and bool(newton.stable), i
+        distance = float(np.linalg.norm(np.asarray(broyden.tip_position - newton.tip_position)))
+        assert distance <= 1e-9, (i, distance)
+    assert both >= 15, both  # 16 measured
