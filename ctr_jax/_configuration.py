@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._joints import Joints
 from ._loads import Loads
@@ -25,18 +26,32 @@ def configuration_checks(robot: Robot, joints: Joints, loads: Loads):
     beta = joints.translation
     ends = distal_ends(robot, joints)
     slack = NESTING_TOLERANCE
+    names = robot.tube_names
+    base_detail = end_detail = ""
+    if is_concrete(beta, ends):  # name the first offending pair of tubes with their values
+        b, e = np.asarray(beta, float), np.asarray(ends, float)
+        bad = np.flatnonzero(b[:-1] < b[1:] - slack)
+        if bad.size:
+            i = int(bad[0])
+            base_detail = (f": {names[i + 1]} (tubes[{i + 1}]) has beta = {b[i + 1] * 1e3:.6g} mm, in front "
+                           f"of {names[i]} (tubes[{i}]) at beta = {b[i] * 1e3:.6g} mm")
+        bad = np.flatnonzero(e[:-1] > e[1:] + slack)
+        if bad.size:
+            i = int(bad[0])
+            end_detail = (f": {names[i + 1]} (tubes[{i + 1}]) ends at beta + L = {e[i + 1] * 1e3:.6g} mm, "
+                          f"behind {names[i]} (tubes[{i}]) at {e[i] * 1e3:.6g} mm")
     checks = [
         (jnp.all(jnp.isfinite(beta)), "Joints.translation: must be finite (no NaN or infinity)"),
         (jnp.all(jnp.isfinite(joints.rotation)), "Joints.rotation: must be finite (no NaN or infinity)"),
         (jnp.all(beta <= 0), "Joints.translation: every beta_i must be <= 0"),
         (jnp.all(beta[:-1] >= beta[1:] - slack),
          "Joints.translation: nesting order broken, need beta_outer >= beta_inner (an inner "
-         "tube's base cannot be in front of its outer tube's base)"),
+         "tube's base cannot be in front of its outer tube's base)" + base_detail),
         (jnp.all(ends > 0),
          "Joints.translation: a tube's distal end beta_i + L_i lies at or behind s = 0"),
         (jnp.all(ends[:-1] <= ends[1:] + slack),
          "Joints.translation: nesting order broken, every inner tube's distal end beta_i + L_i "
-         "must be at or beyond its outer tube's (1 nm rounding allowed)"),
+         "must be at or beyond its outer tube's (1 nm rounding allowed)" + end_detail),
         (jnp.all(loads.point_force_positions <= ends[-1]),
          "Loads.point_force_positions: must be <= the robot tip arc length beta_N + L_N"),
     ]

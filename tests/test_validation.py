@@ -410,6 +410,19 @@ def test_solve_rejects_bad_configuration(request, robot_name, translation, rotat
         ctr.solve(robot, joints, ctr.Loads(**loads), solver=SOLVER)
 
 
+
+def test_nesting_errors_name_the_two_tubes_and_their_values(robot, long_robot):
+    """Concrete joints: the message names the first offending pair (names, indices, values in mm)."""
+    named = ctr.Robot(tubes=(robot.tubes[0].with_name("outer"), robot.tubes[1].with_name("inner")))
+    with pytest.raises(ValueError, match=r"nesting order broken.*: inner \(tubes\[1\]\) has beta = 0 mm, "
+                                         r"in front of outer \(tubes\[0\]\) at beta = -10 mm"):
+        ctr.solve(named, ctr.Joints((-0.01, 0.0), (0.0, 0.0)), solver=SOLVER)
+    outer_end = (float(long_robot.tubes[0].length)) * 1e3
+    inner_end = (float(long_robot.tubes[1].length) - 0.03) * 1e3
+    with pytest.raises(ValueError, match=rf"distal end.*: tube1 \(tubes\[1\]\) ends at beta \+ L = "
+                                         rf"{inner_end:.6g} mm, behind tube0 \(tubes\[0\]\) at {outer_end:.6g} mm"):
+        ctr.solve(long_robot, ctr.Joints((0.0, -0.03), (0.0, 0.0)), solver=SOLVER)
+
 # ---------------------------------------------------------------------------------------------
 # The same checks on traced values, inside jax.jit (and jax.vmap): they fire at run time.
 
