@@ -268,6 +268,10 @@ class Robot(eqx.Module):
 
     __str__ = __repr__
 
+    def __rich__(self):
+        """The same summary as a `rich` table (used by `rich.print`, rich consoles and IPython with rich)."""
+        return robot_table(self)
+
     @property
     def lengths(self) -> Float[Array, " N"]:
         return jnp.stack([t.length for t in self.tubes])
@@ -334,3 +338,23 @@ def robot_summary(robot: Robot) -> str:
     lines += ["  " + "  ".join(r[c].ljust(widths[c]) for c in columns) for r in rows]
     lines.append("  precurvature: from each tube's proximal end, kappa_x in its own material frame")
     return "\n".join(line.rstrip() for line in lines)
+
+
+def robot_table(robot: Robot):
+    """`robot_summary` as a `rich.table.Table` (one row per tube, units in the column headers)."""
+    from rich import box
+    from rich.markup import escape
+    from rich.table import Table
+
+    title = f"Robot: {robot.num_tubes} tube{'s' if robot.num_tubes != 1 else ''}, outermost first"
+    if not is_concrete(robot):
+        return Table(title=title + " (traced values)")
+    rows = [{"tube": name, **_tube_row(tube)} for name, tube in zip(robot.tube_names, robot.tubes)]
+    table = Table(title=title, box=box.SIMPLE_HEAD, pad_edge=False, caption="precurvature: from each tube's proximal end, kappa_x in its own "
+                                       "material frame")
+    for column in rows[0]:  # units on a second header line, one precurvature section per line: fits 80 columns
+        table.add_column(escape(column.replace(" [", "\n[")), justify="left" if column in ("tube", "precurvature")
+                         else "right", no_wrap=True)
+    for row in rows:
+        table.add_row(*(escape(value.replace("; ", "\n")) for value in row.values()))
+    return table

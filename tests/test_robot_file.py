@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import rich.console
 
 import ctr_jax as ctr
 import ctr_jax._robot_file as robot_file
@@ -233,6 +234,15 @@ def test_tube_names_pass_through_files_and_print_readably(tmp_path):
     row = next(line for line in text.splitlines() if line.strip().startswith("outer"))
     assert "100" in row and "0-60 mm: straight; 60-100 mm: 6.667 1/m" in row and "2/1.7" in row
     assert "Tube('inner', L = 250 mm" in repr(robot.tubes[2])
+    # in a rich console: the same rows as a table
+    console = rich.console.Console(record=True, width=80)
+    console.print(robot)
+    console.print(ctr.load_robot("comet_nylon"))  # wider diameters
+    rendered = console.export_text()
+    assert "Robot: 3 tubes, outermost first" in rendered and "[N m^2]" in rendered and "[mm]" in rendered
+    assert max(map(len, rendered.splitlines())) <= 80  # fits a default terminal
+    assert "60-100 mm: 6.667 1/m" in rendered and "190-250 mm: 12.5 1/m" in rendered
+    assert "2.64/2.132" in rendered and "…" not in rendered  # nothing cut short
     # names survive a save and load; an unnamed robot stays unnamed
     path = tmp_path / "named.toml"
     save_robot(robot, path)
