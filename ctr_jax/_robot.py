@@ -350,8 +350,8 @@ def robot_table(robot: Robot):
     if not is_concrete(robot):
         return Table(title=title + " (traced values)")
     rows = [{"tube": name, **_tube_row(tube)} for name, tube in zip(robot.tube_names, robot.tubes)]
-    table = Table(title=title, box=box.SIMPLE_HEAD, pad_edge=False, caption="precurvature: from each tube's proximal end, kappa_x in its own "
-                                       "material frame")
+    caption = "precurvature: from each tube's proximal end, kappa_x in its own material frame"
+    table = Table(title=title, box=box.SIMPLE_HEAD, pad_edge=False, caption=caption)
     for column in rows[0]:  # units on a second header line, one precurvature section per line: fits 80 columns
         table.add_column(escape(column.replace(" [", "\n[")), justify="left" if column in ("tube", "precurvature")
                          else "right", no_wrap=True)
