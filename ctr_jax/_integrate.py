@@ -4,7 +4,7 @@ The tableau comes from a diffrax solver (default: classic RK4, defined here as a
 any `diffrax.AbstractERK` such as `diffrax.Tsit5()` or `diffrax.Bosh3()` works). We do not call
 `diffrax.diffeqsolve` or the solver's own `step`: `diffeqsolve` runs a `while_loop` (costly under
 `jax.vmap`), and the generic `step` loops over stages with buffers, which measured 2.4x slower than
-unrolled stages under forward-mode autodiff in a batch of 2,000 (experiments/benchmark_solve.py
+unrolled stages under forward-mode autodiff in a batch of 2,000 (measured on the development
 machine). Our grid has a static number of steps with every segment breakpoint on a step boundary,
 so each step starts with a fresh evaluation of the vector field (no FSAL reuse across a jump).
 """

@@ -52,17 +52,13 @@ import importlib.resources
 import json
 import math
 import os
+import tomllib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import jax.numpy as jnp
 import numpy as np
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib
 
 from ._joints import Joints
 from ._loads import STANDARD_GRAVITY, Loads, gravity_force
