@@ -11,6 +11,8 @@ Loads stay fixed in the world frame. Where the solve did not converge, results a
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -20,6 +22,21 @@ from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
 from ._shooting import ShootingSolver, solve
+from ._validation import is_concrete
+
+
+def _root_first(robot, joints, loads, solver):
+    """For concrete inputs with `stability="ensure"`: solve eagerly first (the energy descent is then
+    compiled only where the root needs it) and differentiate at that equilibrium with the test only,
+    warm-started from it, so that the derivative's program carries no descent (half the compile
+    time). Returns (solver, guess), or (None, None) when that solve did not converge (result NaN);
+    traced inputs: `solver` unchanged and no guess (the descent is part of the traced program)."""
+    if solver.stability != "ensure" or not is_concrete(robot, joints, loads):
+        return solver, None
+    root = solve(robot, joints, loads, solver=solver, samples="tip")
+    if not bool(root.converged):
+        return None, None
+    return dataclasses.replace(solver, stability="check"), root.shooting_unknowns
 
 
 def _rotation_vector_rates(rotation, rotation_rates):
@@ -49,11 +66,15 @@ def jacobian(
     """
     loads = Loads() if loads is None else loads
     n = robot.num_tubes
+    q = jnp.concatenate([joints.translation, joints.rotation])
+    solver, guess = _root_first(robot, joints, loads, solver)
+    if solver is None:
+        return jnp.full((6, 2 * n), jnp.nan, q.dtype)
 
     def pose(q):
-        return solve(robot, Joints(q[:n], q[n:]), loads, solver=solver, samples="tip")
+        return solve(robot, Joints(q[:n], q[n:]), loads, solver=solver, samples="tip", guess=guess)
 
-    return _tip_pose_jacobian(pose, jnp.concatenate([joints.translation, joints.rotation]))
+    return _tip_pose_jacobian(pose, q)
 
 
 def compliance(
@@ -67,11 +88,14 @@ def compliance(
     Batch with `jax.vmap`. NaN where the solve did not converge.
     """
     loads = Loads() if loads is None else loads
+    solver, guess = _root_first(robot, joints, loads, solver)
+    if solver is None:
+        return jnp.full((6, 6), jnp.nan, loads.tip_force.dtype)
 
     def pose(wrench):
         changed = eqx.tree_at(lambda x: (x.tip_force, x.tip_moment), loads,
                               (loads.tip_force + wrench[:3], loads.tip_moment + wrench[3:]))
-        return solve(robot, joints, changed, solver=solver, samples="tip")
+        return solve(robot, joints, changed, solver=solver, samples="tip", guess=guess)
 
     return _tip_pose_jacobian(pose, jnp.zeros(6, loads.tip_force.dtype))
 

@@ -1,7 +1,10 @@
 """`jax.vmap`, `jax.jit`, forward/reverse derivatives and warm starts of `ctr.solve`.
 
 Every solve here uses one tight `ShootingSolver`, and the robots share their structure (two tubes,
-two precurvature sections each), so the few compilations are shared between tests.
+two precurvature sections each), so the few compilations are shared between tests. The solver
+runs the search and the stability test (`stability="check"`): transformations are tested here, and
+the energy descent of the default "ensure" would triple every compilation under `jit` / `vmap`
+(it is tested under them in test_physical_equilibria.py and test_validation.py).
 """
 
 import equinox as eqx
@@ -13,7 +16,7 @@ from jax.flatten_util import ravel_pytree
 
 import ctr_jax as ctr
 
-SOLVER = ctr.ShootingSolver(num_steps=32, rtol=1e-13, atol=1e-13)
+SOLVER = ctr.ShootingSolver(num_steps=32, rtol=1e-13, atol=1e-13, stability="check")
 STIFFNESS = dict(curvature=1 / 0.060, bending_stiffness=0.0202, torsional_stiffness=0.0156)
 
 

@@ -51,9 +51,11 @@ def test_broyden_continuation_reuses_the_neighbours_jacobian_and_agrees():
     joints = ctr.Joints(jnp.zeros_like(rotation), rotation)  # (61, 2 lines, 2 tubes)
     loads = ctr.Loads(tip_force=jnp.array([[0.0, 0.0, 0.0], [1.0, -1.5, 0.5]]))
     no_retry = {"retry_with_load_steps": 0, "retry_from_zero_guess": False, "progress": False}
-    warm = ctr.sweep(robot, joints, loads, solver=BROYDEN, continuation_axis=0, **no_retry)
-    cold = ctr.sweep(robot, joints, loads, solver=NEWTON, **no_retry)
-    cold_broyden = ctr.sweep(robot, joints, loads, solver=BROYDEN, **no_retry)
+    # the search is tested here (stability="check": no energy descent compiled into the line)
+    broyden, newton = (ctr.ShootingSolver(num_steps=32, method=m, stability="check") for m in ("broyden", "newton"))
+    warm = ctr.sweep(robot, joints, loads, solver=broyden, continuation_axis=0, **no_retry)
+    cold = ctr.sweep(robot, joints, loads, solver=newton, **no_retry)
+    cold_broyden = ctr.sweep(robot, joints, loads, solver=broyden, **no_retry)
     assert bool(np.all(warm.converged)) and np.all(warm.start[1:] == ctr.NEIGHBOUR)
     np.testing.assert_allclose(warm.equilibrium.tip_position, cold.equilibrium.tip_position, rtol=0, atol=1e-10)
     # the neighbour's solution and Jacobian save iterations over a cold Broyden start (4.7 against 6.0

@@ -22,6 +22,10 @@ DATA = Path(__file__).parent / "data" / "comet_synthetic"
 TRUTH = json.loads((DATA / "truth.json").read_text())
 THREE_TUBES = "3Tube_rotation/2000-01-01_00-00-00"
 TWO_TUBES = "2Tube_rotation/2000-01-02_00-00-00"
+# the fits here test recovery and bookkeeping at stable configurations: the search and the stability
+# test only (no energy descent compiled into every fit: a third of the compile time); calibration
+# with the default stability="ensure" runs in tests/test_readme.py
+SEARCH_ONLY = ctr.ShootingSolver(num_steps=16, stability="check")
 
 
 def nylon_robot(curvatures) -> ctr.Robot:
@@ -134,7 +138,7 @@ def test_calibration_recovers_curvatures_and_registration():
     assert m == 80
     cal = calibrate(start, joints, jnp.asarray(session.tip_positions), fit=("curvature",),
                     gravity=jnp.asarray(TRUTH["gravity"]), registration=True,
-                    guesses=jnp.zeros((m, 5)), solver=ctr.ShootingSolver(num_steps=16))
+                    guesses=jnp.zeros((m, 5)), solver=SEARCH_ONLY)
     assert bool(cal.converged)
     # a measurement whose equilibrium is not found at the starting values is left out, visibly
     assert np.sum(~np.asarray(cal.used)) <= 2
@@ -158,7 +162,7 @@ def test_calibration_recovers_curvatures_and_registration():
     assert cal.covariance.shape == (9, 9) and cal.parameter_names[-1] == "log curvature[2]"
     np.testing.assert_allclose(cal.covariance, cal.covariance.T, atol=1e-18)
     # the fitted model predicts the same tips again (registration and gravity included)
-    predicted = predict_tip_positions(cal, joints, guesses=jnp.zeros((m, 5)), solver=ctr.ShootingSolver(num_steps=16))
+    predicted = predict_tip_positions(cal, joints, guesses=jnp.zeros((m, 5)), solver=SEARCH_ONLY)
     used = np.asarray(cal.used)
     np.testing.assert_allclose(np.asarray(predicted)[used], np.asarray(cal.predictions)[used], atol=1e-9)
 
@@ -226,7 +230,7 @@ def test_a_measurement_whose_solve_fails_is_left_out_and_the_fit_goes_on():
     force = np.zeros((m, 3))
     force[3] = [1e3, 0.0, 0.0]
     loads = ctr.Loads(tip_force=jnp.asarray(force))
-    solver = ctr.ShootingSolver(num_steps=16, max_newton_steps=12)
+    solver = ctr.ShootingSolver(num_steps=16, max_newton_steps=12, stability="check")
     offset = jnp.asarray([0.0, 0.15])
     true_tips = np.asarray(jax.vmap(lambda j: ctr.solve(sub, ctr.Joints(j.translation, j.rotation + offset),
                                                         solver=solver, samples="tip").tip_position)(joints))
@@ -252,7 +256,7 @@ def test_translation_offsets_that_break_the_nesting_order_are_rejected_steps_not
     rho = np.repeat(rng.uniform(0.0, 0.03, m)[:, None], 2, axis=1)
     rho[m // 2:, 1] += rng.uniform(0.005, 0.03, m - m // 2)  # half flush, half extended
     joints = comet_joints(rho, rng.uniform(-0.4, 0.4, (m, 2)), sub, 0.05)
-    solver = ctr.ShootingSolver(num_steps=16)
+    solver = SEARCH_ONLY
     shifted = ctr.Joints(joints.translation + jnp.asarray([0.0, 0.002]), joints.rotation)
     tips = jax.vmap(lambda j: ctr.solve(sub, j, solver=solver, samples="tip").tip_position)(shifted)
     cal = calibrate(sub, joints, tips, fit=("translation_offset[1]",), solver=solver, guesses=jnp.zeros((m, 4)))
@@ -274,7 +278,7 @@ def test_tip_mass_and_rotation_gain_are_recovered():
     joints = comet_joints(rho, rng.uniform(-0.6, 0.6, (m, 2)), sub, 0.05)
     gravity = jnp.asarray([-ctr.STANDARD_GRAVITY, 0.0, 0.0])
     mass, gain = 0.006, 0.9
-    solver = ctr.ShootingSolver(num_steps=16)
+    solver = SEARCH_ONLY
     loads = ctr.Loads(tip_force=mass * gravity, tube_distributed_force=sub.linear_density[:, None] * gravity)
     true_joints = ctr.Joints(joints.translation, joints.rotation * jnp.asarray([1.0, gain]))
     tips = jax.vmap(lambda j: ctr.solve(sub, j, loads, solver=solver, samples="tip").tip_position)(true_joints)

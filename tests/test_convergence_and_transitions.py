@@ -23,8 +23,9 @@ def test_rk4_tip_error_falls_at_fourth_order():
 
 
 def test_fourth_order_holds_with_transitions():
-    # breakpoints at tube ends and curvature starts fall on step boundaries, so the order survives
-    joints = joints_deg((0.0, -0.02, -0.045), (0, 120, -100))
+    # breakpoints at tube ends and curvature starts fall on step boundaries, so the order survives; a
+    # stable configuration (the (0, 120, -100) deg of THREE_TUBE_CASES[0] is an unstable root)
+    joints = joints_deg((0.0, -0.02, -0.045), (0, 60, -50))
     loads = ctr.Loads(tip_force=jnp.array([0.2, -0.3, 0.1]))
     steps = [24, 48, 96, 192]
     errors, orders = observed_orders(three_tube_robot(), joints, loads, steps)
@@ -95,12 +96,15 @@ def test_distributed_moment_and_per_tube_forces_match_independent_solve():
 
 
 def test_default_solver_accuracy_on_three_tubes():
-    """The default ShootingSolver (32 steps) is within 1e-3 mm of the converged answer here."""
+    """The default ShootingSolver (32 steps) is within 1e-3 mm of the converged answer here (a stable
+    configuration: no root is replaced)."""
     robot = three_tube_robot()
-    joints = joints_deg((0.0, -0.02, -0.045), (0, 120, -100))
+    joints = joints_deg((0.0, -0.02, -0.045), (0, 60, -50))
     loads = ctr.Loads(tip_force=jnp.array([0.2, -0.3, 0.1]))
     fine = ctr.solve(robot, joints, loads, solver=solver(256)).tip_position
-    default = ctr.solve(robot, joints, loads).tip_position
+    default = ctr.solve(robot, joints, loads)
+    assert bool(default.stable) and not bool(default.stabilised)
+    default = default.tip_position
     assert np.linalg.norm(np.asarray(default - fine)) < 1e-6
 
 
