@@ -2,13 +2,21 @@
 
 Workload (issue 7): the paper's Table 1 robot, random base rotations with relative angle within
 +/-120 deg, random tip forces up to 2 N, cold starts; the same with continuation along a grid axis;
-a 3-tube robot with staggered transitions; one solve; the SciPy implementation of the same model
+a 3-tube robot with staggered transitions (and whether Broyden and Newton end on the same stable
+equilibrium there); one solve; the SciPy implementation of the same model
 (`ctr_jax.scipy_reference`) as the baseline, measured in the same run. Compile time and steady
 state are timed separately, outputs blocked with `jax.block_until_ready`.
+
+Every row names its `ShootingSolver(stability=...)` setting (the default is "ensure"). The cost of
+the stability verdict (issue 15): the Table 1 cold batch with stability "off", "check" and "ensure",
+and the `comet_nylon` preset at `--soft` random joints (rotations over the full circle, translations
+within the COMET dataset's range as in `experiments/stability_cost.py`), unloaded, "off" against
+"ensure".
 
     python experiments/benchmark.py                   # float64, CPU, all figures
     python experiments/benchmark.py --devices 2       # shard batches over 2 host devices (cores)
     python experiments/benchmark.py --batch 1000000 --chunk 262144   # on a GPU
+    python experiments/benchmark.py --batch 256 --soft 32 --scipy-count 1   # smoke run (minutes of compiling)
 """
 
 from __future__ import annotations
@@ -42,6 +50,8 @@ def main() -> None:
     parser.add_argument("--devices", type=int, default=1, help="host devices to shard over (CPU cores)")
     parser.add_argument("--float32", action="store_true")
     parser.add_argument("--scipy-count", type=int, default=5)
+    parser.add_argument("--soft", type=int, default=200,
+                        help="comet_nylon random configurations for the stability-cost rows")
     args = parser.parse_args()
     if args.devices > 1:
         os.environ["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={args.devices}"
@@ -49,6 +59,9 @@ def main() -> None:
     import jax
 
     jax.config.update("jax_enable_x64", not args.float32)
+    # the jitted, vmapped default solves below hang with asynchronous CPU dispatch (jax-ml/jax#25861;
+    # see "Known issues" in the README)
+    jax.config.update("jax_cpu_enable_async_dispatch", False)
     import jax.numpy as jnp
     import numpy as np
 
@@ -61,19 +74,22 @@ def main() -> None:
     tube = ctr.Tube(length=0.084, curved_length=0.084, curvature=1 / 0.060, bending_stiffness=0.0202,
                     torsional_stiffness=0.0156)
     robot = ctr.Robot(tubes=(tube, tube))
-    fast = ctr.ShootingSolver(num_steps=args.num_steps, rtol=args.tol, atol=args.tol, method=args.method)
+    # every solver names its stability setting ("ensure" is ctr.ShootingSolver's default)
+    fast = ctr.ShootingSolver(num_steps=args.num_steps, rtol=args.tol, atol=args.tol, method=args.method,
+                              stability="ensure")
     other_method = "newton" if args.method == "broyden" else "broyden"
-    fine = ctr.ShootingSolver(num_steps=256, rtol=1e-12, atol=1e-12)
+    fine = ctr.ShootingSolver(num_steps=256, rtol=1e-12, atol=1e-12, stability="ensure")
     print(f"machine: {platform.machine()} {os.cpu_count()} cores, {jax.devices()[0].device_kind} x "
           f"{len(devices or jax.devices()[:1])}, jax {jax.__version__}, ctr_jax {ctr.__version__}, "
-          f"{jnp.dtype(dtype).name}; fast setting: {args.num_steps} RK4 steps, {args.method}, step tol {args.tol:g}")
+          f"{jnp.dtype(dtype).name}; fast setting: {args.num_steps} RK4 steps, {args.method}, step tol {args.tol:g}, "
+          f"stability={fast.stability}")
 
     def solve_one(rotation, force, solver=fast):
         return ctr.solve(robot, ctr.Joints(jnp.zeros(2, dtype), rotation), ctr.Loads(tip_force=force),
                          solver=solver, samples="tip")
 
     # one solve, default settings, compile and steady state
-    single = jax.jit(lambda r, f: solve_one(r, f, ctr.ShootingSolver()))
+    single = jax.jit(lambda r, f: solve_one(r, f, ctr.ShootingSolver(stability="ensure")))
     r0, f0 = jnp.deg2rad(jnp.asarray([-30.0, 30.0], dtype)), jnp.asarray([0.0, 1.0, 0.0], dtype)
     start = time.perf_counter()
     jax.block_until_ready(single(r0, f0))
@@ -83,11 +99,11 @@ def main() -> None:
         start = time.perf_counter()
         jax.block_until_ready(single(r0, f0))
         times.append(time.perf_counter() - start)
-    print(f"one solve (default: 32 steps, tol 1e-8): first call {compile_single:.2f} s, "
+    print(f"one solve (default: 32 steps, tol 1e-8, stability=ensure): first call {compile_single:.2f} s, "
           f"steady state {min(times) * 1e3:.3f} ms")
 
     # cost of the compliance (6 implicit tangents) against one solve, batched, default settings
-    default = ctr.ShootingSolver()
+    default = ctr.ShootingSolver(stability="ensure")
     rot_batch = jnp.deg2rad(jnp.asarray(np.random.default_rng(5).uniform(-60, 60, (1000, 2)), dtype))
     joints_batch = ctr.Joints(jnp.zeros_like(rot_batch), rot_batch)
     loads_one = ctr.Loads(tip_force=jnp.asarray([0.0, 1.0, 0.0], dtype))
@@ -100,7 +116,8 @@ def main() -> None:
         start = time.perf_counter()
         jax.block_until_ready(batched_fn(joints_batch))
         timings[name] = time.perf_counter() - start
-    print(f"batch of 1000, default settings: solve {timings['solve']:.3f} s ({1000 / timings['solve']:,.0f}/s), "
+    print(f"batch of 1000, default settings (stability=ensure): solve {timings['solve']:.3f} s "
+          f"({1000 / timings['solve']:,.0f}/s), "
           f"compliance {timings['compliance']:.3f} s = {timings['compliance'] / timings['solve']:.2f} solves, "
           f"jacobian {timings['jacobian']:.3f} s = {timings['jacobian'] / timings['solve']:.2f} solves")
 
@@ -109,7 +126,8 @@ def main() -> None:
     for force, alpha, tip_mm in REFERENCE:
         eq = jax.jit(solve_one)(jnp.deg2rad(jnp.asarray(alpha, dtype)), jnp.asarray(force, dtype))
         worst = max(worst, float(np.max(np.abs(np.asarray(eq.tip_position, float) * 1e3 - tip_mm))))
-    print(f"fast setting vs reference table (loads up to 5 N): max tip error {worst:.2e} mm")
+    print(f"fast setting (stability={fast.stability}) vs reference table (loads up to 5 N): max tip error "
+          f"{worst:.2e} mm")
 
     rng = np.random.default_rng(0)
     base = rng.uniform(-np.pi, np.pi, args.batch)
@@ -133,23 +151,54 @@ def main() -> None:
     reference = jax.jit(jax.vmap(lambda r, f: solve_one(r, f, fine)))(rotations[:500], forces[:500])
     error = np.max(np.linalg.norm(np.asarray(second.equilibrium.tip_position[:500] - reference.tip_position),
                                   axis=1)) * 1e3
-    chunk_fn = jax.jit(jax.vmap(solve_one)).lower(rotations[: chunk], forces[: chunk]).compile()
-    memory = chunk_fn.memory_analysis()
-    per_equilibrium = None if memory is None else (memory.temp_size_in_bytes + memory.output_size_in_bytes
-                                                   + memory.argument_size_in_bytes) / chunk
-    print(f"cold batch of {args.batch} in chunks of {chunk}: first call {first.seconds:.2f} s, steady "
-          f"state {second.seconds:.3f} s = {args.batch / second.seconds:,.0f} equilibria/s; converged "
-          f"{float(np.mean(second.converged)):.2%}; max tip error vs 256-step solve {error:.2e} mm (500 "
-          f"samples); iterations mean {float(np.mean(second.equilibrium.num_newton_steps)):.2f}")
+    reference_count = min(500, args.batch)
+
+    def memory_per_equilibrium(solver):
+        # XLA buffers of one compiled chunk of vmapped ctr.solve calls (compiled, not run), bytes per element
+        rows = min(chunk, args.batch)
+        chunk_fn = jax.jit(jax.vmap(lambda r, f: solve_one(r, f, solver))).lower(
+            rotations[:rows], forces[:rows]).compile()
+        memory = chunk_fn.memory_analysis()
+        return None if memory is None else (memory.temp_size_in_bytes + memory.output_size_in_bytes
+                                            + memory.argument_size_in_bytes) / rows
+
+    per_equilibrium = memory_per_equilibrium(fast)
+    print(f"cold batch of {args.batch} in chunks of {chunk}, stability={fast.stability}: first call "
+          f"{first.seconds:.2f} s, steady state {second.seconds:.3f} s = {args.batch / second.seconds:,.0f} "
+          f"equilibria/s; converged {float(np.mean(second.converged)):.2%}; max tip error vs 256-step solve "
+          f"{error:.2e} mm ({reference_count} samples); iterations mean "
+          f"{float(np.mean(second.equilibrium.num_newton_steps)):.2f}")
     cold_rate = args.batch / second.seconds
     other = run_sweep(dataclasses.replace(fast, method=other_method))[1]
     error = np.max(np.linalg.norm(np.asarray(other.equilibrium.tip_position[:500] - reference.tip_position),
                                   axis=1)) * 1e3
-    print(f"  same with {other_method}: {args.batch / other.seconds:,.0f} equilibria/s; converged "
-          f"{float(np.mean(other.converged)):.2%}; max tip error {error:.2e} mm; iterations mean "
-          f"{float(np.mean(other.equilibrium.num_newton_steps)):.2f}")
+    print(f"  same with {other_method} (stability={fast.stability}): {args.batch / other.seconds:,.0f} "
+          f"equilibria/s; converged {float(np.mean(other.converged)):.2%}; max tip error {error:.2e} mm; "
+          f"iterations mean {float(np.mean(other.equilibrium.num_newton_steps)):.2f}")
     if per_equilibrium is not None:
-        print(f"memory per equilibrium in a chunk (XLA buffers, tip samples): {per_equilibrium / 1024:.1f} KiB")
+        # a sweep's chunks run the search and the test only ("check"); the descent is a later pass
+        searched, unchecked = (memory_per_equilibrium(dataclasses.replace(fast, stability=mode))
+                               for mode in ("check", "off"))
+        print(f"memory per equilibrium in a chunk of {min(chunk, args.batch)} (XLA buffers, tip samples; a vmapped "
+              f"ctr.solve): stability={fast.stability} (descent compiled in) {per_equilibrium / 1024:.1f} KiB, "
+              f"check (what a sweep's chunks run) {searched / 1024:.1f} KiB, off {unchecked / 1024:.1f} KiB")
+
+    # cost of the stability verdict (issue 15): the same cold batch, "off" / "check" / "ensure"
+    def stability_rows(label, count, sweeps, base_mode="off"):
+        print(label)
+        base = sweeps[base_mode][1].seconds
+        for mode, (first_mode, second_mode) in sweeps.items():
+            print(f"  stability={mode:6s}: first call {first_mode.seconds:6.2f} s, steady state "
+                  f"{second_mode.seconds:7.3f} s = {count / second_mode.seconds:9,.0f} equilibria/s "
+                  f"({second_mode.seconds / base:.2f}x the time of {base_mode}); converged "
+                  f"{float(np.mean(second_mode.converged)):.2%}, stable {float(np.mean(second_mode.stable)):.2%}, "
+                  f"start STABILISED {float(np.mean(second_mode.start == ctr.STABILISED)):.2%}")
+
+    modes = {mode: run_sweep(dataclasses.replace(fast, stability=mode)) for mode in ("off", "check")}
+    modes["ensure"] = (first, second) if fast.stability == "ensure" else run_sweep(
+        dataclasses.replace(fast, stability="ensure"))
+    stability_rows(f"stability cost, cold batch of {args.batch} ({args.method}, {args.num_steps} steps, "
+                   "no retries):", args.batch, modes)
 
     # continuation along a grid axis: lines of 64 inner-tube rotations
     lines = max(1, args.batch // 64)
@@ -161,9 +210,9 @@ def main() -> None:
     loads = ctr.Loads(tip_force=jnp.asarray(grid_force, dtype))
     first, second = run_sweep(continuation_axis=0)
     count = 64 * lines
-    print(f"continuation along a 64-point axis, {count} equilibria: first call {first.seconds:.2f} s, steady "
-          f"state {second.seconds:.3f} s = {count / second.seconds:,.0f} equilibria/s; converged "
-          f"{float(np.mean(second.converged)):.2%}; iterations mean "
+    print(f"continuation along a 64-point axis, {count} equilibria, stability={fast.stability}: first call "
+          f"{first.seconds:.2f} s, steady state {second.seconds:.3f} s = {count / second.seconds:,.0f} equilibria/s; "
+          f"converged {float(np.mean(second.converged)):.2%}; iterations mean "
           f"{float(np.mean(second.equilibrium.num_newton_steps)):.2f}")
     cold = ctr.sweep(robot, joints, loads, solver=fast, chunk_size=chunk, progress=False, devices=devices,
                      retry_with_load_steps=0, retry_from_zero_guess=False)
@@ -189,27 +238,64 @@ def main() -> None:
     # 3 RK4 steps per segment of the 2-tube setting's 8; Newton steps limited to 0.3 (1 + |y|): from the
     # default guess, larger steps run away for some of these configurations
     three_fast = dataclasses.replace(fast, num_steps=3 * args.num_steps, max_step=0.3)
-    three_fine = ctr.ShootingSolver(num_steps=384, rtol=1e-12, atol=1e-12, max_step=0.3, max_newton_steps=100)
+    three_fine = ctr.ShootingSolver(num_steps=384, rtol=1e-12, atol=1e-12, max_step=0.3, max_newton_steps=100,
+                                    stability="ensure")
     count3 = min(500, args.batch)
     reference3 = jax.jit(jax.vmap(lambda t, r, f: ctr.solve(three, ctr.Joints(t, r), ctr.Loads(tip_force=f),
                                                            solver=three_fine, samples="tip")))(
         translation[:count3], rotation3[:count3], forces[:count3])
+    results3 = {}
     for solver3 in (three_fast, dataclasses.replace(three_fast, method=other_method)):
         first_seconds = ctr.sweep(three, joints3, loads3, solver=solver3, chunk_size=chunk, progress=False,
                                   devices=devices).seconds
-        result = ctr.sweep(three, joints3, loads3, solver=solver3, chunk_size=chunk, progress=False,
-                           devices=devices)
+        result = results3[solver3.method] = ctr.sweep(three, joints3, loads3, solver=solver3, chunk_size=chunk,
+                                                      progress=False, devices=devices)
         both = np.asarray(reference3.converged) & np.asarray(result.converged[:count3])
         distance = np.linalg.norm(np.asarray(result.equilibrium.tip_position[:count3] - reference3.tip_position),
                                   axis=1)[both] * 1e3
-        print(f"3 tubes, staggered ({3 * args.num_steps} steps over 7 segments), {solver3.method}: first call "
+        print(f"3 tubes, staggered ({3 * args.num_steps} steps over 7 segments), {solver3.method}, stability="
+              f"{solver3.stability}: first call "
               f"{first_seconds:.2f} s, steady state {result.seconds:.2f} s = {args.batch / result.seconds:,.0f} "
               f"equilibria/s; converged {float(np.mean(result.converged)):.2%} "
               f"({int(np.sum(result.start == ctr.RAMPED))} after load-ramping retries, "
-              f"{int(np.sum(result.start == ctr.ZERO_GUESS))} after zero-guess retries); against a 384-step "
+              f"{int(np.sum(result.start == ctr.ZERO_GUESS))} after zero-guess retries, "
+              f"{int(np.sum(result.start == ctr.STABILISED))} stabilised); stable "
+              f"{float(np.mean(result.stable)):.2%}; against a 384-step "
               f"Newton solve ({count3} samples, {np.mean(reference3.converged):.1%} of them converged): the same "
               f"equilibrium (<= 1e-3 mm) for {np.mean(distance <= 1e-3):.2%}, median error "
               f"{np.median(distance):.1e} mm")
+    # do Broyden and Newton end on the same (stable) equilibrium? Both sweeps above, default retries
+    broyden3, newton3 = results3["broyden"], results3["newton"]
+    both3 = np.asarray(broyden3.converged) & np.asarray(newton3.converged)
+    apart = np.linalg.norm(np.asarray(broyden3.equilibrium.tip_position - newton3.equilibrium.tip_position), axis=1)
+    same3 = both3 & (apart <= 1e-6)
+    stable3 = np.asarray(broyden3.stable) & np.asarray(newton3.stable)
+    differ3 = both3 & ~same3
+    print(f"  Broyden vs Newton, 3 tubes, stability={three_fast.stability}: both converged for "
+          f"{np.mean(both3):.2%}; of those, the same equilibrium (tips within 1e-6 m) for "
+          f"{np.sum(same3) / max(1, np.sum(both3)):.2%}, and the same and both stable for "
+          f"{np.sum(same3 & stable3) / max(1, np.sum(both3)):.2%} ({np.mean(same3 & stable3):.2%} of all); "
+          f"{int(np.sum(differ3))} on different equilibria ({int(np.sum(differ3 & stable3))} of them both stable; "
+          f"tips apart median {np.median(apart[differ3]) * 1e3 if differ3.any() else 0.0:.2f} mm)")
+
+    # cost of the stability verdict on a soft robot (issue 15): comet_nylon at random joints, unloaded
+    soft = ctr.load_robot("comet_nylon")
+    soft_rng = np.random.default_rng(1)
+    n = args.soft
+    # translations within the COMET dataset's range (home to extended), nesting order kept; rotations
+    # uniform over the full circle (as experiments/stability_cost.py)
+    middle = soft_rng.uniform(-0.080, -0.060, n)
+    inner = np.maximum(soft_rng.uniform(-0.160, -0.110, n), middle - 0.080)
+    soft_joints = ctr.Joints(jnp.asarray(np.stack([np.zeros(n), middle, inner], 1), dtype),
+                             jnp.asarray(soft_rng.uniform(-np.pi, np.pi, (n, 3)), dtype))
+    soft_solver = ctr.ShootingSolver(num_steps=32, stability="ensure")
+    soft_sweeps = {}
+    for mode in ("off", "ensure"):
+        settings = dataclasses.replace(soft_solver, stability=mode)
+        soft_sweeps[mode] = tuple(ctr.sweep(soft, soft_joints, ctr.Loads(), solver=settings, chunk_size=chunk,
+                                            progress=False, devices=devices) for _ in range(2))
+    stability_rows(f"stability cost, comet_nylon, {n} random joints (unloaded, 32 steps, Newton, tol 1e-8, "
+                   "default retries):", n, soft_sweeps)
     spec = TubeSpec(length=0.084, bending_stiffness=0.0202, torsional_stiffness=0.0156,
                     section_starts=(0.0, 0.0), section_curvatures=((0.0, 0.0), (1 / 0.060, 0.0)))
     start = time.perf_counter()
