@@ -4,7 +4,10 @@
 
 Writes `snapping.png` (tip position and stability margin against the inner tube's rotation, for two
 identical tubes below and above the threshold L kappa sqrt(EI/GJ) = pi/2), `stability_map.png` (the
-margin of the branch followed from 0 deg, over relative rotation and length), `compliance.png`
+margin of the branch followed from 0 deg, over relative rotation and length), `snap_risk.png` (the
+number of stable equilibria of the same pair over relative rotation and length, with the fold band of
+the independent scalar problem drawn over it), `snap_risk_comet.png` (the snap-risk map of the
+`comet_nylon` preset over the inner tube's rotation and translation), `compliance.png`
 (translational compliance ellipsoids along the workspace of a 3-tube robot) and `figures.json`.
 """
 
@@ -35,6 +38,22 @@ def pair(length):
     tube = ctr.Tube(length=length, curved_length=length, curvature=KAPPA, bending_stiffness=EI,
                     torsional_stiffness=GJ)
     return ctr.Robot(tubes=(tube, tube))
+
+
+def fold_angle_deg(ratio):
+    """Independent of ctr_jax: the fold of the pair's branch from 0 deg (largest base rotation reached,
+    deg) from the scalar problem psi'' = lambda^2 sin(psi), psi'(L) = 0 (scipy, adaptive)."""
+    from scipy.integrate import solve_ivp
+
+    lam = KAPPA * np.sqrt(EI / GJ)
+    length = ratio * CRITICAL
+
+    def base_angle(tip_angle):
+        sol = solve_ivp(lambda s, y: [y[1], lam**2 * np.sin(y[0])], (length, 0.0), [tip_angle, 0.0],
+                        rtol=1e-10, atol=1e-12)
+        return sol.y[0, -1]
+
+    return float(np.rad2deg(max(base_angle(p) for p in np.linspace(0.0, np.pi, 1001))))
 
 
 def rotation_path(angles_deg):
@@ -97,6 +116,39 @@ def main() -> None:
     fig.colorbar(mesh, label="min det J")
     fig.tight_layout()
     fig.savefig(args.out / "stability_map.png", dpi=120)
+
+    # snap risk: how many stable shapes the pair can hold, over relative rotation and length
+    risk_angles = np.linspace(90.0, 270.0, 19 if args.smoke else 61)
+    risk_ratios = np.linspace(0.8, 1.6, 5 if args.smoke else 17)
+    counts = np.stack([ctr.snap_risk_map(pair(r * CRITICAL), {"rotation_deg[1]": risk_angles}, num_starts=16,
+                                         solver=solver)["num_stable"].values for r in risk_ratios])
+    band = np.array([fold_angle_deg(r) - 180.0 if r > 1 else 0.0 for r in risk_ratios])
+    expected = np.where(np.abs(risk_angles[None, :] - 180.0) < band[:, None], 2, 1)
+    fig, ax = plt.subplots(figsize=(8, 5))
+    mesh = ax.pcolormesh(risk_angles, risk_ratios, counts, cmap="Oranges", vmin=0, vmax=3, shading="nearest")
+    ax.plot(180 - band, risk_ratios, "k--", lw=1, label="fold band, independent scalar problem")
+    ax.plot(180 + band, risk_ratios, "k--", lw=1)
+    ax.legend(loc="lower left")
+    ax.set_xlabel("relative rotation [deg]")
+    ax.set_ylabel("L kappa sqrt(EI/GJ) / (pi/2)")
+    ax.set_title("Stable equilibria found (16 starts per point): >= 2 where the pair can snap")
+    fig.colorbar(mesh, label="stable equilibria found")
+    fig.tight_layout()
+    fig.savefig(args.out / "snap_risk.png", dpi=120)
+    figures["snap_risk_pair"] = {"points": int(counts.size), "bistable": int(np.sum(counts >= 2)),
+                                 "agree_with_fold_band": int(np.sum(counts == expected))}
+
+    comet = ctr.load_robot("comet_nylon")
+    comet_map = ctr.snap_risk_map(
+        comet, {"translation[2]": np.linspace(-0.16, -0.10, 4 if args.smoke else 13),
+                "rotation_deg[2]": np.linspace(-180.0, 180.0, 9 if args.smoke else 37)},
+        joints=ctr.Joints(jnp.asarray([0.0, -0.07, -0.13]), jnp.zeros(3)), num_starts=16, solver=solver)
+    fig = ctr.plot_snap_risk(comet_map, title="comet_nylon: stable equilibria found (middle tube at -70 mm)")
+    fig.savefig(args.out / "snap_risk_comet.png", dpi=120)
+    comet_counts = comet_map["num_stable"].values
+    figures["snap_risk_comet"] = {"points": int(comet_counts.size), "valid": int(np.sum(comet_counts >= 0)),
+                                  "bistable": int(np.sum(comet_counts >= 2)),
+                                  "none_found": int(np.sum(comet_counts == 0))}
 
     three = ctr.Robot(tubes=tuple(
         ctr.Tube(length=n, curved_length=c, curvature=1 / r, bending_stiffness=ei, torsional_stiffness=gj)
