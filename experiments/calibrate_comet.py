@@ -130,8 +130,12 @@ def follow_path(robot, translation, rotation, restart, gravity, tip_mass, tool, 
     """Equilibria along a fine path of joints (P, N) (`resample_path`), every solve started from the
     previous converged one (from the zero guess where `restart` (P,) is True).
 
+    With the solver's default `stability="ensure"` every solve that lands on an unstable root (past a
+    fold of the followed branch: the robot snaps) descends the energy from it to a stable equilibrium,
+    as the robot does; `stabilised` marks those steps.
+
     **Returns:** tool positions (P, 3) m (the tip plus `tool` (3,) m in the tip frame; robot frame),
-    shooting unknowns (P, N + 2) N m, converged (P,).
+    shooting unknowns (P, N + 2) N m, converged (P,), stable (P,), stabilised (P,).
     """
     n = robot.num_tubes
     loads = weight_loads(robot, gravity, tip_mass)
@@ -143,10 +147,11 @@ def follow_path(robot, translation, rotation, restart, gravity, tip_mass, tool, 
         eq = ctr.solve(robot, ctr.Joints(joint_t, joint_r), loads, solver=solver, samples="tip", guess=guess)
         tip = eq.tip_position + eq.tip_rotation @ tool
         # after a failure the next solve starts from the last converged equilibrium
-        return jnp.where(eq.converged, eq.shooting_unknowns, guess), (tip, eq.shooting_unknowns, eq.converged)
+        return jnp.where(eq.converged, eq.shooting_unknowns, guess), (
+            tip, eq.shooting_unknowns, eq.converged, eq.stable, eq.stabilised & eq.converged)
 
-    _, (tips, unknowns, converged) = jax.lax.scan(step, zero, (translation, rotation, restart))
-    return tips, unknowns, converged
+    _, outputs = jax.lax.scan(step, zero, (translation, rotation, restart))
+    return outputs
 
 
 @eqx.filter_jit
@@ -167,7 +172,9 @@ def session_path(sessions: list[CometSession], setting: Setting, num_tubes: int,
     """Follow the recorded sequences of `sessions` (same number of tubes) one after the other, on the
     fine path of `resample_path` (`max_step` = (m, rad) per step).
 
-    **Returns:** tips (K, 3) m, unknowns (K, N + 2), converged (K,) for the kept configurations."""
+    **Returns:** tips (K, 3) m, unknowns (K, N + 2), converged (K,), stable (K,) for the kept
+    configurations, and the number of snaps along the fine path (steps whose continuation root was
+    unstable and were replaced by a stable equilibrium)."""
     robot = ctr.Robot(setting.robot.tubes[:num_tubes])
     rho = np.concatenate([s.sequence_rho[:, :num_tubes] for s in sessions])
     theta = np.concatenate([s.sequence_theta[:, :num_tubes] for s in sessions])
@@ -179,14 +186,16 @@ def session_path(sessions: list[CometSession], setting: Setting, num_tubes: int,
     theta = np.concatenate([theta, np.zeros((pad, num_tubes))])
     restart = np.concatenate([restart, np.ones(pad, bool)])
     joints = comet_joints(rho, theta, robot, EXPOSED_LENGTH)
-    tips, unknowns, converged = follow_path(
+    tips, unknowns, converged, stable, stabilised = follow_path(
         robot, joints.translation + setting.translation_offset[:num_tubes],
         setting.rotation_gain[:num_tubes] * joints.rotation + setting.rotation_offset[:num_tubes],
         jnp.asarray(restart), setting.gravity,
         setting.tip_mass, setting.tip_offset[num_tubes - 1], solver)
     offsets = np.cumsum([0] + [len(s.sequence_rho) for s in sessions])[:-1]
     kept = recorded[np.concatenate([offset + s.index for offset, s in zip(offsets, sessions)])]
-    return np.asarray(tips)[kept], np.asarray(unknowns)[kept], np.asarray(converged)[kept]
+    snaps = int(np.sum(np.asarray(stabilised)[: len(rho) - pad]))
+    return (np.asarray(tips)[kept], np.asarray(unknowns)[kept], np.asarray(converged)[kept],
+            np.asarray(stable)[kept], snaps)
 
 
 def lab_joints(sessions: list[CometSession], robot: ctr.Robot, num_tubes: int, setting: Setting) -> ctr.Joints:
@@ -208,7 +217,10 @@ def fit(train: list[CometSession], setting: Setting, fit_names, solver, max_step
         if not group:
             continue
         joints.append(lab_joints(group, setting.robot, n, setting))
-        guesses.append(session_path(group, setting, n, solver, max_step)[1])
+        path = session_path(group, setting, n, solver, max_step)
+        guesses.append(path[1])
+        print(f"  continuation over the {n}-tube training sessions: {int(np.sum(path[2] & path[3]))}/"
+              f"{path[2].size} stable, {path[4]} snaps along the path", flush=True)
         measured.append(np.concatenate([s.tip_positions for s in group]))
         labels.append(np.concatenate([np.full(s.num_configurations, train.index(s)) for s in group]))
     cal = calibrate(setting.robot, joints, jnp.asarray(np.concatenate(measured)), fit=fit_names,
@@ -226,7 +238,8 @@ def fit(train: list[CometSession], setting: Setting, fit_names, solver, max_step
 def evaluate(session: CometSession, setting: Setting, solver, max_step):
     """Predict the whole session by continuation, fit the registration on the first half of its
     configurations (exact rigid fit), and return RMS errors (m) on both halves and the predictions."""
-    tips, _, converged = session_path([session], setting, session.num_tubes, solver, max_step)
+    tips, _, converged, stable, snaps = session_path([session], setting, session.num_tubes, solver, max_step)
+    converged = converged & stable  # a prediction is the robot's shape only if it is stable
     half = session.num_configurations // 2
     first = np.arange(session.num_configurations) < half
     rotation, translation = rigid_registration(jnp.asarray(np.where(converged[:, None], tips, np.nan)[first]),
@@ -253,6 +266,7 @@ def evaluate(session: CometSession, setting: Setting, solver, max_step):
     return {"first_half_rms": rms(error[first]), "second_half_rms": rms(error[~first]),
             "in_sample_rms": rms(np.where(converged, in_sample, np.nan)),
             "best_branch_second_half_rms": rms(best[~first]), "num_failed": int(np.sum(~converged)),
+            "num_snaps": snaps,
             "predicted": predicted, "error": error, "best_branch_error": best, "half": half}
 
 
@@ -469,13 +483,15 @@ def main():
                                  else "extra", "registration_half_rms_mm": 1e3 * e["first_half_rms"],
                                  "configurations": sessions[name].num_configurations,
                                  "registration_configurations": e["half"], "failed": e["num_failed"],
+                                 "snaps_along_path": e["num_snaps"],
                                  "best_branch_rms_mm": 1e3 * e["best_branch_second_half_rms"],
                                  "in_sample_registration_rms_mm": 1e3 * e["in_sample_rms"],
                                  "errors_mm": (1e3 * e["error"]).round(3).tolist(),
                                  "best_branch_errors_mm": (1e3 * e["best_branch_error"]).round(3).tolist()}
             print(f"[{model}] {name}: RMS {1e3 * e['second_half_rms']:.3f} mm on the second half "
                   f"(registration half {1e3 * e['first_half_rms']:.3f} mm, registration on all "
-                  f"{1e3 * e['in_sample_rms']:.3f} mm)", flush=True)
+                  f"{1e3 * e['in_sample_rms']:.3f} mm; {e['num_snaps']} snaps along the path, "
+                  f"{e['num_failed']} without a stable prediction)", flush=True)
         errors = np.concatenate([held[name]["error"][held[name]["half"]:] for name in HOLDOUT])
         result["holdout_rms_mm"] = 1e3 * float(np.sqrt(np.nanmean(errors**2)))
         result["per_session_rms_mm"] = {name: v["rms_mm"] for name, v in per_session.items()}
