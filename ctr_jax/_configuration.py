@@ -26,20 +26,11 @@ def configuration_checks(robot: Robot, joints: Joints, loads: Loads):
     beta = joints.translation
     ends = distal_ends(robot, joints)
     slack = NESTING_TOLERANCE
-    names = robot.tube_names
     base_detail = end_detail = ""
     if is_concrete(beta, ends):  # name the first offending pair of tubes with their values
         b, e = np.asarray(beta, float), np.asarray(ends, float)
-        bad = np.flatnonzero(b[:-1] < b[1:] - slack)
-        if bad.size:
-            i = int(bad[0])
-            base_detail = (f": {names[i + 1]} (tubes[{i + 1}]) has beta = {b[i + 1] * 1e3:.6g} mm, in front "
-                           f"of {names[i]} (tubes[{i}]) at beta = {b[i] * 1e3:.6g} mm")
-        bad = np.flatnonzero(e[:-1] > e[1:] + slack)
-        if bad.size:
-            i = int(bad[0])
-            end_detail = (f": {names[i + 1]} (tubes[{i + 1}]) ends at beta + L = {e[i + 1] * 1e3:.6g} mm, "
-                          f"behind {names[i]} (tubes[{i}]) at {e[i] * 1e3:.6g} mm")
+        base_detail = _first_broken_pair(robot, b[:-1] < b[1:] - slack, "has beta =", b, "in front of", "at beta =")
+        end_detail = _first_broken_pair(robot, e[:-1] > e[1:] + slack, "ends at beta + L =", e, "behind", "at")
     checks = [
         (jnp.all(jnp.isfinite(beta)), "Joints.translation: must be finite (no NaN or infinity)"),
         (jnp.all(jnp.isfinite(joints.rotation)), "Joints.rotation: must be finite (no NaN or infinity)"),
@@ -63,6 +54,17 @@ def configuration_checks(robot: Robot, joints: Joints, loads: Loads):
         checks.append((jnp.all(jnp.isfinite(loads.tube_distributed_force)),
                        "Loads.tube_distributed_force: must be finite (no NaN or infinity)"))
     return checks
+
+
+def _first_broken_pair(robot: Robot, broken, inner_says: str, values, relation: str, outer_says: str) -> str:
+    """": inner (tubes[i+1]) <inner_says> v mm, <relation> outer (tubes[i]) <outer_says> v mm" for the
+    first pair (outer i, inner i + 1) where `broken` (N - 1,) holds, values in m; "" if none."""
+    bad = np.flatnonzero(broken)
+    if not bad.size:
+        return ""
+    i, names = int(bad[0]), robot.tube_names
+    return (f": {names[i + 1]} (tubes[{i + 1}]) {inner_says} {values[i + 1] * 1e3:.6g} mm, {relation} "
+            f"{names[i]} (tubes[{i}]) {outer_says} {values[i] * 1e3:.6g} mm")
 
 
 def configuration_flags(robot: Robot, joints: Joints, loads: Loads) -> jax.Array:
