@@ -2,6 +2,7 @@
 
 import importlib.metadata
 
+from . import _xla_cpu  # noqa: F401 (first: sets XLA_FLAGS before anything starts JAX)
 from ._calibration import Calibration as Calibration
 from ._calibration import calibrate as calibrate
 from ._calibration import predict_tip_positions as predict_tip_positions
@@ -19,6 +20,8 @@ from ._energy import SaddleFreeNewton as SaddleFreeNewton
 from ._energy import potential_energy as potential_energy
 from ._energy import solve_energy as solve_energy
 from ._equilibrium import Equilibrium as Equilibrium
+from ._force_estimation import ForceEstimate as ForceEstimate
+from ._force_estimation import estimate_tip_force as estimate_tip_force
 from ._grid import sweep_grid as sweep_grid
 from ._integrate import RK4 as RK4
 from ._joints import Joints as Joints

@@ -38,7 +38,7 @@ from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
 from ._shooting import ShootingSolver, solve
-from ._sweep import _flatten_loads
+from ._sweep import flatten_loads
 
 #: Robot parameters `calibrate` can fit, per tube (`"name"`: every tube, `"name[i]"`: tube i only,
 #: `"name[i,j]"`: one parameter shared by tubes i and j).
@@ -549,7 +549,7 @@ def _groups(robot: Robot, joints, loads) -> tuple[_Group, ...]:
             raise ValueError(f"loads[{index}]: batched loads must have a leading axis of length M = {m}, got "
                              f"{group_loads.tip_force.shape[0]}")
         if batched:  # the fields given unbatched apply to every measurement
-            group_loads = _flatten_loads(group_loads, (m,))
+            group_loads = flatten_loads(group_loads, (m,))
         groups.append(_Group(group_joints, group_loads, batched, n))
     return tuple(groups)
 

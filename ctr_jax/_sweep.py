@@ -148,11 +148,11 @@ def _valid_batch(robot, joints, loads):
     return jax.vmap(lambda j, lo: jnp.all(configuration_flags(robot, j, lo)))(joints, loads)
 
 
-def _joint_batch_shape(joints: Joints) -> tuple[int, ...]:
+def joint_batch_shape(joints: Joints) -> tuple[int, ...]:
     return tuple(joints.translation.shape[:-1])
 
 
-def _load_batch_shape(loads: Loads) -> tuple[int, ...]:
+def load_batch_shape(loads: Loads) -> tuple[int, ...]:
     shapes = set()
     for name, event in _LOAD_EVENT_NDIM.items():
         value = getattr(loads, name)
@@ -169,11 +169,11 @@ def _flatten(value, batch_shape, event_ndim):
     return jnp.broadcast_to(value, batch_shape + event).reshape((math.prod(batch_shape),) + event)
 
 
-def _flatten_joints(joints: Joints, batch_shape) -> Joints:
+def flatten_joints(joints: Joints, batch_shape) -> Joints:
     return Joints(_flatten(joints.translation, batch_shape, 1), _flatten(joints.rotation, batch_shape, 1))
 
 
-def _flatten_loads(loads: Loads, batch_shape) -> Loads:
+def flatten_loads(loads: Loads, batch_shape) -> Loads:
     fields = {name: (None if getattr(loads, name) is None
                      else _flatten(getattr(loads, name), batch_shape, event))
               for name, event in _LOAD_EVENT_NDIM.items()}
@@ -268,12 +268,12 @@ def sweep(
     """
     start_time = time.perf_counter()
     loads = Loads() if loads is None else loads
-    batch_shape = tuple(np.broadcast_shapes(_joint_batch_shape(joints), _load_batch_shape(loads)))
+    batch_shape = tuple(np.broadcast_shapes(joint_batch_shape(joints), load_batch_shape(loads)))
     total = math.prod(batch_shape)
     if total == 0:
         raise ValueError("sweep: the batch is empty")
-    flat_joints = _flatten_joints(joints, batch_shape)
-    flat_loads = _flatten_loads(loads, batch_shape)
+    flat_joints = flatten_joints(joints, batch_shape)
+    flat_loads = flatten_loads(loads, batch_shape)
     valid = np.asarray(_valid_batch(robot, flat_joints, flat_loads))
     if not valid.any():
         raise ValueError("sweep: no element of the batch passes ctr.solve's checks (call ctr.solve on one "
@@ -293,7 +293,7 @@ def sweep(
         if continuation_axis is None:
             per_call = steps_per_call or _STEPS_PER_CALL[solver.method]
             if per_call >= solver.max_newton_steps:
-                eq = _chunked(solve_batch, (flat_joints, flat_loads), total, chunk, sharding,
+                eq = chunked(solve_batch, (flat_joints, flat_loads), total, chunk, sharding,
                               lambda n: bar.advance(task, n))
             else:
                 eq = _refilling(robot, solver, samples, flat_joints, flat_loads, total, chunk, sharding, per_call,
@@ -312,14 +312,14 @@ def sweep(
         if solver.stability == "ensure":
             eq, start = _stabilise(robot, eq, start, flat_joints, flat_loads, solver, samples, chunk, sharding)
     if not valid.all():
-        eq = _blank(eq, ~valid)
+        eq = blank_invalid(eq, ~valid)
     eq = jax.tree_util.tree_map(lambda x: jnp.asarray(x).reshape(batch_shape + x.shape[1:]), eq)
     return Sweep(equilibrium=eq, start=start.reshape(batch_shape), valid=valid.reshape(batch_shape),
                  seconds=time.perf_counter() - start_time)
 
 
-def _blank(eq: Equilibrium, invalid: np.ndarray) -> Equilibrium:
-    """NaN (floats), False (flags) for the invalid elements."""
+def blank_invalid(eq: Equilibrium, invalid: np.ndarray) -> Equilibrium:
+    """NaN (floats), False (flags) for the invalid elements (any pytree of batch-leading arrays)."""
     def blank(x):
         x = np.array(x)
         if np.issubdtype(x.dtype, np.floating):
@@ -330,7 +330,7 @@ def _blank(eq: Equilibrium, invalid: np.ndarray) -> Equilibrium:
     return jax.tree_util.tree_map(blank, eq)
 
 
-def _chunked(fn, inputs, total, chunk, sharding, advance):
+def chunked(fn, inputs, total, chunk, sharding, advance):
     """Apply the batched `fn` to `inputs` (leading axis `total`) chunk by chunk; numpy outputs."""
     pieces = []
     for begin in range(0, total, chunk):
@@ -472,7 +472,7 @@ def _retry(eq, start, joints, loads, fn, code, chunk, sharding, failed=None, ext
     if sharding is not None:
         size = _multiple_of(size, sharding.mesh.devices.size)
     inputs = _take((joints, loads), failed) + (() if extra is None else (extra[failed],))
-    again = _chunked(fn, inputs, failed.size, size, sharding, lambda n: None)
+    again = chunked(fn, inputs, failed.size, size, sharding, lambda n: None)
     improved = np.asarray(again.converged)
     if stabilising:
         improved = np.asarray(again.stable) | (improved & ~np.asarray(eq.converged)[failed])

@@ -59,9 +59,6 @@ def main() -> None:
     import jax
 
     jax.config.update("jax_enable_x64", not args.float32)
-    # the jitted, vmapped default solves below hang with asynchronous CPU dispatch (jax-ml/jax#25861;
-    # see "Known issues" in the README)
-    jax.config.update("jax_cpu_enable_async_dispatch", False)
     import jax.numpy as jnp
     import numpy as np
 

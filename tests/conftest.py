@@ -1,11 +1,9 @@
 import jax
 import pytest
 
+import ctr_jax  # noqa: F401 (before JAX starts: it sets the XLA flag that keeps batched solves from hanging)
+
 jax.config.update("jax_enable_x64", True)
-# JAX's asynchronous CPU dispatch can deadlock a program that holds host callbacks (equinox's traced
-# checks) next to while loops (jax-ml/jax#25861; measured here: the second call of a jitted, vmapped
-# default solve of 1,000 configurations hangs): see "Known issues" in the README
-jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 
 @pytest.fixture(autouse=True, scope="module")

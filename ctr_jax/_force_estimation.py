@@ -1,0 +1,390 @@
+"""Tip-force estimation (intrinsic force sensing): the tip wrench that explains a measured tip pose.
+
+The unknown wrench (tip force, and tip moment when the tip orientation is measured) is the
+weighted least-squares fit of the model's tip pose to the measurement (optimistix
+Levenberg-Marquardt over the exact, implicitly differentiated equilibrium), with an optional
+Gaussian prior. Its covariance is the inverse of the Fisher information J^T W J (+ prior
+precision), J the model's d(tip pose) / d(wrench), i.e. the relevant block of the tip compliance.
+Directions the measurement does not see (a near-singular compliance, e.g. the axial force on a
+straight robot, whose rods are inextensible) are reported as unobservable, with infinite variance,
+not as a confident number.
+
+Every solve starts from the stable equilibrium under the known loads (`ctr.sweep`, default
+`stability="ensure"`), and the equilibrium at the estimate is tested for stability: an estimate
+whose equilibrium is not a stable shape is not `converged`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jaxtyping import Array, Bool, Float, Int
+
+from ._equilibrium import Equilibrium
+from ._joints import Joints
+from ._loads import Loads
+from ._robot import Robot
+from ._shooting import ShootingSolver, solve_traced
+from ._sweep import blank_invalid, chunked, flatten_joints, flatten_loads, joint_batch_shape, load_batch_shape, sweep
+from ._validation import as_float_array
+
+# a measurement whose trial solve failed gets this whitened residual per component (LM rejects the step)
+_FAILED_RESIDUAL = 1e6
+# trial wrenches beyond this many units of EI / L^2 (N) and EI / L (N m) count as failed without a
+# solve: far beyond what a tube robot holds (its Euler buckling load is 2.5 EI / L^2), and the shooting
+# there can "converge" on meaningless roots whose derivatives overflow
+_LARGEST_WRENCH = 20.0
+# eigenvalues of the Fisher information below this fraction of the largest: direction not observed
+_OBSERVABLE_RCOND = 1e-10
+
+
+class ForceEstimate(eqx.Module):
+    """Result of `estimate_tip_force`; every field has the batch shape S in front.
+
+    - `force` (S, 3) N and `moment` (S, 3) N m: the estimated tip wrench, world frame, *in addition
+      to* the known `loads` (the moment is zero when it is not estimated).
+    - `covariance` (S, K, K): covariance of the estimated unknowns (K = 3: force; K = 6: force then
+      moment), N^2, N^2 m, N^2 m^2. Entries touched by an unobservable direction are +inf (diagonal)
+      or NaN (off-diagonal). `information` (S, K, K): the Fisher information it inverts.
+    - `observable` (S,) bool: every direction of the unknowns is seen by the measurement (or fixed
+      by the prior). Where False, the estimate's components along the unobserved directions stay at
+      the prior mean (zero without a prior) and their variance is infinite. `unobserved` (S, K, K):
+      the projector onto those directions (zero where all are observed). Example: from the tip
+      position alone, an axial tip force on a nearly straight robot only scales the deflection, as a
+      change of the lateral force would; that direction (mostly axial) is unobserved.
+    - `chi_squared` (S,): sum of squared whitened measurement residuals at the estimate (about
+      `degrees_of_freedom` = measured components - observed unknowns, when the noise model holds and
+      that is > 0; 0 for an exactly determined fit such as a force from a position).
+    - `equilibrium`: the equilibrium under known loads + estimate (tip samples).
+    - `converged` (S,) bool: the fit converged and its equilibrium is converged and stable.
+      `stable` (S,) bool: that equilibrium passes the conjugate-point test. `num_steps` (S,) int:
+      Levenberg-Marquardt iterations.
+    """
+
+    force: Float[Array, "*S 3"]
+    moment: Float[Array, "*S 3"]
+    covariance: Float[Array, "*S K K"]
+    information: Float[Array, "*S K K"]
+    observable: Bool[Array, "*S"]
+    unobserved: Float[Array, "*S K K"]
+    chi_squared: Float[Array, "*S"]
+    degrees_of_freedom: Int[Array, "*S"]
+    equilibrium: Equilibrium
+    converged: Bool[Array, "*S"]
+    stable: Bool[Array, "*S"]
+    num_steps: Int[Array, "*S"]
+
+
+class _Measurement(eqx.Module):
+    """What is known per element (flattened batch)."""
+
+    position: Array  # (3,) m
+    rotation: Array | None  # (3, 3) or None
+    start: Array  # (N + 2,) N m: the stable equilibrium under the known loads (NaN: default guess)
+
+
+class _Model(eqx.Module):
+    """What is the same for every element."""
+
+    position_weight: Array  # (3,) 1/m
+    rotation_weight: Array | None  # (3,) 1/rad
+    prior_mean: Array  # (K,)
+    prior_sqrt_information: Array | None  # (K, K): L^T with L L^T = prior covariance^-1
+    scale: Array  # (K,) N, N m: the size of a unit step of the fitted unknowns
+    search_solver: ShootingSolver  # stability off: the fit's trial solves
+    check_solver: ShootingSolver  # stability check: the final equilibrium
+    optimizer: optx.AbstractLeastSquaresSolver
+    max_steps: int = eqx.field(static=True)
+
+
+def _with_tip_wrench(loads: Loads, wrench) -> Loads:
+    moment = loads.tip_moment + (wrench[3:] if wrench.shape[0] == 6 else 0.0)
+    return eqx.tree_at(lambda x: (x.tip_force, x.tip_moment), loads, (loads.tip_force + wrench[:3], moment))
+
+
+def _rotation_error(model_rotation, measured_rotation):
+    """Small rotation vector (world frame, rad) of model R relative to measured R_m: vee of the skew
+    part of R R_m^T (sin(angle) times the axis; the rotation vector to first order)."""
+    relative = model_rotation @ measured_rotation.T
+    return 0.5 * jnp.stack([relative[2, 1] - relative[1, 2], relative[0, 2] - relative[2, 0],
+                            relative[1, 0] - relative[0, 1]])
+
+
+def _equilibrium_at(robot, joints, loads, wrench, base_wrench, guess, solver) -> tuple[Equilibrium, Array, Array]:
+    """Equilibrium under loads + tip `wrench`, searched from `guess` (the equilibrium under loads +
+    `base_wrench`), no derivatives. Returns it, whether the search converged, and the wrench it
+    belongs to: where the search failed, `guess` under `base_wrench` (a true root, so that implicit
+    derivatives taken there stay finite: lineax raises on NaN; the caller masks them)."""
+    found = solve_traced(robot, joints, _with_tip_wrench(loads, wrench), solver, guess, "tip", False,
+                         stabilise=False, checked=True)[0]
+    ok = found.converged & jnp.all(jnp.isfinite(found.shooting_unknowns))
+    root = jnp.where(ok, found.shooting_unknowns, guess)
+    used = jnp.where(ok, wrench, base_wrench)
+    eq = solve_traced(robot, joints, _with_tip_wrench(loads, used), solver, root, "tip", False, stabilise=False,
+                      known_root=True, checked=True)[0]
+    return eq, ok, used
+
+
+def _pose_jacobian(robot, joints, loads, root, wrench, solver):
+    """The equilibrium at the root `root` (N m) under loads + `wrench`, and d(tip position) (3, K) and
+    the tip's small rotation vector (3, K) per unit of wrench there (implicit differentiation)."""
+    def pose(w):
+        eq = solve_traced(robot, joints, _with_tip_wrench(loads, w), solver, root, "tip", False, stabilise=False,
+                          known_root=True, checked=True)[0]
+        return (eq.tip_position, eq.tip_rotation), eq
+
+    (d_position, d_rotation), eq = jax.jacfwd(pose, has_aux=True)(wrench)
+    spin = jnp.einsum("ijk,lj->ilk", d_rotation, eq.tip_rotation)  # dR R^T per column
+    d_phi = 0.5 * jnp.stack([spin[2, 1] - spin[1, 2], spin[0, 2] - spin[2, 0], spin[1, 0] - spin[0, 1]])
+    return eq, d_position, d_rotation, d_phi
+
+
+class _Trial(eqx.Module):
+    """One element's data for the fit's trial solves (`_trial_pose`)."""
+
+    robot: Robot
+    joints: Joints
+    loads: Loads
+    base_wrench: Array
+    guess: Array
+    solver: ShootingSolver
+
+
+@eqx.filter_custom_jvp
+def _trial_pose(wrench, trial: _Trial):
+    """Tip position and rotation under loads + `wrench` (NaN where the solve failed)."""
+    eq, ok, _ = _equilibrium_at(trial.robot, trial.joints, trial.loads, wrench, trial.base_wrench, trial.guess,
+                                trial.solver)
+    return jnp.where(ok, eq.tip_position, jnp.nan), jnp.where(ok, eq.tip_rotation, jnp.nan)
+
+
+@_trial_pose.def_jvp
+def _trial_pose_jvp(primals, tangents):
+    # the Jacobian is formed here with jacfwd (K tangents through the implicit solve), so that the
+    # least-squares solver's linearisation is a matrix product (optimistix's Levenberg-Marquardt
+    # transposes it, which lineax's implicit solve inside does not survive: a NaN error)
+    wrench, trial = primals
+    dw = tangents[0]
+    eq, ok, used = _equilibrium_at(trial.robot, trial.joints, trial.loads, wrench, trial.base_wrench, trial.guess,
+                                   trial.solver)
+    eq, d_position, d_rotation, _ = _pose_jacobian(trial.robot, trial.joints, trial.loads, eq.shooting_unknowns,
+                                                   used, trial.solver)
+    primal = jnp.where(ok, eq.tip_position, jnp.nan), jnp.where(ok, eq.tip_rotation, jnp.nan)
+    if dw is None:
+        return primal, jax.tree_util.tree_map(jnp.zeros_like, primal)
+    d_position = jnp.where(ok & jnp.isfinite(d_position), d_position, 0.0)
+    d_rotation = jnp.where(ok & jnp.isfinite(d_rotation), d_rotation, 0.0)
+    return primal, (d_position @ dw, d_rotation @ dw)
+
+
+def _whitened_residual(position, rotation, measurement: _Measurement, model: _Model):
+    parts = [model.position_weight * (position - measurement.position)]
+    if measurement.rotation is not None:
+        parts.append(model.rotation_weight * _rotation_error(rotation, measurement.rotation))
+    return jnp.concatenate(parts)
+
+
+def _estimate_one(robot: Robot, joints: Joints, loads: Loads, measurement: _Measurement, model: _Model):
+    # no stable start (the solve under the known loads failed): from no base moments; the fit's
+    # failed trial solves then fall back on a non-root, and `converged` ends up False
+    guess = jnp.where(jnp.all(jnp.isfinite(measurement.start)), measurement.start, 0.0)
+
+    def wrench(y):
+        return model.prior_mean + model.scale * y
+
+    def plausible(y):
+        return jnp.max(jnp.abs(y)) <= _LARGEST_WRENCH
+
+    trial = _Trial(robot, joints, loads, model.prior_mean, guess, model.search_solver)
+
+    def residual(y, _):
+        w = jnp.where(plausible(y), wrench(y), model.prior_mean)
+        r = _whitened_residual(*_trial_pose(w, trial), measurement, model)
+        r = jnp.where(plausible(y) & jnp.all(jnp.isfinite(r)), r, _FAILED_RESIDUAL)
+        if model.prior_sqrt_information is not None:
+            r = jnp.concatenate([r, model.prior_sqrt_information @ (w - model.prior_mean)])
+        return r
+
+    y0 = jnp.zeros_like(model.scale)
+    solution = optx.least_squares(residual, model.optimizer, y0, max_steps=model.max_steps, throw=False)
+    estimate = jnp.where(plausible(solution.value), wrench(solution.value), model.prior_mean)
+
+    # the equilibrium at the estimate, its stability, and d(tip pose) / d(wrench) there
+    found, ok, used = _equilibrium_at(robot, joints, loads, estimate, model.prior_mean, guess, model.check_solver)
+    eq, d_position, _, d_phi = _pose_jacobian(robot, joints, loads, found.shooting_unknowns, used,
+                                              model.check_solver)
+    rows = [model.position_weight[:, None] * d_position]
+    if measurement.rotation is not None:
+        rows.append(model.rotation_weight[:, None] * d_phi)
+    jacobian = jnp.concatenate(rows)  # whitened residual per wrench unit
+    jacobian = jnp.where(jnp.isfinite(jacobian), jacobian, 0.0)
+    information = jacobian.T @ jacobian
+    if model.prior_sqrt_information is not None:
+        information = information + model.prior_sqrt_information.T @ model.prior_sqrt_information
+    covariance, observed, unobserved = _covariance(information)
+    measured_rank = _covariance(jacobian.T @ jacobian)[1]
+    measured = _whitened_residual(eq.tip_position, eq.tip_rotation, measurement, model)
+    fitted = ((solution.result == optx.RESULTS.successful) & ok & plausible(solution.value) & eq.converged & eq.stable
+              & jnp.all(jnp.isfinite(measured)))
+    degrees = measured.shape[0] - measured_rank
+    return dict(wrench=estimate, covariance=covariance, information=information,
+                observable=observed == model.scale.shape[0], unobserved=unobserved, chi_squared=jnp.sum(measured**2),
+                degrees_of_freedom=jnp.maximum(degrees, 0), equilibrium=eq, converged=fitted,
+                stable=eq.stable & ok, num_steps=solution.stats["num_steps"])
+
+
+def _covariance(information):
+    """Inverse of the symmetric `information` over its observed eigen-directions, with +inf variance
+    (NaN covariance off the diagonal) on the components an unobserved direction touches; the number
+    of observed directions; the projector onto the unobserved ones."""
+    eigenvalues, vectors = jnp.linalg.eigh(information)
+    observed = eigenvalues > _OBSERVABLE_RCOND * jnp.maximum(jnp.max(eigenvalues), jnp.finfo(eigenvalues.dtype).tiny)
+    inverse = jnp.where(observed, 1.0 / jnp.where(observed, eigenvalues, 1.0), 0.0)
+    covariance = (vectors * inverse) @ vectors.T
+    unobserved = (vectors * jnp.where(observed, 0.0, 1.0)) @ vectors.T  # projector onto them
+    touched = jnp.abs(unobserved) > 1e-12
+    blind = jnp.where(jnp.eye(information.shape[0], dtype=bool), jnp.inf, jnp.nan)
+    return jnp.where(touched, blind, covariance), jnp.sum(observed), unobserved
+
+
+@eqx.filter_jit
+def _estimate_batch(robot, joints, loads, measurement, model):
+    return jax.vmap(lambda j, lo, m: _estimate_one(robot, j, lo, m, model))(joints, loads, measurement)
+
+
+def _std(value, name: str, dtype) -> Array:
+    array = np.broadcast_to(np.asarray(value, dtype=float), (3,)) if np.ndim(value) <= 1 else None
+    if array is None or not np.all(np.isfinite(array)) or np.any(array <= 0):
+        raise ValueError(f"{name}: expected a positive scalar or (3,) array, got {value!r}")
+    return jnp.asarray(1.0 / array, dtype)
+
+
+def _prior(prior, size: int, dtype):
+    if prior is None:
+        return jnp.zeros(size, dtype), None
+    try:
+        mean, covariance = prior
+    except (TypeError, ValueError) as error:
+        raise ValueError("prior: expected (mean, covariance)") from error
+    mean = np.asarray(mean, dtype=float)
+    covariance = np.asarray(covariance, dtype=float)
+    if mean.shape != (size,) or covariance.shape != (size, size):
+        raise ValueError(f"prior: expected mean ({size},) and covariance ({size}, {size}) for the "
+                         f"{'force and moment' if size == 6 else 'force'}, got {mean.shape} and {covariance.shape}")
+    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(covariance))):
+        raise ValueError("prior: mean and covariance must be finite")
+    try:
+        root = np.linalg.cholesky(np.linalg.inv(0.5 * (covariance + covariance.T)))
+    except np.linalg.LinAlgError as error:
+        raise ValueError("prior: the covariance must be symmetric positive definite") from error
+    return jnp.asarray(mean, dtype), jnp.asarray(root.T, dtype)
+
+
+def estimate_tip_force(
+    robot: Robot,
+    joints: Joints,
+    measured_tip_position,
+    *,
+    measured_tip_rotation=None,
+    loads: Loads | None = None,
+    position_std=5e-5,
+    rotation_std=None,
+    estimate_moment: bool | None = None,
+    prior=None,
+    solver: ShootingSolver = ShootingSolver(),
+    optimizer: optx.AbstractLeastSquaresSolver = optx.LevenbergMarquardt(rtol=1e-8, atol=1e-8),
+    max_steps: int = 64,
+    chunk_size: int | None = None,
+    progress: bool = False,
+) -> ForceEstimate:
+    """Estimate the tip wrench acting on `robot` at `joints` from a measured tip pose.
+
+    **Arguments:**
+    - `joints` (S_j + (N,)), `measured_tip_position` (S_p + (3,), m, world frame) and
+      `measured_tip_rotation` (S_r + (3, 3), tip frame columns in world, optional) broadcast to the
+      batch shape S, together with the batch dimensions of `loads`.
+    - `loads`: the loads known to act (gravity, a tool's weight, ...), world frame; the estimate is
+      the tip wrench in addition to them.
+    - `position_std` (m, scalar or (3,)) and `rotation_std` (rad, scalar or (3,); needed with a
+      measured rotation): standard deviations of independent Gaussian measurement noise.
+    - `estimate_moment`: also estimate the tip moment (default: when the rotation is measured;
+      without a rotation it needs a `prior`, else three positions cannot fix six unknowns).
+    - `prior`: optional Gaussian prior `(mean, covariance)` on the unknowns (force (3,), or force
+      and moment (6,); N and N m).
+    - `solver`: the shooting solver; the starting equilibria use its stability setting (default
+      "ensure": stable), the fit's trial solves skip the test, the final one is tested.
+    - `optimizer`, `max_steps`: the least-squares solver and its iteration limit.
+    - `chunk_size`, `progress`: as in `ctr.sweep`.
+
+    **Returns:** a `ForceEstimate` (`force`, `moment`, `covariance`, `observable`, `converged`, ...).
+    """
+    loads = Loads() if loads is None else loads
+    dtype = jnp.result_type(float)
+    position = as_float_array(measured_tip_position, "measured_tip_position")
+    if position.shape[-1:] != (3,):
+        raise ValueError(f"measured_tip_position: expected shape (..., 3), got {position.shape}")
+    if not bool(jnp.all(jnp.isfinite(position))):
+        raise ValueError("measured_tip_position: must be finite (no NaN or infinity)")
+    rotation = None
+    if measured_tip_rotation is not None:
+        rotation = as_float_array(measured_tip_rotation, "measured_tip_rotation")
+        if rotation.shape[-2:] != (3, 3):
+            raise ValueError(f"measured_tip_rotation: expected shape (..., 3, 3), got {rotation.shape}")
+        orthogonality = jnp.max(jnp.abs(jnp.swapaxes(rotation, -1, -2) @ rotation - jnp.eye(3)))
+        if not bool(jnp.all(jnp.isfinite(rotation))) or float(orthogonality) > 1e-6:
+            raise ValueError("measured_tip_rotation: must be finite rotation matrices (R^T R = I to 1e-6)")
+        if rotation_std is None:
+            raise ValueError("rotation_std: needed with measured_tip_rotation (rad)")
+    if estimate_moment is None:
+        estimate_moment = rotation is not None
+    if estimate_moment and rotation is None and prior is None:
+        raise ValueError("estimate_moment: a tip moment cannot be estimated from the tip position alone; "
+                         "give measured_tip_rotation or a prior")
+    size = 6 if estimate_moment else 3
+    prior_mean, prior_root = _prior(prior, size, dtype)
+    if max_steps < 1:
+        raise ValueError(f"max_steps: must be >= 1, got {max_steps}")
+
+    batch_shape = tuple(np.broadcast_shapes(joint_batch_shape(joints), load_batch_shape(loads), position.shape[:-1],
+                                            () if rotation is None else rotation.shape[:-2]))
+    total = math.prod(batch_shape)
+    if total == 0:
+        raise ValueError("estimate_tip_force: the batch is empty")
+    flat_joints = flatten_joints(joints, batch_shape)
+    flat_loads = flatten_loads(loads, batch_shape)
+    # the starting equilibria: stable shapes under the known loads (and the prior mean wrench)
+    base = sweep(robot, flat_joints, jax.vmap(_with_tip_wrench, in_axes=(0, None))(flat_loads, prior_mean),
+                 solver=solver, chunk_size=chunk_size, progress=progress, samples="tip")
+    valid = np.asarray(base.valid)
+    stand_in = np.where(valid, np.arange(total), np.flatnonzero(valid)[0])
+    flat_joints, flat_loads = jax.tree_util.tree_map(lambda x: x[stand_in], (flat_joints, flat_loads))
+    measurement = _Measurement(
+        position=jnp.broadcast_to(position, batch_shape + (3,)).reshape(total, 3)[stand_in],
+        rotation=None if rotation is None else jnp.broadcast_to(rotation, batch_shape + (3, 3)).reshape(total, 3, 3)[
+            stand_in],
+        start=jnp.asarray(base.equilibrium.shooting_unknowns)[stand_in])
+
+    stiffness = float(jnp.max(robot.bending_stiffness))
+    length = float(jnp.max(robot.lengths))
+    scale = jnp.asarray([stiffness / length**2] * 3 + [stiffness / length] * (size - 3), dtype)
+    model = _Model(position_weight=_std(position_std, "position_std", dtype),
+                   rotation_weight=None if rotation is None else _std(rotation_std, "rotation_std", dtype),
+                   prior_mean=prior_mean, prior_sqrt_information=prior_root, scale=scale,
+                   search_solver=dataclasses.replace(solver, stability="off"),
+                   check_solver=dataclasses.replace(solver, stability="check"),
+                   optimizer=optimizer, max_steps=max_steps)
+    chunk = min(total, chunk_size or 1024)
+    out = chunked(lambda j, lo, m: _estimate_batch(robot, j, lo, m, model), (flat_joints, flat_loads, measurement),
+                  total, chunk, None, lambda n: None)
+    out = blank_invalid(out, ~valid)
+    out = jax.tree_util.tree_map(lambda x: jnp.asarray(x).reshape(batch_shape + x.shape[1:]), out)
+    wrench = out.pop("wrench")
+    moment = wrench[..., 3:] if size == 6 else jnp.zeros_like(wrench)
+    return ForceEstimate(force=wrench[..., :3], moment=moment, **out)
+
