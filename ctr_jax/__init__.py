@@ -2,7 +2,6 @@
 
 import importlib.metadata
 
-from . import _xla_cpu  # noqa: F401 (first: sets XLA_FLAGS before anything starts JAX)
 from ._calibration import Calibration as Calibration
 from ._calibration import calibrate as calibrate
 from ._calibration import predict_tip_positions as predict_tip_positions

@@ -28,6 +28,8 @@ import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import Array, Bool, Int, PyTree, Scalar
 
+from . import _small_linalg as small_linalg
+
 
 class _NewtonState(eqx.Module):
     diff: Array
@@ -56,7 +58,7 @@ class ShootingNewton(optx.AbstractRootFinder):
             return out, (out, aux)
 
         jacobian, (residual, aux) = jax.jacfwd(residual_and_aux, has_aux=True)(y)
-        newton_step = jnp.linalg.solve(jacobian, residual)
+        newton_step = small_linalg.solve(jacobian, residual)
         limit = self.max_step * (1.0 + self.norm(y))
         diff = newton_step * jnp.minimum(1.0, limit / self.norm(newton_step))
         finite = jnp.all(jnp.isfinite(newton_step))
@@ -133,7 +135,7 @@ class ShootingBroyden(optx.AbstractRootFinder):
 
     def step(self, fn, y, args, options, state: _BroydenState, tags):
         del options, tags
-        newton_step = jnp.linalg.solve(state.jacobian, state.residual)
+        newton_step = small_linalg.solve(state.jacobian, state.residual)
         limit = self.max_step * (1.0 + self.norm(y))
         change = -newton_step * jnp.minimum(1.0, limit / self.norm(newton_step))
         y_new = y + change

@@ -32,6 +32,7 @@ from ._loads import Loads
 from ._problem import ShootingProblem, integrate_backbone, shooting_problem
 from ._robot import Robot
 from ._rotation import quaternion_to_matrix
+from ._small_linalg import batched_det, batched_is_positive_definite
 
 
 def conjugate_point_test(unknowns, problem: ShootingProblem, integrator: diffrax.AbstractERK):
@@ -65,10 +66,10 @@ def conjugate_point_test(unknowns, problem: ShootingProblem, integrator: diffrax
         return moments, angles
 
     moments, angles = jax.jacfwd(perturbations)(unknowns)  # (M + 1, N + 2, N + 2) each
-    determinant = jnp.linalg.det(moments)
+    determinant = batched_det(moments)
     crossing = jnp.einsum("pki,pkj->pij", angles[1:], moments[1:])
     symmetric = 0.5 * (crossing + jnp.swapaxes(crossing, 1, 2))
-    positive = jnp.all(jnp.isfinite(jnp.linalg.cholesky(symmetric)))
+    positive = jnp.all(batched_is_positive_definite(symmetric))
     smallest = jnp.min(determinant[1:])
     return determinant, jnp.where(positive, smallest, -jnp.abs(smallest))
 

@@ -1,8 +1,6 @@
 import jax
 import pytest
 
-import ctr_jax  # noqa: F401 (before JAX starts: it sets the XLA flag that keeps batched solves from hanging)
-
 jax.config.update("jax_enable_x64", True)
 
 
