@@ -45,6 +45,7 @@ from ._problem import (
 )
 from ._robot import Robot
 from ._segments import num_breakpoints
+from ._small_linalg import SmallLU
 from ._stability import conjugate_point_test
 from ._validation import error_if, is_concrete
 
@@ -54,6 +55,8 @@ _RESIDUAL_FACTOR = 100.0
 # the energy descent of the stabilisation stops at this Newton step on its dimensionless unknowns
 _DESCENT_TOLERANCE = {jnp.dtype("float64"): 1e-8, jnp.dtype("float32"): 1e-4}
 _DESCENT_MAX_STEPS = 60
+# implicit derivatives by the unrolled LU, not LAPACK (batched LAPACK can deadlock on CPU: _small_linalg.py)
+_IMPLICIT_ADJOINT = optx.ImplicitAdjoint(linear_solver=SmallLU())
 
 
 class ShootingSolver(eqx.Module):
@@ -352,7 +355,7 @@ def solve_traced(robot, joints, loads, solver, guess, samples, throw, *, stabili
 
     # derivatives: the implicit function theorem at the root (no iterations here)
     unknowns = optx.root_find(shooting_residual, KnownRoot(), root.unknowns, args=(problem, solver.integrator),
-                              adjoint=optx.ImplicitAdjoint(), throw=False).value
+                              adjoint=_IMPLICIT_ADJOINT, throw=False).value
     states = integrate_backbone(unknowns, problem, solver.integrator)
     residual = tip_residual(jax.tree_util.tree_map(lambda x: x[-1], states), problem)
     stable = _is_stable(root) if solver.stability != "off" else jnp.array(False)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import lineax as lx
 from jaxtyping import Array, Bool, Float
 
 
@@ -72,3 +73,31 @@ def is_positive_definite(a: Float[Array, "n n"]) -> Bool[Array, ""]:
 
 batched_det = jax.vmap(det)
 batched_is_positive_definite = jax.vmap(is_positive_definite)
+
+
+class SmallLU(lx.AbstractLinearSolver):
+    """A lineax solver for small square systems by `solve` (no LAPACK; see the module docstring), for
+    `optx.ImplicitAdjoint(linear_solver=SmallLU())`. The operator is materialised; vectors and
+    solutions are single 1-D arrays (as the shooting unknowns are)."""
+
+    def init(self, operator, options):
+        del options
+        if operator.in_size() != operator.out_size():
+            raise ValueError("SmallLU: the operator must be square")
+        return operator.as_matrix(), False
+
+    def compute(self, state, vector, options):
+        del options
+        matrix, transposed = state
+        matrix = matrix.T if transposed else matrix
+        return solve(matrix, vector), lx.RESULTS.successful, {}
+
+    def transpose(self, state, options):
+        matrix, transposed = state
+        return (matrix, not transposed), {}
+
+    def conj(self, state, options):
+        return state, {}  # real matrices only
+
+    def assume_full_rank(self):
+        return True

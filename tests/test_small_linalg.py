@@ -33,3 +33,19 @@ def test_positive_definite_test_matches_eigenvalues():
     assert 0 < expected.sum() < 32  # both kinds present
     np.testing.assert_array_equal(small.batched_is_positive_definite(symmetric), expected)
     assert not bool(small.is_positive_definite(np.full((3, 3), np.nan)))
+
+
+def test_small_lu_lineax_solver_solves_and_transposes():
+    import lineax as lx
+
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=(5, 5))
+    b = rng.normal(size=5)
+    operator = lx.MatrixLinearOperator(jax.numpy.asarray(a))
+    np.testing.assert_allclose(lx.linear_solve(operator, b, small.SmallLU()).value, np.linalg.solve(a, b),
+                               rtol=1e-10)
+    np.testing.assert_allclose(lx.linear_solve(operator.T, b, small.SmallLU()).value, np.linalg.solve(a.T, b),
+                               rtol=1e-10)
+    # reverse mode through the solve uses the solver's transpose
+    grad = jax.grad(lambda v: lx.linear_solve(operator, v, small.SmallLU()).value @ b)(jax.numpy.asarray(b))
+    np.testing.assert_allclose(grad, np.linalg.solve(a.T, b), rtol=1e-10)
