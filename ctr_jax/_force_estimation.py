@@ -350,6 +350,8 @@ def estimate_tip_force(
     prior_mean, prior_root = _prior(prior, size, dtype)
     if max_steps < 1:
         raise ValueError(f"max_steps: must be >= 1, got {max_steps}")
+    position_weight = _std(position_std, "position_std", dtype)
+    rotation_weight = None if rotation is None else _std(rotation_std, "rotation_std", dtype)
 
     batch_shape = tuple(np.broadcast_shapes(joint_batch_shape(joints), load_batch_shape(loads), position.shape[:-1],
                                             () if rotation is None else rotation.shape[:-2]))
@@ -373,8 +375,7 @@ def estimate_tip_force(
     stiffness = float(jnp.max(robot.bending_stiffness))
     length = float(jnp.max(robot.lengths))
     scale = jnp.asarray([stiffness / length**2] * 3 + [stiffness / length] * (size - 3), dtype)
-    model = _Model(position_weight=_std(position_std, "position_std", dtype),
-                   rotation_weight=None if rotation is None else _std(rotation_std, "rotation_std", dtype),
+    model = _Model(position_weight=position_weight, rotation_weight=rotation_weight,
                    prior_mean=prior_mean, prior_sqrt_information=prior_root, scale=scale,
                    search_solver=dataclasses.replace(solver, stability="off"),
                    check_solver=dataclasses.replace(solver, stability="check"),
