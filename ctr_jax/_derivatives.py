@@ -21,6 +21,7 @@ from jaxtyping import Array, Float
 from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
+from ._rotation import skew_vee
 from ._shooting import ShootingSolver, solve
 from ._validation import is_concrete
 
@@ -39,10 +40,9 @@ def _root_first(robot, joints, loads, solver):
     return dataclasses.replace(solver, stability="check"), root.shooting_unknowns
 
 
-def _rotation_vector_rates(rotation, rotation_rates):
+def rotation_vector_rates(rotation, rotation_rates):
     """delta phi for each column of dR (3, 3, K): vee of the skew part of dR R^T."""
-    spin = jnp.einsum("ijk,lj->ilk", rotation_rates, rotation)
-    return 0.5 * jnp.stack([spin[2, 1] - spin[1, 2], spin[0, 2] - spin[2, 0], spin[1, 0] - spin[0, 1]])
+    return skew_vee(jnp.einsum("ijk,lj->ilk", rotation_rates, rotation))
 
 
 def _tip_pose_jacobian(pose_fn, x) -> Float[Array, "6 K"]:
@@ -51,7 +51,7 @@ def _tip_pose_jacobian(pose_fn, x) -> Float[Array, "6 K"]:
         return (eq.tip_position, eq.tip_rotation), eq
 
     (dp, d_rotation), eq = jax.jacfwd(pose, has_aux=True)(x)
-    dphi = _rotation_vector_rates(eq.tip_rotation, d_rotation)
+    dphi = rotation_vector_rates(eq.tip_rotation, d_rotation)
     derivative = jnp.concatenate([dp, dphi], axis=0)
     return jnp.where(eq.converged, derivative, jnp.nan)
 

@@ -26,10 +26,12 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
+from ._derivatives import rotation_vector_rates
 from ._equilibrium import Equilibrium
 from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
+from ._rotation import skew_vee
 from ._shooting import ShootingSolver, solve_traced
 from ._sweep import blank_invalid, chunked, flatten_joints, flatten_loads, joint_batch_shape, load_batch_shape, sweep
 from ._validation import as_float_array
@@ -86,7 +88,7 @@ class _Measurement(eqx.Module):
 
     position: Array  # (3,) m
     rotation: Array | None  # (3, 3) or None
-    start: Array  # (N + 2,) N m: the stable equilibrium under the known loads (NaN: default guess)
+    start: Array  # (N + 2,) N m: the stable equilibrium under the known loads (NaN: none, zero guess)
 
 
 class _Model(eqx.Module):
@@ -111,9 +113,7 @@ def _with_tip_wrench(loads: Loads, wrench) -> Loads:
 def _rotation_error(model_rotation, measured_rotation):
     """Small rotation vector (world frame, rad) of model R relative to measured R_m: vee of the skew
     part of R R_m^T (sin(angle) times the axis; the rotation vector to first order)."""
-    relative = model_rotation @ measured_rotation.T
-    return 0.5 * jnp.stack([relative[2, 1] - relative[1, 2], relative[0, 2] - relative[2, 0],
-                            relative[1, 0] - relative[0, 1]])
+    return skew_vee(model_rotation @ measured_rotation.T)
 
 
 def _equilibrium_at(robot, joints, loads, wrench, base_wrench, guess, solver) -> tuple[Equilibrium, Array, Array]:
@@ -140,9 +140,7 @@ def _pose_jacobian(robot, joints, loads, root, wrench, solver):
         return (eq.tip_position, eq.tip_rotation), eq
 
     (d_position, d_rotation), eq = jax.jacfwd(pose, has_aux=True)(wrench)
-    spin = jnp.einsum("ijk,lj->ilk", d_rotation, eq.tip_rotation)  # dR R^T per column
-    d_phi = 0.5 * jnp.stack([spin[2, 1] - spin[1, 2], spin[0, 2] - spin[2, 0], spin[1, 0] - spin[0, 1]])
-    return eq, d_position, d_rotation, d_phi
+    return eq, d_position, d_rotation, rotation_vector_rates(eq.tip_rotation, d_rotation)
 
 
 class _Trial(eqx.Module):

@@ -62,3 +62,9 @@ def tangent_and_inverse_rotation(q: Float[Array, "4"], v: Float[Array, "3"]):
     u_cross_v = jnp.cross(u, v)
     inverse_rotated = v + s * (jnp.cross(u, u_cross_v) - w * u_cross_v)
     return tangent, inverse_rotated
+
+
+def skew_vee(m: Array) -> Array:
+    """vee of the skew part of m, (m - m^T) / 2 (extra trailing axes allowed): the small rotation
+    vector of m = R_new R^T to first order, or of dR R^T for a rotation rate dR."""
+    return 0.5 * jnp.stack([m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]])

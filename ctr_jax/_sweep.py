@@ -318,7 +318,7 @@ def sweep(
                  seconds=time.perf_counter() - start_time)
 
 
-def blank_invalid(eq: Equilibrium, invalid: np.ndarray) -> Equilibrium:
+def blank_invalid(eq, invalid: np.ndarray):
     """NaN (floats), False (flags) for the invalid elements (any pytree of batch-leading arrays)."""
     def blank(x):
         x = np.array(x)
