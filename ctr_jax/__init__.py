@@ -23,6 +23,13 @@ from ._force_estimation import ForceEstimate as ForceEstimate
 from ._force_estimation import estimate_tip_force as estimate_tip_force
 from ._grid import sweep_grid as sweep_grid
 from ._integrate import RK4 as RK4
+from ._inverse_kinematics import IKStep as IKStep
+from ._inverse_kinematics import InverseKinematics as InverseKinematics
+from ._inverse_kinematics import SeedTable as SeedTable
+from ._inverse_kinematics import ik_seed_table as ik_seed_table
+from ._inverse_kinematics import ik_step as ik_step
+from ._inverse_kinematics import inverse_kinematics as inverse_kinematics
+from ._joint_limits import JointLimits as JointLimits
 from ._joints import Joints as Joints
 from ._joints import UnitWarning as UnitWarning
 from ._loads import STANDARD_GRAVITY as STANDARD_GRAVITY

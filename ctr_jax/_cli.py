@@ -382,6 +382,72 @@ def solve(
         raise typer.Exit(EXIT_UNSTABLE)
 
 
+# ---------------------------------------------------------------------------------------------- ik
+
+@app.command()
+@_cli_errors
+def ik(
+    robot: RobotArg,
+    target: Annotated[str, typer.Option(
+        "--target", help="Tip target X,Y,Z in m, world frame.", show_default=False)],
+    joints: JointsOpt = None,
+    translation: TranslationOpt = None,
+    rotation_deg: RotationOpt = None,
+    loads: LoadsOpt = None,
+    tip_force: TipForceOpt = None,
+    tip_moment: TipMomentOpt = None,
+    gravity: GravityOpt = False,
+    num_steps: StepsOpt = 32,
+    table_size: Annotated[int, typer.Option(
+        "--table-size", help="Random joint values swept for the starting table.")] = 256,
+    json_output: Annotated[bool, typer.Option(
+        "--json", help="Print one JSON object (SI units: m, rad) instead of tables.")] = False,
+) -> None:
+    """Inverse kinematics under load: joint values that put the tip on --target, on a stable equilibrium.
+
+    Example: ctr-jax ik huang2017 --target 0.01,-0.04,0.06 --tip-force 0,0.5,0
+
+    Starts from the joints given (joint set or --translation / --rotation-deg), then from the nearest
+    entries of a table of stable equilibria. Exit code 3 when the target was not reached (the closest
+    point found is printed). Runs in float64.
+    """
+    import numpy as np
+
+    from ctr_jax._inverse_kinematics import inverse_kinematics
+
+    position = _numbers(target, "--target", 3, " X,Y,Z in m")
+    setup = _Setup(robot, joints, translation, rotation_deg, loads, tip_force, tip_moment, gravity, num_steps)
+    if table_size < 1:
+        raise CLIError(f"--table-size: must be >= 1, got {table_size}")
+    result = inverse_kinematics(setup.robot, np.asarray(position), setup.loads, guess=setup.joints,
+                                solver=setup.solver, table_size=table_size)
+    summary = {
+        "robot": setup.file.name, "target": position,
+        "translation": np.asarray(result.joints.translation).tolist(),
+        "rotation": np.asarray(result.joints.rotation).tolist(),
+        "tip_position": np.asarray(result.equilibrium.tip_position).tolist(),
+        "position_error": float(result.position_error), "converged": bool(result.converged),
+        "stable": bool(result.stable), "margin": float(result.equilibrium.margin),
+        "tip_force": np.asarray(setup.loads.tip_force).tolist(),
+        "units": {"translation": "m", "rotation": "rad", "tip_position": "m", "position_error": "m",
+                  "tip_force": "N"},
+    }
+    if json_output:
+        typer.echo(json.dumps(summary))
+    else:
+        names = setup.file.tube_names
+        typer.echo(f"{setup.file.name}: target {_vector(np.asarray(position) * 1e3)} mm, "
+                   f"{_load_label(setup.loads, setup.gravity)}")
+        for name, beta, alpha in zip(names, summary["translation"], summary["rotation"]):
+            typer.echo(f"  {name}: translation {beta * 1e3:.6g} mm, rotation {np.rad2deg(alpha):.6g} deg")
+        typer.echo(f"  tip {_vector(np.asarray(summary['tip_position']) * 1e3)} mm, error "
+                   f"{summary['position_error'] * 1e3:.3g} mm, stable {summary['stable']}")
+    if not summary["converged"]:
+        typer.echo("Error: the target was not reached (unreachable, or outside the limits; the closest point "
+                   "found is shown)", err=True)
+        raise typer.Exit(EXIT_NOT_CONVERGED)
+
+
 _FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".svgz", ".eps", ".ps", ".jpg", ".jpeg", ".tif", ".tiff", ".webp")
 
 

@@ -101,3 +101,17 @@ def fold_angle_deg(ratio: float) -> float:
 
     tip_angles = np.linspace(0.0, np.pi, 2001)
     return float(np.rad2deg(max(base_angle(p) for p in tip_angles)))
+
+
+def random_feasible(robot, count, seed, limits=None):
+    """The feasible joint set of `robot` under `limits` and `count` random points of it, (count, 2N)."""
+    from ctr_jax._joint_limits import feasible_joints
+
+    feasible = feasible_joints(robot, limits)
+    u = np.random.default_rng(seed).uniform(size=(count, 2 * robot.num_tubes))
+    return feasible, feasible.from_unit_box(jnp.asarray(u))
+
+
+def as_joints(q, n) -> ctr.Joints:
+    """Joints from (..., 2N) arrays (beta, alpha)."""
+    return ctr.Joints(q[..., :n], q[..., n:])

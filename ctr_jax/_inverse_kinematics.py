@@ -1,0 +1,603 @@
+"""Inverse kinematics under load: the joint values that put the tip on a target, on a stable equilibrium.
+
+Method: Levenberg-Marquardt on the joints q = (beta, alpha) (scaled: translations by the longest tube
+length L, rotations in rad), with the exact tip Jacobian of the loaded equilibrium (implicit
+differentiation, `ctr.jacobian`'s) and the loads fixed in the world frame. Every trial point is a
+warm-started shooting solve from the last accepted equilibrium, so the iteration follows one branch of
+equilibria continuously.
+
+- Joint limits (`ctr.JointLimits` plus the nesting rules, `_joint_limits.py`): the step is solved with
+  the active constraints it would violate held as equalities, and what remains is clamped into the
+  feasible set; every iterate is feasible (no clipping of the answer after the fact).
+- Redundancy (more joints than target components): the damping term pulls towards the start joints
+  (`secondary="start"`: the step minimises |r + J dq|^2 + lambda |dq - gamma (q_start - q)|^2), so
+  the iteration moves along the solution set towards the start, without biasing the tip (at
+  convergence lambda -> 0); `secondary="none"`: plain Levenberg-Marquardt from the start.
+- Stability: the answer's equilibrium is tested (conjugate points) and must be stable with
+  `margin > min_margin`; else the element counts as failed and the next start is tried.
+- Starts: the `guess` joints when given, then the nearest entries (tip space) of a seed table: a
+  `ctr.sweep` of quasi-random feasible joints under the loads, keeping its stable equilibria.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Literal
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from ._derivatives import rotation_vector_rates
+from ._equilibrium import Equilibrium
+from ._joint_limits import FeasibleJoints, JointLimits, feasible_joints
+from ._joints import Joints
+from ._loads import Loads
+from ._robot import Robot
+from ._rotation import skew_vee
+from ._shooting import ShootingSolver, solve_traced
+from ._small_linalg import solve as small_solve
+from ._sweep import blank_invalid, chunked, flatten_loads, load_batch_shape, sweep
+from ._validation import as_float_array
+
+# the penalty on an active constraint's row, relative to the largest curvature of the step's problem
+_ACTIVE_PENALTY = 1e8
+# a constraint with less slack than this (m or rad) counts as active
+_ACTIVE_SLACK = 1e-10
+# the null-space projection of the secondary objective damps directions with curvature above this
+# fraction of the largest
+_NULL_SPACE_DAMPING = 1e-8
+_INITIAL_DAMPING = 1e-3
+_LARGEST_DAMPING = 1e10
+
+
+class InverseKinematics(eqx.Module):
+    """Result of `ctr.inverse_kinematics`; every field has the batch shape S of the targets in front.
+
+    - `joints`: the joint values found (within the limits and nesting rules).
+    - `equilibrium`: the equilibrium there under the loads (stability tested: `.stable`, `.margin`).
+    - `position_error` (S,) m: |tip - target|. `orientation_error` (S,) rad: angle between the tip
+      frame and the target orientation (NaN without an orientation target).
+    - `converged` (S,) bool: position (and orientation) error within tolerance, on a converged,
+      stable equilibrium with margin > `min_margin`. Where False (an unreachable target, or no start
+      reached it), the closest point found is returned with its error.
+    - `stable` (S,) bool: the equilibrium at `joints` is stable.
+    - `num_steps` (S,) int: Levenberg-Marquardt iterations of the returned attempt; `attempt` (S,)
+      int: which start gave it (0: `guess` when given, else the nearest seed; k: the k-th next).
+    """
+
+    joints: Joints
+    equilibrium: Equilibrium
+    position_error: Float[Array, "*S"]
+    orientation_error: Float[Array, "*S"]
+    converged: Bool[Array, "*S"]
+    stable: Bool[Array, "*S"]
+    num_steps: Int[Array, "*S"]
+    attempt: Int[Array, "*S"]
+
+
+class _Target(eqx.Module):
+    position: Array  # (3,) m
+    rotation: Array | None  # (3, 3) or None
+    start: Array  # (2N,) joints to start from
+    unknowns: Array  # (N + 2,) N m: the (stable) equilibrium there
+
+
+class _Settings(eqx.Module):
+    feasible: FeasibleJoints
+    scale: Array  # (2N,): joint units per scaled unit (L for translations, 1 rad for rotations)
+    length: Array  # m: the position residual's unit
+    orientation_weight: Array  # m per rad of orientation error
+    position_tolerance: float = eqx.field(static=True)
+    orientation_tolerance: float = eqx.field(static=True)
+    min_margin: float = eqx.field(static=True)
+    pull: Array  # 1: secondary="start", 0: "none" (an array: both share one compilation)
+    search_solver: ShootingSolver = eqx.field(static=True)
+    check_solver: ShootingSolver = eqx.field(static=True)
+    samples: str = eqx.field(static=True)
+    max_steps: int = eqx.field(static=True)
+
+
+def _tip_and_jacobian(robot, q, loads, unknowns, solver):
+    """Tip position, rotation, d(position)/dq (3, 2N), d(rotation vector)/dq (3, 2N) at the root
+    `unknowns` (N m) of joints q, and the equilibrium (implicit differentiation)."""
+    n = robot.num_tubes
+
+    def pose(q):
+        eq = solve_traced(robot, Joints(q[:n], q[n:]), loads, solver, unknowns, "tip", False,
+                          stabilise=False, known_root=True, checked=True)[0]
+        return (eq.tip_position, eq.tip_rotation), eq
+
+    (d_position, d_rotation), eq = jax.jacfwd(pose, has_aux=True)(q)
+    return eq, d_position, d_rotation
+
+
+def _residual(position, rotation, d_position, d_rotation, target: _Target, settings: _Settings):
+    """Scaled residual r (3 or 6,) and its Jacobian with respect to the scaled joints."""
+    parts = [(position - target.position) / settings.length]
+    rows = [d_position / settings.length]
+    if target.rotation is not None:
+        weight = settings.orientation_weight / settings.length
+        parts.append(weight * skew_vee(rotation @ target.rotation.T))
+        rows.append(weight * rotation_vector_rates(target.rotation, d_rotation))
+    return jnp.concatenate(parts), jnp.concatenate(rows) * settings.scale
+
+
+class _State(eqx.Module):
+    q: Array  # joints (m, rad)
+    unknowns: Array
+    residual: Array
+    jacobian: Array
+    damping: Array
+    pull: Array
+    growth: Array
+    num_steps: Array
+    done: Array
+
+
+def _evaluate(robot, loads, q, unknowns, fallback_q, target, settings):
+    """Warm solve at joints q from `unknowns`; where it fails, at `fallback_q` (a known root)."""
+    n = robot.num_tubes
+    found = solve_traced(robot, Joints(q[:n], q[n:]), loads, settings.search_solver, unknowns, "tip", False,
+                         stabilise=False, checked=True)[0]
+    ok = found.converged & jnp.all(jnp.isfinite(found.shooting_unknowns))
+    root = jnp.where(ok, found.shooting_unknowns, unknowns)
+    used = jnp.where(ok, q, fallback_q)
+    eq, d_position, d_rotation = _tip_and_jacobian(robot, used, loads, root, settings.search_solver)
+    residual, jacobian = _residual(eq.tip_position, eq.tip_rotation, d_position, d_rotation, target, settings)
+    ok = ok & jnp.all(jnp.isfinite(residual)) & jnp.all(jnp.isfinite(jacobian))
+    return ok, root, residual, jnp.where(jnp.isfinite(jacobian), jacobian, 0.0)
+
+
+def _within_tolerance(residual, target: _Target, settings: _Settings):
+    position_ok = jnp.linalg.norm(residual[:3]) * settings.length <= settings.position_tolerance
+    if target.rotation is None:
+        return position_ok
+    angle = jnp.linalg.norm(residual[3:]) * settings.length / settings.orientation_weight
+    return position_ok & (angle <= settings.orientation_tolerance)
+
+
+def constrained_step(jacobian, residual, damping, reference, q, feasible: FeasibleJoints, scale):
+    """The step d on the scaled joints (dq = scale d) at joints q: the damped least-squares step
+    argmin |r + J d|^2 + damping |d|^2, plus `reference` projected onto the null space of J (what
+    moves along the solutions without changing the tip to first order). Active constraints that the
+    step would violate are held (heavily penalised rows)."""
+    rows = feasible.rows * scale  # constraints on the scaled joints
+    slack = feasible.bounds - feasible.rows @ q
+    active_now = slack <= _ACTIVE_SLACK
+    normal = jacobian.T @ jacobian
+    size = normal.shape[0]
+    largest = jnp.max(jnp.diag(normal))
+    penalty = _ACTIVE_PENALTY * (largest + damping)
+    tiny = _NULL_SPACE_DAMPING * largest + jnp.finfo(q.dtype).tiny
+
+    def step(held):
+        weighted = rows * held[:, None]
+        held_normal = normal + penalty * weighted.T @ weighted
+        least_squares = small_solve(held_normal + damping * jnp.eye(size), -jacobian.T @ residual)
+        # (A + eps)^-1 eps v: v's part in the null space of J (the row space is damped out)
+        null = tiny * small_solve(held_normal + tiny * jnp.eye(size), reference)
+        return least_squares + null
+
+    held = jnp.zeros_like(active_now)
+    for _ in range(3):
+        d = step(held)
+        held = held | (active_now & (rows @ d > 0))
+    return step(held)
+
+
+def _iterate(robot, loads, target: _Target, settings: _Settings) -> _State:
+    q0 = settings.feasible.clamp(target.start)  # a start outside the limits: solved at the nearest point within
+    ok0, root0, r0, j0 = _evaluate(robot, loads, q0, target.unknowns, q0, target, settings)
+    dtype = q0.dtype
+    scale0 = jnp.maximum(jnp.max(jnp.diag(j0.T @ j0)), jnp.finfo(dtype).tiny)
+    state = _State(q=q0, unknowns=root0, residual=r0, jacobian=j0, damping=_INITIAL_DAMPING * scale0,
+                   pull=jnp.asarray(settings.pull, dtype), growth=jnp.asarray(2.0, dtype), num_steps=jnp.array(0),
+                   done=jnp.logical_not(ok0) | _within_tolerance(r0, target, settings))
+
+    def body(s: _State) -> _State:
+        d = constrained_step(s.jacobian, s.residual, s.damping, s.pull * (q0 - s.q) / settings.scale, s.q,
+                             settings.feasible, settings.scale)
+        d = jnp.where(jnp.all(jnp.isfinite(d)), d, 0.0)
+        q_new = settings.feasible.clamp(s.q + d * settings.scale)
+        ok, root, r_new, j_new = _evaluate(robot, loads, q_new, s.unknowns, s.q, target, settings)
+        taken = (q_new - s.q) / settings.scale
+        cost = 0.5 * jnp.sum(s.residual**2)
+        new_cost = 0.5 * jnp.sum(r_new**2)
+        predicted = cost - 0.5 * jnp.sum((s.residual + s.jacobian @ taken) ** 2)
+        ratio = (cost - new_cost) / jnp.maximum(predicted, jnp.finfo(dtype).tiny)
+        accept = ok & (new_cost < cost) & (ratio > 1e-4)
+        damping = jnp.where(accept, s.damping * jnp.maximum(1 / 3, 1 - (2 * ratio - 1) ** 3), s.damping * s.growth)
+        damping = jnp.minimum(damping, 2 * _LARGEST_DAMPING * scale0)  # finite (the loop stops above the largest)
+        growth = jnp.where(accept, 2.0, jnp.minimum(2.0 * s.growth, 1e3))
+        pull = jnp.where(accept, jnp.minimum(settings.pull, 2 * s.pull), 0.5 * s.pull)
+        pick = lambda a, b: jnp.where(accept, a, b)  # noqa: E731
+        residual = pick(r_new, s.residual)
+        stalled = (damping > _LARGEST_DAMPING * scale0) | (jnp.max(jnp.abs(taken)) < 1e-14) & ~accept
+        new = _State(q=pick(q_new, s.q), unknowns=pick(root, s.unknowns), residual=residual,
+                     jacobian=pick(j_new, s.jacobian), damping=damping, pull=pull, growth=growth,
+                     num_steps=s.num_steps + 1, done=_within_tolerance(residual, target, settings) | stalled)
+        # under vmap the loop runs on for elements already done: keep them as they are
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(s.done, b, a), new, s)
+
+    def running(s: _State):
+        return jnp.logical_not(s.done) & (s.num_steps < settings.max_steps)
+
+    return jax.lax.while_loop(running, body, state)
+
+
+def _solve_one(robot, loads, target: _Target, settings: _Settings):
+    n = robot.num_tubes
+    final = _iterate(robot, loads, target, settings)
+    q = final.q
+    eq = solve_traced(robot, Joints(q[:n], q[n:]), loads, settings.check_solver, final.unknowns,
+                      settings.samples, False, stabilise=False, known_root=True, checked=True)[0]
+    # no equilibrium (the start's solve failed): no tip, no error to report
+    position_error = jnp.where(eq.converged, jnp.linalg.norm(eq.tip_position - target.position), jnp.nan)
+    if target.rotation is None:
+        orientation_error = jnp.full((), jnp.nan, q.dtype)
+    else:
+        cosine = 0.5 * (jnp.trace(eq.tip_rotation @ target.rotation.T) - 1.0)
+        orientation_error = jnp.arccos(jnp.clip(cosine, -1.0, 1.0))
+    stable = eq.stable & (eq.margin > settings.min_margin)
+    within = position_error <= settings.position_tolerance
+    if target.rotation is not None:
+        within = within & (orientation_error <= settings.orientation_tolerance)
+    converged = within & eq.converged & stable & jnp.all(jnp.isfinite(target.unknowns))
+    return dict(q=q, equilibrium=eq, position_error=position_error, orientation_error=orientation_error,
+                converged=converged, stable=stable, num_steps=final.num_steps)
+
+
+@eqx.filter_jit
+def _solve_batch(robot, loads, target, settings):
+    return jax.vmap(lambda lo, t: _solve_one(robot, lo, t, settings))(loads, target)
+
+
+class SeedTable(eqx.Module):
+    """Stable equilibria of quasi-random feasible joints (`ctr.ik_seed_table`): the starts of
+    `ctr.inverse_kinematics` for targets without a guess (nearest entries in tip space).
+
+    - `joints` (T, 2N): (beta, alpha), m and rad; `tip_position` (T, 3) m and `tip_rotation`
+      (T, 3, 3), world frame; `unknowns` (T, N + 2) N m: the shooting unknowns of the equilibria;
+    - `loads`: the loads they were solved under (unbatched). Only stable entries are kept.
+    """
+
+    joints: Float[Array, "T 2N"]
+    tip_position: Float[Array, "T 3"]
+    tip_rotation: Float[Array, "T 3 3"]
+    unknowns: Float[Array, "T M"]
+    loads: Loads
+
+
+def ik_seed_table(robot: Robot, loads: Loads | None = None, *, limits: JointLimits | None = None, count: int = 512,
+                  solver: ShootingSolver = ShootingSolver(), seed: int = 0, chunk_size: int | None = None,
+                  progress: bool = False) -> SeedTable:
+    """Sweep `count` random feasible joint values (within `limits`; rotations uniform in [-pi, pi]
+    where unbounded) under `loads` (unbatched) and keep the stable equilibria as IK starts."""
+    loads = Loads() if loads is None else loads
+    if load_batch_shape(loads) != ():
+        raise ValueError("ik_seed_table: loads must be unbatched (one load case per table)")
+    if count < 1:
+        raise ValueError(f"ik_seed_table: count must be >= 1, got {count}")
+    feasible = feasible_joints(robot, limits)
+    n = robot.num_tubes
+    unit = np.random.default_rng(seed).uniform(size=(count, 2 * n))
+    q = feasible.from_unit_box(jnp.asarray(unit, jnp.result_type(float)))
+    result = sweep(robot, Joints(q[:, :n], q[:, n:]), loads, solver=solver, samples="tip", chunk_size=chunk_size,
+                   progress=progress)
+    keep = np.flatnonzero(np.asarray(result.stable) & np.asarray(result.valid))
+    if keep.size == 0:
+        raise ValueError("ik_seed_table: no stable equilibrium among the sampled joints (more count, other loads?)")
+    eq = result.equilibrium
+    return SeedTable(joints=q[keep], tip_position=jnp.asarray(eq.tip_position)[keep],
+                     tip_rotation=jnp.asarray(eq.tip_rotation)[keep], unknowns=jnp.asarray(eq.shooting_unknowns)[keep],
+                     loads=loads)
+
+
+def _nearest(table: SeedTable, positions, rotations, orientation_weight: float, count: int) -> np.ndarray:
+    """Indices (B, count) of the table entries nearest each target (tip distance, plus the weighted
+    orientation distance when orientations are given), nearest first."""
+    tips = np.asarray(table.tip_position)
+    frames = np.asarray(table.tip_rotation).reshape(-1, 9)
+    count = min(count, tips.shape[0])
+    out = []
+    for start in range(0, positions.shape[0], 4096):
+        p = positions[start:start + 4096]
+        d = np.sum((p[:, None, :] - tips[None]) ** 2, axis=-1)
+        if rotations is not None:
+            r = rotations[start:start + 4096].reshape(-1, 9)
+            d = d + 0.5 * orientation_weight**2 * np.sum((r[:, None, :] - frames[None]) ** 2, axis=-1)
+        order = np.argpartition(d, count - 1, axis=1)[:, :count] if count < d.shape[1] else np.argsort(d, axis=1)
+        order = np.take_along_axis(order, np.argsort(np.take_along_axis(d, order, axis=1), axis=1), axis=1)
+        out.append(order)
+    return np.concatenate(out)
+
+
+def _target_array(value, name: str, event_shape):
+    array = as_float_array(value, name)
+    if array.shape[array.ndim - len(event_shape):] != event_shape or array.ndim < len(event_shape):
+        raise ValueError(f"{name}: expected shape (..., {', '.join(map(str, event_shape))}), got {array.shape}")
+    if not bool(jnp.all(jnp.isfinite(array))):
+        raise ValueError(f"{name}: must be finite (no NaN or infinity)")
+    return array
+
+
+def _check_rotations(rotation, name: str):
+    orthogonality = jnp.max(jnp.abs(jnp.swapaxes(rotation, -1, -2) @ rotation - jnp.eye(3)))
+    if float(orthogonality) > 1e-6 or float(jnp.min(jnp.linalg.det(rotation.reshape(-1, 3, 3)))) < 0:
+        raise ValueError(f"{name}: must be rotation matrices (R^T R = I to 1e-6, det R = +1)")
+
+
+def _settings(robot, feasible, solver, orientation_weight, position_tolerance, orientation_tolerance, min_margin,
+              secondary, samples, max_steps) -> _Settings:
+    if secondary not in ("start", "none"):
+        raise ValueError(f"secondary: expected 'start' or 'none', got {secondary!r}")
+    if samples not in ("tip", "backbone"):
+        raise ValueError(f"samples: expected 'tip' or 'backbone', got {samples!r}")
+    for name, value in (("position_tolerance", position_tolerance), ("orientation_tolerance", orientation_tolerance)):
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{name}: must be a positive number, got {value!r}")
+    if max_steps < 1:
+        raise ValueError(f"max_steps: must be >= 1, got {max_steps}")
+    dtype = jnp.result_type(float)
+    length = float(jnp.max(robot.lengths))
+    n = robot.num_tubes
+    weight = length if orientation_weight is None else float(orientation_weight)
+    if not weight > 0:
+        raise ValueError(f"orientation_weight: must be positive (m per rad), got {orientation_weight!r}")
+    return _Settings(feasible=feasible, scale=jnp.asarray([length] * n + [1.0] * n, dtype),
+                     length=jnp.asarray(length, dtype), orientation_weight=jnp.asarray(weight, dtype),
+                     position_tolerance=float(position_tolerance), orientation_tolerance=float(orientation_tolerance),
+                     min_margin=float(min_margin), pull=jnp.asarray(1.0 if secondary == "start" else 0.0, dtype),
+                     search_solver=dataclasses.replace(solver, stability="off"),
+                     check_solver=dataclasses.replace(solver, stability="check"), samples=samples,
+                     max_steps=max_steps)
+
+
+def inverse_kinematics(
+    robot: Robot,
+    target_position,
+    loads: Loads | None = None,
+    *,
+    target_orientation=None,
+    guess: Joints | None = None,
+    limits: JointLimits | None = None,
+    orientation_weight: float | None = None,
+    position_tolerance: float = 1e-6,
+    orientation_tolerance: float = 1e-4,
+    min_margin: float = 0.0,
+    secondary: Literal["start", "none"] = "start",
+    solver: ShootingSolver = ShootingSolver(),
+    table: SeedTable | None = None,
+    table_size: int = 512,
+    max_attempts: int = 8,
+    max_steps: int = 40,
+    samples: Literal["tip", "backbone"] = "tip",
+    chunk_size: int | None = None,
+    progress: bool = False,
+) -> InverseKinematics:
+    """Joint values that put the tip of `robot` on `target_position` under `loads`, on a stable equilibrium.
+
+    **Arguments:**
+    - `target_position` (S_p + (3,)) m, world frame; `target_orientation` (S_o + (3, 3)), optional:
+      the tip frame's columns in world. They broadcast with the batch dimensions of `loads` (world
+      frame: the IK holds the tip on the target *under* these loads) and of `guess` to the batch S.
+    - `guess`: joints to start from (S_g + (N,)), e.g. the previous answer along a path; when the
+      attempt from it fails, the seed table's nearest entries are tried.
+    - `limits`: `ctr.JointLimits` (translation and rotation bounds per tube); the nesting rules of
+      `ctr.solve` always hold. Every iterate stays within both.
+    - `orientation_weight` (m per rad; default: the longest tube length): how much an orientation
+      error counts against a position error.
+    - `position_tolerance` (m), `orientation_tolerance` (rad): what counts as on target.
+    - `min_margin`: the answer's stability margin (`Equilibrium.margin`) must exceed this.
+    - `secondary`: with more joints than target components, "start" moves along the solutions
+      towards the start joints (the guess, or the seed); "none": plain Levenberg-Marquardt.
+    - `solver`: the shooting solver (its `stability` setting is used for the seed table and starts;
+      the iterations skip the test; the answer is tested).
+    - `table`: a `ctr.ik_seed_table` to reuse (else one of `table_size` entries is swept here, under
+      `loads` when they are unbatched, else unloaded). `max_attempts`: starts tried per target.
+    - `max_steps`: Levenberg-Marquardt iterations per attempt. `chunk_size`, `progress`: as `ctr.sweep`.
+
+    **Returns:** an `InverseKinematics` (`joints`, `equilibrium`, `position_error`, `converged`, ...).
+    Unreachable targets come back with `converged=False` and the closest point found.
+    """
+    loads = Loads() if loads is None else loads
+    n = robot.num_tubes
+    position = _target_array(target_position, "target_position", (3,))
+    rotation = None
+    if target_orientation is not None:
+        rotation = _target_array(target_orientation, "target_orientation", (3, 3))
+        _check_rotations(rotation, "target_orientation")
+    if max_attempts < 1:
+        raise ValueError(f"max_attempts: must be >= 1, got {max_attempts}")
+    feasible = feasible_joints(robot, limits)
+    settings = _settings(robot, feasible, solver, orientation_weight, position_tolerance, orientation_tolerance,
+                         min_margin, secondary, samples, max_steps)
+    guess_q = None
+    shapes = [position.shape[:-1], load_batch_shape(loads)]
+    if rotation is not None:
+        shapes.append(rotation.shape[:-2])
+    if guess is not None:
+        if not isinstance(guess, Joints) or guess.num_tubes != n:
+            raise ValueError(f"guess: expected a ctr.Joints of {n} tubes")
+        guess_q = jnp.concatenate([guess.translation, guess.rotation], axis=-1)
+        shapes.append(guess_q.shape[:-1])
+    batch_shape = tuple(np.broadcast_shapes(*shapes))
+    total = math.prod(batch_shape)
+    if total == 0:
+        raise ValueError("inverse_kinematics: the batch is empty")
+    flat_loads = flatten_loads(loads, batch_shape)
+    positions = np.asarray(jnp.broadcast_to(position, batch_shape + (3,)).reshape(total, 3))
+    rotations = None if rotation is None else np.asarray(
+        jnp.broadcast_to(rotation, batch_shape + (3, 3)).reshape(total, 3, 3))
+
+    starts = []  # per attempt: (joints (B, 2N), unknowns (B, N + 2) or None to solve)
+    if guess_q is not None:
+        clamped = jax.vmap(feasible.clamp)(jnp.broadcast_to(guess_q, batch_shape + (2 * n,)).reshape(total, 2 * n))
+        starts.append((clamped, None))
+    if len(starts) < max_attempts:
+        if table is None:
+            table_loads = loads if load_batch_shape(loads) == () else Loads()
+            table = ik_seed_table(robot, table_loads, limits=limits, count=table_size, solver=solver,
+                                  chunk_size=chunk_size)
+        inside = np.flatnonzero(np.asarray(feasible.contains(table.joints)))
+        if inside.size == 0:
+            raise ValueError("table: no entry of the seed table lies within the joint limits (build it with "
+                             "ctr.ik_seed_table(..., limits=...))")
+        table = SeedTable(joints=table.joints[inside], tip_position=table.tip_position[inside],
+                          tip_rotation=table.tip_rotation[inside], unknowns=table.unknowns[inside], loads=table.loads)
+        same_loads = load_batch_shape(loads) == () and _same_loads(loads, table.loads)
+        nearest = _nearest(table, positions, rotations, float(settings.orientation_weight),
+                           max_attempts - len(starts))
+        for k in range(nearest.shape[1]):
+            q = table.joints[nearest[:, k]]
+            starts.append((q, table.unknowns[nearest[:, k]] if same_loads else None))
+
+    best = None
+    for attempt, (q0, unknowns0) in enumerate(starts):
+        todo = np.arange(total) if best is None else np.flatnonzero(~np.asarray(best["converged"]))
+        if todo.size == 0:
+            break
+        sub_loads = jax.tree_util.tree_map(lambda x: x[todo], flat_loads)
+        q0 = jnp.asarray(q0)[todo]
+        if unknowns0 is None:  # the stable equilibrium at the start joints under the target's loads
+            base = sweep(robot, Joints(q0[:, :n], q0[:, n:]), sub_loads, solver=solver, samples="tip",
+                         chunk_size=chunk_size, progress=False)
+            unknowns0 = jnp.where(jnp.asarray(base.stable)[:, None], jnp.asarray(base.equilibrium.shooting_unknowns),
+                                  jnp.nan)
+        else:
+            unknowns0 = jnp.asarray(unknowns0)[todo]
+        target = _Target(position=jnp.asarray(positions[todo]),
+                         rotation=None if rotations is None else jnp.asarray(rotations[todo]),
+                         start=q0, unknowns=unknowns0)
+        usable = np.asarray(jnp.all(jnp.isfinite(unknowns0), axis=-1))
+        if not usable.any():
+            continue
+        stand_in = np.where(usable, np.arange(todo.size), np.flatnonzero(usable)[0])
+        target, sub_loads = jax.tree_util.tree_map(lambda x: x[stand_in], (target, sub_loads))
+        chunk = min(total, chunk_size or 256)  # one shape for every attempt: one compilation
+        out = chunked(lambda lo, t: _solve_batch(robot, lo, t, settings), (sub_loads, target), todo.size, chunk,
+                      None, lambda _: None)
+        out = blank_invalid(out, ~usable)
+        out["attempt"] = np.full(todo.size, attempt)
+        best = _merge(best, out, todo, total)
+    if best is None:
+        raise ValueError("inverse_kinematics: no start has a stable equilibrium under the loads")
+    tried = np.isfinite(best["position_error"])
+    best["position_error"][~tried] = np.nan
+    best["attempt"][~tried] = -1
+    best = jax.tree_util.tree_map(lambda x: jnp.asarray(x).reshape(batch_shape + x.shape[1:]), best)
+    q = best.pop("q")
+    return InverseKinematics(joints=Joints(q[..., :n], q[..., n:]), **best)
+
+
+def _same_loads(a: Loads, b: Loads) -> bool:
+    leaves_a, leaves_b = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
+    return len(leaves_a) == len(leaves_b) and all(
+        np.shape(x) == np.shape(y) and np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(leaves_a, leaves_b))
+
+
+def _merge(best, new, index, total):
+    """Per element: the new attempt's result where it converged, or where nothing converged yet and it
+    got closer to the target."""
+    new = jax.tree_util.tree_map(np.asarray, new)
+    if best is None:
+        best = jax.tree_util.tree_map(lambda x: np.full((total,) + x.shape[1:], np.nan if np.issubdtype(
+            x.dtype, np.floating) else 0, x.dtype), new)
+        best["position_error"][:] = np.inf
+    old_error = best["position_error"][index]
+    better = new["converged"] | (~best["converged"][index] & (np.nan_to_num(new["position_error"], nan=np.inf)
+                                                             < old_error))
+
+    def put(old, fresh):
+        old = np.array(old)
+        old[index[better]] = fresh[better]
+        return old
+
+    return jax.tree_util.tree_map(put, best, new)
+
+
+class IKStep(eqx.Module):
+    """Result of `ctr.ik_step`.
+
+    - `joints`: the next joint command (within the limits and nesting rules).
+    - `equilibrium`: the equilibrium at the *input* joints (tip samples): pass it as the next call's
+      `guess`. Its `converged` and (unless the solver's stability is "off") `stable` flags hold.
+    - `position_error` m and `orientation_error` rad (NaN without an orientation target): the
+      distance of that equilibrium's tip from the target, before the step.
+    """
+
+    joints: Joints
+    equilibrium: Equilibrium
+    position_error: Float[Array, ""]
+    orientation_error: Float[Array, ""]
+
+
+def ik_step(
+    robot: Robot,
+    joints: Joints,
+    target_position,
+    loads: Loads | None = None,
+    *,
+    guess: Equilibrium | Array | None = None,
+    target_orientation=None,
+    limits: JointLimits | None = None,
+    damping: float = 1e-4,
+    gain: float = 1.0,
+    max_step: float = 0.1,
+    orientation_weight: float | None = None,
+    solver: ShootingSolver = ShootingSolver(),
+) -> IKStep:
+    """One resolved-rate (damped least-squares) step towards a tip target under load, for control loops.
+
+    Solves the equilibrium at `joints` warm from `guess` (the previous call's `equilibrium`, or its
+    shooting unknowns), takes the tip Jacobian there (exact, implicit) and returns the joints of one
+    damped least-squares step towards `target_position` (m, world; `target_orientation` optional),
+    with the active joint limits held and the rest clamped. `damping` is relative to the largest
+    diagonal entry of J^T J (scaled joints: translations in units of the longest tube length,
+    rotations in rad); `gain` scales the step; `max_step` caps its largest scaled component.
+
+    Unbatched and jittable (`jax.jit(ctr.ik_step)` with static `solver`): no Python in the hot
+    path, no recompilation between calls with the same shapes; batch with `jax.vmap`.
+    """
+    loads = Loads() if loads is None else loads
+    n = robot.num_tubes
+    dtype = jnp.result_type(float)
+    feasible = feasible_joints(robot, limits)
+    length = jnp.max(robot.lengths)
+    scale = jnp.concatenate([jnp.full(n, length, dtype), jnp.ones(n, dtype)])
+    weight = length if orientation_weight is None else jnp.asarray(orientation_weight, dtype)
+    if isinstance(guess, Equilibrium):
+        guess = guess.shooting_unknowns
+    position = jnp.asarray(target_position, dtype)
+    rotation = None if target_orientation is None else jnp.asarray(target_orientation, dtype)
+    if position.shape != (3,) or (rotation is not None and rotation.shape != (3, 3)):
+        raise ValueError("ik_step: target_position must have shape (3,) and target_orientation (3, 3) "
+                         "(batch with jax.vmap)")
+    eq = solve_traced(robot, joints, loads, solver, guess, "tip", False, stabilise=solver.stability == "ensure",
+                      checked=False)[0]
+    q = jnp.concatenate([joints.translation, joints.rotation])
+    root = jnp.where(jnp.all(jnp.isfinite(eq.shooting_unknowns)), eq.shooting_unknowns, 0.0)
+    _, d_position, d_rotation = _tip_and_jacobian(robot, q, loads, root, dataclasses.replace(solver, stability="off"))
+    target = _Target(position=position, rotation=rotation, start=q, unknowns=root)
+    settings_like = _Settings(feasible=feasible, scale=scale, length=length, orientation_weight=weight,
+                              position_tolerance=0.0, orientation_tolerance=0.0, min_margin=0.0,
+                              pull=jnp.zeros((), dtype), search_solver=solver, check_solver=solver, samples="tip",
+                              max_steps=1)
+    residual, jacobian = _residual(eq.tip_position, eq.tip_rotation, d_position, d_rotation, target, settings_like)
+    jacobian = jnp.where(jnp.isfinite(jacobian), jacobian, 0.0)
+    lam = damping * jnp.maximum(jnp.max(jnp.sum(jacobian**2, axis=0)), jnp.finfo(dtype).tiny)
+    d = constrained_step(jacobian, residual, lam, jnp.zeros_like(q), q, feasible, scale)
+    d = gain * d * jnp.minimum(1.0, max_step / jnp.maximum(jnp.max(jnp.abs(d)), jnp.finfo(dtype).tiny))
+    ok = eq.converged & jnp.all(jnp.isfinite(d))
+    q_new = jnp.where(ok, feasible.clamp(q + d * scale), q)
+    if rotation is None:
+        orientation_error = jnp.full((), jnp.nan, dtype)
+    else:
+        cosine = 0.5 * (jnp.trace(eq.tip_rotation @ rotation.T) - 1.0)
+        orientation_error = jnp.arccos(jnp.clip(cosine, -1.0, 1.0))
+    return IKStep(joints=Joints(q_new[:n], q_new[n:]), equilibrium=eq,
+                  position_error=jnp.linalg.norm(eq.tip_position - position), orientation_error=orientation_error)

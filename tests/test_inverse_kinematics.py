@@ -1,0 +1,144 @@
+"""Inverse kinematics under load: the feasible joint set, hidden-truth targets (with and without a tip
+force, position and pose), joint limits, unreachable targets, bad input, and the real-time step."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ctr_jax as ctr
+from ctr_jax._joint_limits import feasible_joints
+from helpers import as_joints, random_feasible, reference_robot, three_tube_robot
+
+SOLVER = ctr.ShootingSolver(num_steps=32)
+TOLERANCE = 1e-6  # m: the IK's default position tolerance
+
+
+
+def test_feasible_set_is_the_nesting_rules_plus_the_limits():
+    robot = three_tube_robot()
+    limits = ctr.JointLimits(translation_min=[-0.05, -0.12, -0.2], translation_max=[0.0, -0.01, -0.02],
+                             rotation_min=-1.0, rotation_max=[1.0, 2.0, 3.0])
+    feasible, q = random_feasible(robot, 2000, 0, limits)
+    lengths = np.asarray(robot.lengths)
+    beta, alpha = np.asarray(q[:, :3]), np.asarray(q[:, 3:])
+    # every mapped point obeys every rule, checked here from the rules themselves
+    assert np.all(beta[:, 1:] <= beta[:, :-1] + 1e-12)  # base order
+    assert np.all((beta + lengths)[:, 1:] >= (beta + lengths)[:, :-1] - 1e-12)  # tip order
+    assert np.all(beta >= np.array([-0.05, -0.12, -0.2]) - 1e-12) and np.all(beta <= [1e-12, -0.01, -0.02])
+    assert np.all(alpha >= -1.0) and np.all(alpha <= [1.0, 2.0, 3.0])
+    valid = np.asarray(jax.vmap(lambda j: ctr._configuration.configuration_flags(robot, j, ctr.Loads()).all())(
+        as_joints(q, 3)))
+    assert valid.all()
+    # clamping is a retraction: feasible points stay, any point lands in the set
+    np.testing.assert_allclose(jax.vmap(feasible.clamp)(q), q, atol=1e-15)
+    wild = jnp.asarray(np.random.default_rng(1).normal(scale=0.2, size=(2000, 6)))
+    assert np.all(np.asarray(feasible.contains(jax.vmap(feasible.clamp)(wild))))
+    # limits that leave no valid translation raise, naming the field
+    with pytest.raises(ValueError, match="JointLimits.translation_min"):
+        feasible_joints(robot, ctr.JointLimits(translation_min=[-0.01, -0.2, -0.2], translation_max=[0, -0.1, 0]))
+    with pytest.raises(ValueError, match="JointLimits.rotation_min"):
+        feasible_joints(robot, ctr.JointLimits(rotation_min=1.0, rotation_max=0.0))
+    with pytest.raises(ValueError, match="JointLimits.translation_max"):
+        feasible_joints(robot, ctr.JointLimits(translation_max=[0.0, 0.0]))
+
+
+COUNT = 12  # every IK call on the paper's robot has this many targets: one compilation for all of them
+
+
+@pytest.fixture(scope="module")
+def paper():
+    """The paper's robot, a seed table, and COUNT stable hidden-truth configurations (the first half
+    at beta = -40 mm)."""
+    robot = reference_robot()
+    table = ctr.ik_seed_table(robot, count=64, solver=SOLVER)
+    _, q = random_feasible(robot, COUNT, 2)
+    q = q.at[: COUNT // 2, :2].set(-0.04)
+    truth = ctr.sweep(robot, as_joints(q, 2), solver=SOLVER, progress=False).equilibrium
+    assert np.all(np.asarray(truth.stable))
+    return robot, table, q, truth
+
+
+def test_hidden_truth_targets_and_unreachable_ones(paper):
+    robot, table, _, truth = paper
+    far = np.array([[0.0, 0.0, 1.0], [0.2, 0.0, 0.0]])  # beyond the 84 mm tubes
+    targets = np.concatenate([np.asarray(truth.tip_position)[: COUNT - 2], far])
+    ik = ctr.inverse_kinematics(robot, targets, solver=SOLVER, table=table, max_attempts=3)
+    assert ik.position_error.shape == (COUNT,) and ik.joints.translation.shape == (COUNT, 2)
+    reachable = slice(0, COUNT - 2)
+    assert np.all(np.asarray(ik.converged)[reachable]) and np.all(np.asarray(ik.stable)[reachable])
+    assert np.all(np.asarray(ik.position_error)[reachable] <= TOLERANCE)
+    assert np.all(np.isnan(np.asarray(ik.orientation_error)))
+    # an independent solve at the returned joints puts the tip on the target, stably
+    check = ctr.sweep(robot, ik.joints, solver=SOLVER, progress=False).equilibrium
+    np.testing.assert_allclose(np.asarray(check.tip_position)[reachable], targets[reachable], atol=2 * TOLERANCE)
+    assert np.all(np.asarray(check.stable)[reachable])
+    # unreachable: flagged, with the closest point found and its true distance
+    assert not np.any(np.asarray(ik.converged)[COUNT - 2:])
+    error = np.asarray(ik.position_error)[COUNT - 2:]
+    assert error[0] > 0.9 and error[1] > 0.1
+    tips = np.asarray(ik.equilibrium.tip_position)[COUNT - 2:]
+    np.testing.assert_allclose(np.linalg.norm(tips - far, axis=-1), error, rtol=1e-9)
+
+
+def test_joint_limits_hold_and_exclude_targets(paper):
+    robot, table, q, truth = paper
+    # beta >= -20 mm leaves at least 64 mm of both fully curved tubes out: the tip is then >= 61 mm
+    # from the base (curvature <= kappa everywhere), while the targets of beta = -40 mm are <= 44 mm
+    # from it: out of reach
+    limits = ctr.JointLimits(translation_min=-0.02)
+    limited = ctr.inverse_kinematics(robot, truth.tip_position, limits=limits, solver=SOLVER, max_attempts=2,
+                                     table=table)
+    half = COUNT // 2
+    assert not np.any(np.asarray(limited.converged)[:half])
+    assert np.all(np.asarray(limited.position_error)[:half] > 1e-3)
+    assert np.all(np.linalg.norm(np.asarray(limited.equilibrium.tip_position), axis=-1) > 0.06)
+    assert np.all(np.asarray(limited.joints.translation) >= -0.02 - 1e-12)
+    converged = np.asarray(limited.converged)
+    assert np.all(np.asarray(limited.position_error)[converged] <= TOLERANCE)
+    # from a guess near the truth the target is reached at the first attempt
+    guess = as_joints(q + jnp.asarray([0.003, 0.003, 0.05, -0.05]), 2)
+    reached = ctr.inverse_kinematics(robot, truth.tip_position, guess=guess, solver=SOLVER, max_attempts=1)
+    assert np.all(np.asarray(reached.converged)) and np.all(np.asarray(reached.attempt) == 0)
+
+
+def test_pose_targets(paper):
+    robot, table, _, truth = paper
+    # position and orientation: 6 conditions, 4 joints; consistent because the targets are reachable
+    pose = ctr.inverse_kinematics(robot, truth.tip_position, target_orientation=truth.tip_rotation, solver=SOLVER,
+                                  table=table)
+    assert np.all(np.asarray(pose.converged)), pose.position_error
+    assert np.all(np.asarray(pose.position_error) <= TOLERANCE)
+    assert np.all(np.asarray(pose.orientation_error) <= 1e-4)
+
+
+def test_bad_input_raises_naming_the_field(paper):
+    robot, table, _, _ = paper
+    with pytest.raises(ValueError, match="target_position: must be finite"):
+        ctr.inverse_kinematics(robot, jnp.array([0.0, jnp.nan, 0.05]), table=table)
+    with pytest.raises(ValueError, match="target_position: expected shape"):
+        ctr.inverse_kinematics(robot, jnp.zeros(2), table=table)
+    with pytest.raises(ValueError, match="target_orientation: must be rotation"):
+        ctr.inverse_kinematics(robot, jnp.zeros(3), target_orientation=2 * jnp.eye(3), table=table)
+    with pytest.raises(ValueError, match="JointLimits.translation_min"):
+        ctr.inverse_kinematics(robot, jnp.zeros(3), limits=ctr.JointLimits(translation_min=0.01))
+    with pytest.raises(ValueError, match="position_tolerance"):
+        ctr.inverse_kinematics(robot, jnp.zeros(3), position_tolerance=0.0, table=table)
+
+
+def test_ik_step_converges_in_a_loop_without_recompiling(paper):
+    robot = paper[0]
+    target = ctr.solve(robot, ctr.Joints(jnp.array([-0.01, -0.01]), jnp.array([0.3, 1.2])), solver=SOLVER).tip_position
+    limits = ctr.JointLimits(translation_min=-0.05)
+    step = jax.jit(lambda j, g: ctr.ik_step(robot, j, target, guess=g, limits=limits, solver=SOLVER))
+    joints = ctr.Joints(jnp.array([-0.03, -0.03]), jnp.array([0.0, 1.0]))
+    guess = ctr.solve(robot, joints, solver=SOLVER).shooting_unknowns
+    errors = []
+    for _ in range(25):
+        out = step(joints, guess)
+        errors.append(float(out.position_error))
+        joints, guess = out.joints, out.equilibrium.shooting_unknowns
+        assert float(joints.translation[0]) >= -0.05 - 1e-12
+    assert step._cache_size() == 1
+    assert errors[-1] < 1e-8 < errors[0], errors
+    assert bool(out.equilibrium.stable)
