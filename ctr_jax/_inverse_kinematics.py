@@ -51,6 +51,9 @@ _ACTIVE_SLACK = 1e-10
 # fraction of the largest
 _NULL_SPACE_DAMPING = 1e-8
 _INITIAL_DAMPING = 1e-3
+# a trial point's warm solve gets this many Newton steps (a near step converges in 2-4; under vmap one
+# slow element holds up the batch): a solve that fails rejects the step, and a smaller one is tried
+_TRIAL_NEWTON_STEPS = 8
 _LARGEST_DAMPING = 1e10
 
 
@@ -235,6 +238,12 @@ def _solve_one(robot, loads, target: _Target, settings: _Settings):
     q = final.q
     eq = solve_traced(robot, Joints(q[:n], q[n:]), loads, settings.check_solver, final.unknowns,
                       settings.samples, False, stabilise=False, known_root=True, checked=True)[0]
+    # unbounded rotations: the equivalent angle (whole turns) nearest the start, the same shape
+    feasible = settings.feasible
+    free = jnp.isinf(feasible.rotation_lower) & jnp.isinf(feasible.rotation_upper)
+    turns = jnp.where(free, jnp.round((q[n:] - target.start[n:]) / (2 * jnp.pi)), 0.0) * 2 * jnp.pi
+    q = q.at[n:].add(-turns)
+    eq = eqx.tree_at(lambda e: e.tube_angles, eq, eq.tube_angles - turns)
     # no equilibrium (the start's solve failed): no tip, no error to report
     position_error = jnp.where(eq.converged, jnp.linalg.norm(eq.tip_position - target.position), jnp.nan)
     if target.rotation is None:
@@ -352,7 +361,9 @@ def _settings(robot, feasible, solver, orientation_weight, position_tolerance, o
                      length=jnp.asarray(length, dtype), orientation_weight=jnp.asarray(weight, dtype),
                      position_tolerance=float(position_tolerance), orientation_tolerance=float(orientation_tolerance),
                      min_margin=float(min_margin), pull=jnp.asarray(1.0 if secondary == "start" else 0.0, dtype),
-                     search_solver=dataclasses.replace(solver, stability="off"),
+                     search_solver=dataclasses.replace(solver, stability="off",
+                                                       max_newton_steps=min(solver.max_newton_steps,
+                                                                            _TRIAL_NEWTON_STEPS)),
                      check_solver=dataclasses.replace(solver, stability="check"), samples=samples,
                      max_steps=max_steps)
 
@@ -374,7 +385,7 @@ def inverse_kinematics(
     table: SeedTable | None = None,
     table_size: int = 512,
     max_attempts: int = 8,
-    max_steps: int = 40,
+    max_steps: int = 20,
     samples: Literal["tip", "backbone"] = "tip",
     chunk_size: int | None = None,
     progress: bool = False,

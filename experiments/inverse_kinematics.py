@@ -49,8 +49,9 @@ def run(robot, count, force, table_size, solver, seed):
     truth, forward = timed(lambda: ctr.sweep(robot, joints, loads, solver=solver, progress=False))
     stable = np.asarray(truth.stable)
     targets = np.asarray(truth.equilibrium.tip_position)[stable]
+    # the table's joints are drawn independently of the targets' (another seed)
     table, table_seconds = timed(lambda: ctr.ik_seed_table(robot, loads, limits=limits, count=table_size,
-                                                           solver=solver))
+                                                           solver=solver, seed=seed + 1000))
     ik, ik_first = timed(lambda: ctr.inverse_kinematics(robot, targets, loads, limits=limits, solver=solver,
                                                         table=table))
     ik, ik_seconds = timed(lambda: ctr.inverse_kinematics(robot, targets, loads, limits=limits, solver=solver,

@@ -146,7 +146,7 @@ def test_presets_and_info(tmp_path):
 
 
 def test_every_command_has_help():
-    for command in ([], ["solve"], ["sweep"], ["plot"], ["demo"], ["presets"], ["info"]):
+    for command in ([], ["solve"], ["ik"], ["sweep"], ["plot"], ["demo"], ["presets"], ["info"]):
         result = invoke(*command, "--help")
         assert result.exit_code == 0 and "Usage:" in result.stdout, command
     assert "float64" in invoke("--help").stdout and "float64" in invoke("solve", "--help").stdout
@@ -181,6 +181,7 @@ BAD_ROBOT = "[[tubes]]\nlength = 0.1\ncurved_length = 0.05\ncurvature = 'abc'\nb
     (["plot", "missing.nc", "--out", "w.jpgg"], "Error: --out: unsupported figure file type '.jpgg'"),
     (["plot", "NOT_NETCDF"], "Error: NOT_NETCDF: cannot read as netCDF"),
     (["presets", "nope"], "Error: no preset named 'nope'"),
+    (["ik", "huang2017", "--target", "0,0"], "Error: --target: expected 3 comma-separated numbers"),
 ])
 def test_bad_input_gives_a_one_line_error(tmp_path, monkeypatch, args, message):
     monkeypatch.chdir(tmp_path)
@@ -369,3 +370,21 @@ def test_the_command_line_keeps_its_compiled_programs(tmp_path):
         out = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True, timeout=120,
                              env=clean_env(CTR_JAX_CACHE_DIR=setting))
         assert out.stdout.strip() == expected, out.stderr
+
+
+def test_ik_reaches_a_reference_tip_under_its_load_and_flags_an_unreachable_one():
+    # the tip of the paper's Table 1 row (-30, 30 deg, tip force 0, 5, 0 N), from another start
+    target = "0,-0.0314903,0.0742967"
+    result = invoke("ik", "huang2017", "--target", target, "--tip-force", "0,5,0", "--rotation-deg", "0,60",
+                    "--table-size", "16", "--json")
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.stdout)
+    assert data["converged"] is True and data["stable"] is True and data["position_error"] <= 1e-6
+    # an independent solve at the joints found puts the loaded tip on the target
+    check = invoke("solve", "huang2017", "--translation", ",".join(map(repr, data["translation"])),
+                   "--rotation-deg", ",".join(repr(float(np.rad2deg(a))) for a in data["rotation"]),
+                   "--tip-force", "0,5,0", "--json")
+    assert check.exit_code == 0, check.output
+    np.testing.assert_allclose(json.loads(check.stdout)["tip_position"], [0, -0.0314903, 0.0742967], atol=2e-6)
+    far = invoke("ik", "huang2017", "--target", "0,0,0.5", "--table-size", "16")
+    assert far.exit_code == 3 and "not reached" in far.stderr
