@@ -57,16 +57,21 @@ class FeasibleJoints(eqx.Module):
     def num_tubes(self) -> int:
         return self.lengths.shape[0]
 
+    def _interval(self, i: int, outer_beta):
+        """Feasible beta_i given the outer tube's beta (None for the outermost): never empty."""
+        lower, upper = self.chain_lower[i], self.chain_upper[i]
+        if outer_beta is not None:
+            lower = jnp.maximum(lower, outer_beta + self.lengths[i - 1] - self.lengths[i])
+            upper = jnp.minimum(upper, outer_beta)
+        return lower, jnp.maximum(lower, upper)
+
     def clamp(self, q: Float[Array, " 2N"]) -> Float[Array, " 2N"]:
         """The nearest feasible point tube by tube (outermost first); feasible q is returned as is."""
         n = self.num_tubes
         beta = []
         for i in range(n):
-            lower, upper = self.chain_lower[i], self.chain_upper[i]
-            if i > 0:
-                lower = jnp.maximum(lower, beta[-1] + self.lengths[i - 1] - self.lengths[i])
-                upper = jnp.minimum(upper, beta[-1])
-            beta.append(jnp.clip(q[i], lower, jnp.maximum(lower, upper)))
+            lower, upper = self._interval(i, beta[-1] if beta else None)
+            beta.append(jnp.clip(q[i], lower, upper))
         alpha = jnp.clip(q[n:], self.rotation_lower, self.rotation_upper)
         return jnp.concatenate([jnp.stack(beta), alpha])
 
@@ -76,11 +81,8 @@ class FeasibleJoints(eqx.Module):
         n = self.num_tubes
         beta = []
         for i in range(n):
-            lower, upper = self.chain_lower[i], self.chain_upper[i]
-            if i > 0:
-                lower = jnp.maximum(lower, beta[-1] + self.lengths[i - 1] - self.lengths[i])
-                upper = jnp.minimum(upper, beta[-1])
-            beta.append(lower + u[..., i] * jnp.maximum(upper - lower, 0.0))
+            lower, upper = self._interval(i, beta[-1] if beta else None)
+            beta.append(lower + u[..., i] * (upper - lower))
         low = jnp.where(jnp.isfinite(self.rotation_lower), self.rotation_lower, -jnp.pi)
         high = jnp.where(jnp.isfinite(self.rotation_upper), self.rotation_upper, jnp.pi)
         alpha = low + u[..., n:] * (high - low)
