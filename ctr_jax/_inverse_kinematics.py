@@ -155,6 +155,12 @@ def _evaluate(robot, loads, q, unknowns, fallback_q, target, settings):
     return ok, root, residual, jnp.where(jnp.isfinite(jacobian), jacobian, 0.0)
 
 
+def _angle_between(rotation, other):
+    """Angle (rad) of the rotation taking frame `other` to frame `rotation`."""
+    cosine = 0.5 * (jnp.trace(rotation @ other.T) - 1.0)
+    return jnp.arccos(jnp.clip(cosine, -1.0, 1.0))
+
+
 def _within_tolerance(residual, target: _Target, settings: _Settings):
     position_ok = jnp.linalg.norm(residual[:3]) * settings.length <= settings.position_tolerance
     if target.rotation is None:
@@ -249,8 +255,7 @@ def _solve_one(robot, loads, target: _Target, settings: _Settings):
     if target.rotation is None:
         orientation_error = jnp.full((), jnp.nan, q.dtype)
     else:
-        cosine = 0.5 * (jnp.trace(eq.tip_rotation @ target.rotation.T) - 1.0)
-        orientation_error = jnp.arccos(jnp.clip(cosine, -1.0, 1.0))
+        orientation_error = _angle_between(eq.tip_rotation, target.rotation)
     stable = eq.stable & (eq.margin > settings.min_margin)
     within = position_error <= settings.position_tolerance
     if target.rotation is not None:
@@ -608,7 +613,6 @@ def ik_step(
     if rotation is None:
         orientation_error = jnp.full((), jnp.nan, dtype)
     else:
-        cosine = 0.5 * (jnp.trace(eq.tip_rotation @ rotation.T) - 1.0)
-        orientation_error = jnp.arccos(jnp.clip(cosine, -1.0, 1.0))
+        orientation_error = _angle_between(eq.tip_rotation, rotation)
     return IKStep(joints=Joints(q_new[:n], q_new[n:]), equilibrium=eq,
                   position_error=jnp.linalg.norm(eq.tip_position - position), orientation_error=orientation_error)
