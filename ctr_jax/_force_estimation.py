@@ -34,7 +34,7 @@ from ._robot import Robot
 from ._rotation import skew_vee
 from ._shooting import ShootingSolver, solve_traced
 from ._sweep import blank_invalid, chunked, flatten_joints, flatten_loads, joint_batch_shape, load_batch_shape, sweep
-from ._validation import as_float_array
+from ._validation import as_float_array, require_rotations
 
 # a measurement whose trial solve failed gets this whitened residual per component (LM rejects the step)
 _FAILED_RESIDUAL = 1e6
@@ -332,11 +332,7 @@ def estimate_tip_force(
     rotation = None
     if measured_tip_rotation is not None:
         rotation = as_float_array(measured_tip_rotation, "measured_tip_rotation")
-        if rotation.shape[-2:] != (3, 3):
-            raise ValueError(f"measured_tip_rotation: expected shape (..., 3, 3), got {rotation.shape}")
-        orthogonality = jnp.max(jnp.abs(jnp.swapaxes(rotation, -1, -2) @ rotation - jnp.eye(3)))
-        if not bool(jnp.all(jnp.isfinite(rotation))) or float(orthogonality) > 1e-6:
-            raise ValueError("measured_tip_rotation: must be finite rotation matrices (R^T R = I to 1e-6)")
+        require_rotations(rotation, "measured_tip_rotation")
         if rotation_std is None:
             raise ValueError("rotation_std: needed with measured_tip_rotation (rad)")
     if estimate_moment is None:

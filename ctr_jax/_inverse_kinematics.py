@@ -40,8 +40,8 @@ from ._robot import Robot
 from ._rotation import skew_vee
 from ._shooting import ShootingSolver, solve_traced
 from ._small_linalg import solve as small_solve
-from ._sweep import blank_invalid, chunked, flatten_loads, load_batch_shape, sweep
-from ._validation import as_float_array
+from ._sweep import blank_invalid, chunked, flatten_loads, load_batch_shape, sweep, take_elements
+from ._validation import as_float_array, require_rotations
 
 # the penalty on an active constraint's row, relative to the largest curvature of the step's problem
 _ACTIVE_PENALTY = 1e8
@@ -51,10 +51,14 @@ _ACTIVE_SLACK = 1e-10
 # fraction of the largest
 _NULL_SPACE_DAMPING = 1e-8
 _INITIAL_DAMPING = 1e-3
+# iterations per compiled call of the refilling loop (then finished slots take new elements)
+_ITERATIONS_PER_CALL = 4
 # a trial point's warm solve gets this many Newton steps (a near step converges in 2-4; under vmap one
 # slow element holds up the batch): a solve that fails rejects the step, and a smaller one is tried
 _TRIAL_NEWTON_STEPS = 8
 _LARGEST_DAMPING = 1e10
+# default number of slots (elements iterated together) of the Levenberg-Marquardt batch
+_SLOTS = 64
 
 
 class InverseKinematics(eqx.Module):
@@ -118,27 +122,34 @@ def _tip_and_jacobian(robot, q, loads, unknowns, solver):
     return eq, d_position, d_rotation
 
 
-def _residual(position, rotation, d_position, d_rotation, target: _Target, settings: _Settings):
-    """Scaled residual r (3 or 6,) and its Jacobian with respect to the scaled joints."""
-    parts = [(position - target.position) / settings.length]
-    rows = [d_position / settings.length]
-    if target.rotation is not None:
-        weight = settings.orientation_weight / settings.length
-        parts.append(weight * skew_vee(rotation @ target.rotation.T))
-        rows.append(weight * rotation_vector_rates(target.rotation, d_rotation))
-    return jnp.concatenate(parts), jnp.concatenate(rows) * settings.scale
+def _residual(position, rotation, d_position, d_rotation, target_position, target_rotation, length,
+              orientation_weight, scale):
+    """Scaled residual r (3 or 6,): position error in units of `length` (m), orientation error
+    (rotation vector, rad) times `orientation_weight` / `length` (m per rad / m); and its Jacobian
+    with respect to the scaled joints (joint units per scaled unit: `scale`)."""
+    parts = [(position - target_position) / length]
+    rows = [d_position / length]
+    if target_rotation is not None:
+        weight = orientation_weight / length
+        parts.append(weight * skew_vee(rotation @ target_rotation.T))
+        rows.append(weight * rotation_vector_rates(target_rotation, d_rotation))
+    return jnp.concatenate(parts), jnp.concatenate(rows) * scale
 
 
 class _State(eqx.Module):
+    """One slot of the Levenberg-Marquardt batch (a target's attempt from one start)."""
+
     q: Array  # joints (m, rad)
-    unknowns: Array
+    unknowns: Array  # the shooting unknowns (N m) of the equilibrium at q
     residual: Array
     jacobian: Array
     damping: Array
     pull: Array
     growth: Array
+    curvature: Array  # the largest diagonal entry of J^T J at the start (the damping's unit)
     num_steps: Array
     done: Array
+    fresh: Array  # not started: the next iteration evaluates the start instead of taking a step
 
 
 def _evaluate(robot, loads, q, unknowns, fallback_q, target, settings):
@@ -150,7 +161,8 @@ def _evaluate(robot, loads, q, unknowns, fallback_q, target, settings):
     root = jnp.where(ok, found.shooting_unknowns, unknowns)
     used = jnp.where(ok, q, fallback_q)
     eq, d_position, d_rotation = _tip_and_jacobian(robot, used, loads, root, settings.search_solver)
-    residual, jacobian = _residual(eq.tip_position, eq.tip_rotation, d_position, d_rotation, target, settings)
+    residual, jacobian = _residual(eq.tip_position, eq.tip_rotation, d_position, d_rotation, target.position,
+                                   target.rotation, settings.length, settings.orientation_weight, settings.scale)
     ok = ok & jnp.all(jnp.isfinite(residual)) & jnp.all(jnp.isfinite(jacobian))
     return ok, root, residual, jnp.where(jnp.isfinite(jacobian), jacobian, 0.0)
 
@@ -161,12 +173,21 @@ def _angle_between(rotation, other):
     return jnp.arccos(jnp.clip(cosine, -1.0, 1.0))
 
 
+def _within(position_error, orientation_error, settings: _Settings):
+    """Position error (m) and orientation error (rad, None without an orientation target) within tolerance."""
+    ok = position_error <= settings.position_tolerance
+    if orientation_error is None:
+        return ok
+    return ok & (orientation_error <= settings.orientation_tolerance)
+
+
 def _within_tolerance(residual, target: _Target, settings: _Settings):
-    position_ok = jnp.linalg.norm(residual[:3]) * settings.length <= settings.position_tolerance
-    if target.rotation is None:
-        return position_ok
-    angle = jnp.linalg.norm(residual[3:]) * settings.length / settings.orientation_weight
-    return position_ok & (angle <= settings.orientation_tolerance)
+    """`_within` for a scaled residual (the orientation part: the rotation vector's sine-of-angle
+    length, equal to the angle to first order)."""
+    orientation_error = None
+    if target.rotation is not None:
+        orientation_error = jnp.linalg.norm(residual[3:]) * settings.length / settings.orientation_weight
+    return _within(jnp.linalg.norm(residual[:3]) * settings.length, orientation_error, settings)
 
 
 def constrained_step(jacobian, residual, damping, reference, q, feasible: FeasibleJoints, scale):
@@ -198,51 +219,67 @@ def constrained_step(jacobian, residual, damping, reference, q, feasible: Feasib
     return step(held)
 
 
-def _iterate(robot, loads, target: _Target, settings: _Settings) -> _State:
+def _iteration(robot, loads, target: _Target, settings: _Settings, s: _State) -> _State:
+    """One Levenberg-Marquardt iteration (a fresh slot: the evaluation of its start instead)."""
+    dtype = s.q.dtype
     q0 = settings.feasible.clamp(target.start)  # a start outside the limits: solved at the nearest point within
-    ok0, root0, r0, j0 = _evaluate(robot, loads, q0, target.unknowns, q0, target, settings)
-    dtype = q0.dtype
-    scale0 = jnp.maximum(jnp.max(jnp.diag(j0.T @ j0)), jnp.finfo(dtype).tiny)
-    state = _State(q=q0, unknowns=root0, residual=r0, jacobian=j0, damping=_INITIAL_DAMPING * scale0,
-                   pull=jnp.asarray(settings.pull, dtype), growth=jnp.asarray(2.0, dtype), num_steps=jnp.array(0),
-                   done=jnp.logical_not(ok0) | _within_tolerance(r0, target, settings))
+    d = constrained_step(s.jacobian, s.residual, s.damping, s.pull * (q0 - s.q) / settings.scale, s.q,
+                         settings.feasible, settings.scale)
+    d = jnp.where(jnp.all(jnp.isfinite(d)), d, 0.0)
+    q_new = jnp.where(s.fresh, q0, settings.feasible.clamp(s.q + d * settings.scale))
+    ok, root, r_new, j_new = _evaluate(robot, loads, q_new, jnp.where(s.fresh, target.unknowns, s.unknowns),
+                                       jnp.where(s.fresh, q0, s.q), target, settings)
+    start_curvature = jnp.maximum(jnp.max(jnp.diag(j_new.T @ j_new)), jnp.finfo(dtype).tiny)
+    started = _State(q=q0, unknowns=root, residual=r_new, jacobian=j_new, damping=_INITIAL_DAMPING * start_curvature,
+                     pull=jnp.asarray(settings.pull, dtype), growth=jnp.asarray(2.0, dtype),
+                     curvature=start_curvature, num_steps=s.num_steps, fresh=jnp.array(False),
+                     done=jnp.logical_not(ok) | _within_tolerance(r_new, target, settings))
 
-    def body(s: _State) -> _State:
-        d = constrained_step(s.jacobian, s.residual, s.damping, s.pull * (q0 - s.q) / settings.scale, s.q,
-                             settings.feasible, settings.scale)
-        d = jnp.where(jnp.all(jnp.isfinite(d)), d, 0.0)
-        q_new = settings.feasible.clamp(s.q + d * settings.scale)
-        ok, root, r_new, j_new = _evaluate(robot, loads, q_new, s.unknowns, s.q, target, settings)
-        taken = (q_new - s.q) / settings.scale
-        cost = 0.5 * jnp.sum(s.residual**2)
-        new_cost = 0.5 * jnp.sum(r_new**2)
-        predicted = cost - 0.5 * jnp.sum((s.residual + s.jacobian @ taken) ** 2)
-        ratio = (cost - new_cost) / jnp.maximum(predicted, jnp.finfo(dtype).tiny)
-        accept = ok & (new_cost < cost) & (ratio > 1e-4)
-        damping = jnp.where(accept, s.damping * jnp.maximum(1 / 3, 1 - (2 * ratio - 1) ** 3), s.damping * s.growth)
-        damping = jnp.minimum(damping, 2 * _LARGEST_DAMPING * scale0)  # finite (the loop stops above the largest)
-        growth = jnp.where(accept, 2.0, jnp.minimum(2.0 * s.growth, 1e3))
-        pull = jnp.where(accept, jnp.minimum(settings.pull, 2 * s.pull), 0.5 * s.pull)
-        pick = lambda a, b: jnp.where(accept, a, b)  # noqa: E731
-        residual = pick(r_new, s.residual)
-        stalled = (damping > _LARGEST_DAMPING * scale0) | (jnp.max(jnp.abs(taken)) < 1e-14) & ~accept
-        new = _State(q=pick(q_new, s.q), unknowns=pick(root, s.unknowns), residual=residual,
+    taken = (q_new - s.q) / settings.scale
+    cost = 0.5 * jnp.sum(s.residual**2)
+    new_cost = 0.5 * jnp.sum(r_new**2)
+    predicted = cost - 0.5 * jnp.sum((s.residual + s.jacobian @ taken) ** 2)
+    ratio = (cost - new_cost) / jnp.maximum(predicted, jnp.finfo(dtype).tiny)
+    accept = ok & (new_cost < cost) & (ratio > 1e-4)
+    damping = jnp.where(accept, s.damping * jnp.maximum(1 / 3, 1 - (2 * ratio - 1) ** 3), s.damping * s.growth)
+    damping = jnp.minimum(damping, 2 * _LARGEST_DAMPING * s.curvature)  # finite (the loop stops above the largest)
+    growth = jnp.where(accept, 2.0, jnp.minimum(2.0 * s.growth, 1e3))
+    pull = jnp.where(accept, jnp.minimum(settings.pull, 2 * s.pull), 0.5 * s.pull)
+    pick = lambda a, b: jnp.where(accept, a, b)  # noqa: E731
+    residual = pick(r_new, s.residual)
+    stalled = (damping > _LARGEST_DAMPING * s.curvature) | (jnp.max(jnp.abs(taken)) < 1e-14) & ~accept
+    stepped = _State(q=pick(q_new, s.q), unknowns=pick(root, s.unknowns), residual=residual,
                      jacobian=pick(j_new, s.jacobian), damping=damping, pull=pull, growth=growth,
-                     num_steps=s.num_steps + 1, done=_within_tolerance(residual, target, settings) | stalled)
-        # under vmap the loop runs on for elements already done: keep them as they are
-        return jax.tree_util.tree_map(lambda a, b: jnp.where(s.done, b, a), new, s)
-
-    def running(s: _State):
-        return jnp.logical_not(s.done) & (s.num_steps < settings.max_steps)
-
-    return jax.lax.while_loop(running, body, state)
+                     curvature=s.curvature, num_steps=s.num_steps + 1, fresh=jnp.array(False),
+                     done=_within_tolerance(residual, target, settings) | stalled)
+    new = jax.tree_util.tree_map(lambda a, b: jnp.where(s.fresh, a, b), started, stepped)
+    # under vmap the loop runs on for elements already done: keep them as they are
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(s.done, b, a), new, s)
 
 
-def _solve_one(robot, loads, target: _Target, settings: _Settings):
+@eqx.filter_jit
+def _advance_batch(robot, loads, target, state, settings, iterations):
+    """At most `iterations` (traced int) iterations of every slot; a slot stops when done or at
+    `settings.max_steps` steps."""
+
+    def one(lo, t, s):
+        def running(carry):
+            s, k = carry
+            return jnp.logical_not(s.done) & (s.num_steps < settings.max_steps) & (k < iterations)
+
+        def body(carry):
+            s, k = carry
+            return _iteration(robot, lo, t, settings, s), k + 1
+
+        return jax.lax.while_loop(running, body, (s, jnp.array(0)))[0]
+
+    return jax.vmap(one)(loads, target, state)
+
+
+def _finish_one(robot, loads, target: _Target, q, unknowns, num_steps, settings: _Settings):
+    """The answer of one attempt: the stability-tested equilibrium at the final joints, the errors."""
     n = robot.num_tubes
-    final = _iterate(robot, loads, target, settings)
-    q = final.q
-    eq = solve_traced(robot, Joints(q[:n], q[n:]), loads, settings.check_solver, final.unknowns,
+    eq = solve_traced(robot, Joints(q[:n], q[n:]), loads, settings.check_solver, unknowns,
                       settings.samples, False, stabilise=False, known_root=True, checked=True)[0]
     # unbounded rotations: the equivalent angle (whole turns) nearest the start, the same shape
     feasible = settings.feasible
@@ -257,17 +294,58 @@ def _solve_one(robot, loads, target: _Target, settings: _Settings):
     else:
         orientation_error = _angle_between(eq.tip_rotation, target.rotation)
     stable = eq.stable & (eq.margin > settings.min_margin)
-    within = position_error <= settings.position_tolerance
-    if target.rotation is not None:
-        within = within & (orientation_error <= settings.orientation_tolerance)
+    within = _within(position_error, None if target.rotation is None else orientation_error, settings)
     converged = within & eq.converged & stable & jnp.all(jnp.isfinite(target.unknowns))
     return dict(q=q, equilibrium=eq, position_error=position_error, orientation_error=orientation_error,
-                converged=converged, stable=stable, num_steps=final.num_steps)
+                converged=converged, stable=stable, num_steps=num_steps)
 
 
 @eqx.filter_jit
-def _solve_batch(robot, loads, target, settings):
-    return jax.vmap(lambda lo, t: _solve_one(robot, lo, t, settings))(loads, target)
+def _finish_batch(robot, loads, target, q, unknowns, num_steps, settings):
+    return jax.vmap(lambda lo, t, qi, u, k: _finish_one(robot, lo, t, qi, u, k, settings))(
+        loads, target, q, unknowns, num_steps)
+
+
+def _blank_states(slots: int, num_joints: int, num_unknowns: int, num_residuals: int, dtype) -> _State:
+    """Idle slots (done, nothing to compute), as numpy arrays to be refilled."""
+    zeros = lambda *shape: np.zeros((slots, *shape), dtype)  # noqa: E731
+    return _State(q=zeros(num_joints), unknowns=zeros(num_unknowns), residual=zeros(num_residuals),
+                  jacobian=zeros(num_residuals, num_joints), damping=zeros(), pull=zeros(), growth=zeros(),
+                  curvature=np.ones(slots, dtype), num_steps=np.zeros(slots, np.int32), done=np.ones(slots, bool),
+                  fresh=np.zeros(slots, bool))
+
+
+def _levenberg_marquardt(robot, loads, target: _Target, count: int, settings: _Settings, slots: int):
+    """Levenberg-Marquardt for `count` elements through `slots` slots: each call iterates every slot
+    at most `_ITERATIONS_PER_CALL` times, and the slots whose element finished take the next ones
+    (a batch does not wait for its slowest element). Returns the results of `_finish_one`, numpy."""
+    n = robot.num_tubes
+    dtype = target.start.dtype
+    state = _blank_states(slots, 2 * n, n + 2, 3 if target.rotation is None else 6, dtype)
+    slot_element = np.full(slots, -1)
+    next_element = 0
+    q = np.zeros((count, 2 * n), dtype)
+    unknowns = np.zeros((count, n + 2), dtype)
+    num_steps = np.zeros(count, np.int32)
+    while True:
+        empty = np.flatnonzero(slot_element < 0)[: count - next_element]
+        slot_element[empty] = np.arange(next_element, next_element + empty.size)
+        next_element += empty.size
+        state.fresh[empty], state.done[empty], state.num_steps[empty] = True, False, 0
+        active = slot_element >= 0
+        if not active.any():
+            break
+        inputs = take_elements((loads, target), np.maximum(slot_element, 0))
+        state = jax.tree_util.tree_map(np.array, _advance_batch(robot, *inputs, state, settings,
+                                                                _ITERATIONS_PER_CALL))
+        finished = active & (state.done | (state.num_steps >= settings.max_steps)) & ~state.fresh
+        element = slot_element[finished]
+        q[element], unknowns[element], num_steps[element] = (state.q[finished], state.unknowns[finished],
+                                                             state.num_steps[finished])
+        slot_element[finished] = -1
+        state.done[finished] = True
+    return chunked(lambda lo, t, qi, u, k: _finish_batch(robot, lo, t, qi, u, k, settings),
+                   (loads, target, q, unknowns, num_steps), count, slots, None, lambda _: None)
 
 
 class SeedTable(eqx.Module):
@@ -337,12 +415,6 @@ def _target_array(value, name: str, event_shape):
     if not bool(jnp.all(jnp.isfinite(array))):
         raise ValueError(f"{name}: must be finite (no NaN or infinity)")
     return array
-
-
-def _check_rotations(rotation, name: str):
-    orthogonality = jnp.max(jnp.abs(jnp.swapaxes(rotation, -1, -2) @ rotation - jnp.eye(3)))
-    if float(orthogonality) > 1e-6 or float(jnp.min(jnp.linalg.det(rotation.reshape(-1, 3, 3)))) < 0:
-        raise ValueError(f"{name}: must be rotation matrices (R^T R = I to 1e-6, det R = +1)")
 
 
 def _settings(robot, feasible, solver, orientation_weight, position_tolerance, orientation_tolerance, min_margin,
@@ -426,7 +498,7 @@ def inverse_kinematics(
     rotation = None
     if target_orientation is not None:
         rotation = _target_array(target_orientation, "target_orientation", (3, 3))
-        _check_rotations(rotation, "target_orientation")
+        require_rotations(rotation, "target_orientation")
     if max_attempts < 1:
         raise ValueError(f"max_attempts: must be >= 1, got {max_attempts}")
     feasible = feasible_joints(robot, limits)
@@ -494,9 +566,8 @@ def inverse_kinematics(
             continue
         stand_in = np.where(usable, np.arange(todo.size), np.flatnonzero(usable)[0])
         target, sub_loads = jax.tree_util.tree_map(lambda x: x[stand_in], (target, sub_loads))
-        chunk = min(total, chunk_size or 256)  # one shape for every attempt: one compilation
-        out = chunked(lambda lo, t: _solve_batch(robot, lo, t, settings), (sub_loads, target), todo.size, chunk,
-                      None, lambda _: None)
+        slots = min(total, chunk_size or _SLOTS)  # one shape for every attempt: one compilation
+        out = _levenberg_marquardt(robot, sub_loads, target, todo.size, settings, slots)
         out = blank_invalid(out, ~usable)
         out["attempt"] = np.full(todo.size, attempt)
         best = _merge(best, out, todo, total)
@@ -598,12 +669,8 @@ def ik_step(
     q = jnp.concatenate([joints.translation, joints.rotation])
     root = jnp.where(jnp.all(jnp.isfinite(eq.shooting_unknowns)), eq.shooting_unknowns, 0.0)
     _, d_position, d_rotation = _tip_and_jacobian(robot, q, loads, root, dataclasses.replace(solver, stability="off"))
-    target = _Target(position=position, rotation=rotation, start=q, unknowns=root)
-    settings_like = _Settings(feasible=feasible, scale=scale, length=length, orientation_weight=weight,
-                              position_tolerance=0.0, orientation_tolerance=0.0, min_margin=0.0,
-                              pull=jnp.zeros((), dtype), search_solver=solver, check_solver=solver, samples="tip",
-                              max_steps=1)
-    residual, jacobian = _residual(eq.tip_position, eq.tip_rotation, d_position, d_rotation, target, settings_like)
+    residual, jacobian = _residual(eq.tip_position, eq.tip_rotation, d_position, d_rotation, position, rotation,
+                                   length, weight, scale)
     jacobian = jnp.where(jnp.isfinite(jacobian), jacobian, 0.0)
     lam = damping * jnp.maximum(jnp.max(jnp.sum(jacobian**2, axis=0)), jnp.finfo(dtype).tiny)
     d = constrained_step(jacobian, residual, lam, jnp.zeros_like(q), q, feasible, scale)

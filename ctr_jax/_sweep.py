@@ -181,7 +181,7 @@ def flatten_loads(loads: Loads, batch_shape) -> Loads:
                        is_leaf=lambda x: x is None)
 
 
-def _take(tree, index):
+def take_elements(tree, index):
     return jax.tree_util.tree_map(lambda x: x[index], tree)
 
 
@@ -280,7 +280,7 @@ def sweep(
                          "element for the reason)")
     if not valid.all():  # solve a valid stand-in in their place, then blank them out
         stand_in = np.where(valid, np.arange(total), np.flatnonzero(valid)[0])
-        flat_joints, flat_loads = _take((flat_joints, flat_loads), stand_in)
+        flat_joints, flat_loads = take_elements((flat_joints, flat_loads), stand_in)
     sharding, num_devices = _sharding(devices)
     chunk = min(total, chunk_size or _default_chunk_size(devices))
     chunk = _multiple_of(chunk, num_devices)
@@ -335,7 +335,7 @@ def chunked(fn, inputs, total, chunk, sharding, advance):
     pieces = []
     for begin in range(0, total, chunk):
         index = np.minimum(np.arange(begin, begin + chunk), total - 1)  # pad with the last element
-        args = _take(inputs, index)
+        args = take_elements(inputs, index)
         if sharding is not None:
             args = jax.device_put(args, sharding)
         out = jax.block_until_ready(fn(*args))
@@ -367,7 +367,7 @@ def _refilling(robot, solver, samples, joints, loads, total, chunk, sharding, pe
         if not active.any():
             break
         cap = np.where(active, np.minimum(per_call, solver.max_newton_steps - used), 0).astype(np.int32)
-        args = (*_take((joints, loads), np.maximum(slot_element, 0)), guess, jacobian, cap)
+        args = (*take_elements((joints, loads), np.maximum(slot_element, 0)), guess, jacobian, cap)
         if sharding is not None:
             args = jax.device_put(args, sharding)
         eq, final = jax.block_until_ready(_solve_slots(robot, args[0], args[1], solver, samples, *args[2:]))
@@ -405,7 +405,7 @@ def _follow_lines(robot, joints, loads, solver, samples):
         return eq, (final if broyden else jnp.zeros((0, 0), eq.shooting_unknowns.dtype))
 
     def line_solve(line_joints, line_loads):
-        first, first_jacobian = solve_one(_take(line_joints, 0), _take(line_loads, 0))
+        first, first_jacobian = solve_one(take_elements(line_joints, 0), take_elements(line_loads, 0))
 
         def step(carry, inputs):
             # predictor: secant through the two previous solutions, else the previous one; a
@@ -420,7 +420,7 @@ def _follow_lines(robot, joints, loads, solver, samples):
                 final = jnp.where(eq.converged & jnp.all(jnp.isfinite(final)), final, jacobian)
             return (eq, previous, final), eq
 
-        rest = _take((line_joints, line_loads), slice(1, None))
+        rest = take_elements((line_joints, line_loads), slice(1, None))
         not_converged = eqx.tree_at(lambda e: e.converged, first, jnp.zeros((), bool))
         _, tail = jax.lax.scan(step, (first, not_converged, first_jacobian), rest)
         return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, tail)
@@ -440,7 +440,7 @@ def _continuation(robot, solver, samples, joints, loads, batch_shape, axis, chun
     pieces = []
     for begin in range(0, num_lines, per_chunk):
         index = np.minimum(np.arange(begin, begin + per_chunk), num_lines - 1)
-        line_joints, line_loads = _take((joints, loads), order[:, index])
+        line_joints, line_loads = take_elements((joints, loads), order[:, index])
         if sharding is not None:  # arrays (length, lines, ...): shard the lines
             line_sharding = NamedSharding(sharding.mesh, PartitionSpec(None, *sharding.spec))
             line_joints, line_loads = jax.device_put((line_joints, line_loads), line_sharding)
@@ -471,7 +471,7 @@ def _retry(eq, start, joints, loads, fn, code, chunk, sharding, failed=None, ext
     size = min(chunk, max(8, 1 << (failed.size - 1).bit_length()))
     if sharding is not None:
         size = _multiple_of(size, sharding.mesh.devices.size)
-    inputs = _take((joints, loads), failed) + (() if extra is None else (extra[failed],))
+    inputs = take_elements((joints, loads), failed) + (() if extra is None else (extra[failed],))
     again = chunked(fn, inputs, failed.size, size, sharding, lambda n: None)
     improved = np.asarray(again.converged)
     if stabilising:

@@ -50,6 +50,17 @@ def require_finite(value, name: str) -> None:
             "must be finite (no NaN or infinity)", value)
 
 
+def require_rotations(rotation, name: str) -> None:
+    """Raise unless concrete `rotation` (..., 3, 3) holds finite proper rotation matrices."""
+    if rotation.shape[-2:] != (3, 3):
+        raise ValueError(f"{name}: expected shape (..., 3, 3), got {rotation.shape}")
+    if not bool(jnp.all(jnp.isfinite(rotation))):
+        raise ValueError(f"{name}: must be finite (no NaN or infinity)")
+    orthogonality = jnp.max(jnp.abs(jnp.swapaxes(rotation, -1, -2) @ rotation - jnp.eye(3)))
+    if float(orthogonality) > 1e-6 or float(jnp.min(jnp.linalg.det(rotation.reshape(-1, 3, 3)))) < 0:
+        raise ValueError(f"{name}: must be rotation matrices (R^T R = I to 1e-6, det R = +1)")
+
+
 def error_if(x, condition, message: str):
     """`eqx.error_if` for checks that must also hold under `jit`/`vmap` (raises at run time)."""
     return eqx.error_if(x, condition, message)

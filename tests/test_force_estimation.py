@@ -141,7 +141,7 @@ def test_estimation_rejects_bad_input():
         ctr.estimate_tip_force(robot, joints, tip, position_std=-1.0)
     with pytest.raises(ValueError, match="rotation_std: needed"):
         ctr.estimate_tip_force(robot, joints, tip, measured_tip_rotation=jnp.eye(3))
-    with pytest.raises(ValueError, match="measured_tip_rotation: must be finite rotation"):
+    with pytest.raises(ValueError, match="measured_tip_rotation: must be rotation matrices"):
         ctr.estimate_tip_force(robot, joints, tip, measured_tip_rotation=2 * jnp.eye(3), rotation_std=1e-3)
     with pytest.raises(ValueError, match="estimate_moment: a tip moment cannot be estimated"):
         ctr.estimate_tip_force(robot, joints, tip, estimate_moment=True)
