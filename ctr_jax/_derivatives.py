@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from ._equilibrium import Equilibrium
 from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
@@ -26,15 +27,16 @@ from ._shooting import ShootingSolver, solve
 from ._validation import is_concrete
 
 
-def _root_first(robot, joints, loads, solver):
+def _root_first(robot, joints, loads, solver, guess=None):
     """For concrete inputs with `stability="ensure"`: solve eagerly first (the energy descent is then
     compiled only where the root needs it) and differentiate at that equilibrium with the test only,
     warm-started from it, so that the derivative's program carries no descent (half the compile
-    time). Returns (solver, guess), or (None, None) when that solve did not converge (result NaN);
-    traced inputs: `solver` unchanged and no guess (the descent is part of the traced program)."""
-    if solver.stability != "ensure" or not is_concrete(robot, joints, loads):
-        return solver, None
-    root = solve(robot, joints, loads, solver=solver, samples="tip")
+    time); that first solve starts from `guess` (a warm start: an `Equilibrium`, unknowns or None).
+    Returns (solver, guess), or (None, None) when that solve did not converge (result NaN); traced
+    inputs: `solver` and `guess` unchanged (the descent is part of the traced program)."""
+    if solver.stability != "ensure" or not is_concrete(robot, joints, loads, guess):
+        return solver, guess
+    root = solve(robot, joints, loads, solver=solver, samples="tip", guess=guess)
     if not bool(root.converged):
         return None, None
     return dataclasses.replace(solver, stability="check"), root.shooting_unknowns
@@ -57,17 +59,20 @@ def _tip_pose_jacobian(pose_fn, x) -> Float[Array, "6 K"]:
 
 
 def jacobian(
-    robot: Robot, joints: Joints, loads: Loads | None = None, *, solver: ShootingSolver = ShootingSolver()
+    robot: Robot, joints: Joints, loads: Loads | None = None, *, solver: ShootingSolver = ShootingSolver(),
+    guess: Equilibrium | Array | None = None,
 ) -> Float[Array, "6 2N"]:
     """Tip Jacobian (6, 2N): columns (delta beta_1..N, delta alpha_1..N) (m, rad) to rows
     (delta p (m), delta phi (rad)) in the world frame, with the loads fixed in the world frame.
 
-    Batch with `jax.vmap`. NaN where the solve did not converge.
+    `guess`: warm start of the solve, as in `ctr.solve` (in a control loop: the previous
+    equilibrium; with `solver.stability="off"` the cheapest warm Jacobian). Batch with `jax.vmap`.
+    NaN where the solve did not converge.
     """
     loads = Loads() if loads is None else loads
     n = robot.num_tubes
     q = jnp.concatenate([joints.translation, joints.rotation])
-    solver, guess = _root_first(robot, joints, loads, solver)
+    solver, guess = _root_first(robot, joints, loads, solver, guess)
     if solver is None:
         return jnp.full((6, 2 * n), jnp.nan, q.dtype)
 
@@ -78,17 +83,19 @@ def jacobian(
 
 
 def compliance(
-    robot: Robot, joints: Joints, loads: Loads | None = None, *, solver: ShootingSolver = ShootingSolver()
+    robot: Robot, joints: Joints, loads: Loads | None = None, *, solver: ShootingSolver = ShootingSolver(),
+    guess: Equilibrium | Array | None = None,
 ) -> Float[Array, "6 6"]:
     """Tip compliance (6, 6): a change of the tip wrench (delta F (N), delta M (N m)), world frame,
     to the tip pose change (delta p (m), delta phi (rad)), world frame, at the equilibrium under
     `loads`. With zero tip moment the matrix is symmetric (Maxwell-Betti reciprocity); the axial
     translational compliance of a straight robot is zero (inextensible rods).
 
-    Batch with `jax.vmap`. NaN where the solve did not converge.
+    `guess`: warm start of the solve, as in `ctr.solve`. Batch with `jax.vmap`. NaN where the solve
+    did not converge.
     """
     loads = Loads() if loads is None else loads
-    solver, guess = _root_first(robot, joints, loads, solver)
+    solver, guess = _root_first(robot, joints, loads, solver, guess)
     if solver is None:
         return jnp.full((6, 6), jnp.nan, loads.tip_force.dtype)
 

@@ -82,6 +82,10 @@ def test_jacobian_matches_finite_differences(name, make_robot, translation, rota
     expected = np.concatenate([fd_position, fd_rotation])
     scale = np.max(np.abs(expected), axis=0, keepdims=True)
     assert np.max(np.abs(jac - expected) / scale) < 1e-5
+    # warm-started (a control loop's previous equilibrium, here slightly off the root): the same Jacobian
+    near = base.shooting_unknowns * 1.01
+    warm = np.asarray(ctr.jacobian(robot, joints, loads, solver=TIGHT, guess=near))
+    np.testing.assert_allclose(warm, jac, rtol=1e-8, atol=1e-10 * np.max(np.abs(jac)))
 
 
 def test_rotating_all_tubes_together_is_a_rigid_rotation_about_z():
