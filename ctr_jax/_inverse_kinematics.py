@@ -45,7 +45,8 @@ from ._validation import as_float_array, require_rotations
 
 # the penalty on an active constraint's row, relative to the largest curvature of the step's problem
 _ACTIVE_PENALTY = 1e8
-# a constraint with less slack than this (m or rad) counts as active
+# a constraint with less slack than this (m or rad) counts as active; a step that crosses one by more
+# than this holds it
 _ACTIVE_SLACK = 1e-10
 # the null-space projection of the secondary objective damps directions with curvature above this
 # fraction of the largest
@@ -190,14 +191,20 @@ def _within_tolerance(residual, target: _Target, settings: _Settings):
     return _within(jnp.linalg.norm(residual[:3]) * settings.length, orientation_error, settings)
 
 
-def constrained_step(jacobian, residual, damping, reference, q, feasible: FeasibleJoints, scale):
+def constrained_step(jacobian, residual, damping, reference, q, feasible: FeasibleJoints, scale,
+                     hold_crossed: bool = False):
     """The step d on the scaled joints (dq = scale d) at joints q: the damped least-squares step
     argmin |r + J d|^2 + damping |d|^2, plus `reference` projected onto the null space of J (what
-    moves along the solutions without changing the tip to first order). Active constraints that the
-    step would violate are held (heavily penalised rows)."""
-    rows = feasible.rows * scale  # constraints on the scaled joints
-    slack = feasible.bounds - feasible.rows @ q
-    active_now = slack <= _ACTIVE_SLACK
+    moves along the solutions without changing the tip to first order). The constraints the step
+    would violate are held (heavily penalised rows) and the step solved again: with
+    `hold_crossed=False` those already active (held where they are; the caller clamps what else
+    the step crosses), with `hold_crossed=True` every constraint the step would cross (held on its
+    boundary, so the other joints make up for it: a control loop does not alternate between a
+    clipped and a held step when it meets a limit)."""
+    rows = feasible.rows * scale  # constraints on the scaled joints: rows @ d <= slack
+    slack = jnp.maximum(feasible.bounds - feasible.rows @ q, 0.0)
+    candidate = jnp.ones(slack.shape, bool) if hold_crossed else slack <= _ACTIVE_SLACK
+    target = slack if hold_crossed else jnp.zeros_like(slack)
     normal = jacobian.T @ jacobian
     size = normal.shape[0]
     largest = jnp.max(jnp.diag(normal))
@@ -207,15 +214,16 @@ def constrained_step(jacobian, residual, damping, reference, q, feasible: Feasib
     def step(held):
         weighted = rows * held[:, None]
         held_normal = normal + penalty * weighted.T @ weighted
-        least_squares = small_solve(held_normal + damping * jnp.eye(size), -jacobian.T @ residual)
+        right = -jacobian.T @ residual + penalty * weighted.T @ (target * held)
+        least_squares = small_solve(held_normal + damping * jnp.eye(size), right)
         # (A + eps)^-1 eps v: v's part in the null space of J (the row space is damped out)
         null = tiny * small_solve(held_normal + tiny * jnp.eye(size), reference)
         return least_squares + null
 
-    held = jnp.zeros_like(active_now)
+    held = jnp.zeros(slack.shape, bool)
     for _ in range(3):
         d = step(held)
-        held = held | (active_now & (rows @ d > 0))
+        held = held | (candidate & (rows @ d > target + _ACTIVE_SLACK))
     return step(held)
 
 
@@ -643,9 +651,10 @@ def ik_step(
     Solves the equilibrium at `joints` warm from `guess` (the previous call's `equilibrium`, or its
     shooting unknowns), takes the tip Jacobian there (exact, implicit) and returns the joints of one
     damped least-squares step towards `target_position` (m, world; `target_orientation` optional),
-    with the active joint limits held and the rest clamped. `damping` is relative to the largest
-    diagonal entry of J^T J (scaled joints: translations in units of the longest tube length,
-    rotations in rad); `gain` scales the step; `max_step` caps its largest scaled component.
+    with every joint limit the step would cross held on its boundary (the other joints make up for
+    it). `damping` is relative to the largest diagonal entry of J^T J (scaled joints: translations
+    in units of the longest tube length, rotations in rad); `gain` scales the step; `max_step` caps
+    its largest scaled component.
 
     Unbatched and jittable (`jax.jit(ctr.ik_step)` with static `solver`): no Python in the hot
     path, no recompilation between calls with the same shapes; batch with `jax.vmap`.
@@ -673,7 +682,7 @@ def ik_step(
                                    length, weight, scale)
     jacobian = jnp.where(jnp.isfinite(jacobian), jacobian, 0.0)
     lam = damping * jnp.maximum(jnp.max(jnp.sum(jacobian**2, axis=0)), jnp.finfo(dtype).tiny)
-    d = constrained_step(jacobian, residual, lam, jnp.zeros_like(q), q, feasible, scale)
+    d = constrained_step(jacobian, residual, lam, jnp.zeros_like(q), q, feasible, scale, hold_crossed=True)
     d = gain * d * jnp.minimum(1.0, max_step / jnp.maximum(jnp.max(jnp.abs(d)), jnp.finfo(dtype).tiny))
     ok = eq.converged & jnp.all(jnp.isfinite(d))
     q_new = jnp.where(ok, feasible.clamp(q + d * scale), q)

@@ -3,7 +3,8 @@
 Workload (issue 7): the paper's Table 1 robot, random base rotations with relative angle within
 +/-120 deg, random tip forces up to 2 N, cold starts; the same with continuation along a grid axis;
 a 3-tube robot with staggered transitions (and whether Broyden and Newton end on the same stable
-equilibrium there); one solve; the SciPy implementation of the same model
+equilibrium there), and inverse kinematics there under a 0.5 N tip force next to the forward sweep of
+the same joints; one solve; the SciPy implementation of the same model
 (`ctr_jax.scipy_reference`) as the baseline, measured in the same run. Compile time and steady
 state are timed separately, outputs blocked with `jax.block_until_ready`.
 
@@ -16,7 +17,7 @@ within the COMET dataset's range as in `experiments/stability_cost.py`), unloade
     python experiments/benchmark.py                   # float64, CPU, all figures
     python experiments/benchmark.py --devices 2       # shard batches over 2 host devices (cores)
     python experiments/benchmark.py --batch 1000000 --chunk 262144   # on a GPU
-    python experiments/benchmark.py --batch 256 --soft 32 --scipy-count 1   # smoke run (minutes of compiling)
+    python experiments/benchmark.py --batch 256 --soft 32 --scipy-count 1 --ik 32 --ik-table 64   # smoke run
 """
 
 from __future__ import annotations
@@ -52,6 +53,8 @@ def main() -> None:
     parser.add_argument("--scipy-count", type=int, default=5)
     parser.add_argument("--soft", type=int, default=200,
                         help="comet_nylon random configurations for the stability-cost rows")
+    parser.add_argument("--ik", type=int, default=200, help="random joints whose stable tips are the IK targets")
+    parser.add_argument("--ik-table", type=int, default=256, help="IK seed table entries")
     args = parser.parse_args()
     if args.devices > 1:
         os.environ["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={args.devices}"
@@ -274,6 +277,31 @@ def main() -> None:
           f"{np.sum(same3 & stable3) / max(1, np.sum(both3)):.2%} ({np.mean(same3 & stable3):.2%} of all); "
           f"{int(np.sum(differ3))} on different equilibria ({int(np.sum(differ3 & stable3))} of them both stable; "
           f"tips apart median {np.median(apart[differ3]) * 1e3 if differ3.any() else 0.0:.2f} mm)")
+
+    # inverse kinematics (issue 13) on the same robot, against the forward sweep of the same joints
+    ik_solver = dataclasses.replace(three_fast, method="newton")
+    ik_count = min(args.ik, args.batch)
+    ik_loads = ctr.Loads(tip_force=jnp.asarray([0.0, 0.5, 0.0], dtype))
+    ik_joints = jax.tree_util.tree_map(lambda x: x[:ik_count], joints3)
+    forward = [ctr.sweep(three, ik_joints, ik_loads, solver=ik_solver, chunk_size=chunk, progress=False,
+                         devices=devices) for _ in range(2)][1]
+    targets = np.asarray(forward.equilibrium.tip_position)[np.asarray(forward.stable)]
+    limits = ctr.JointLimits(translation_min=-0.8 * np.asarray(three.lengths))
+    table = ctr.ik_seed_table(three, ik_loads, limits=limits, count=args.ik_table, solver=ik_solver, seed=1)
+    ik_seconds = []
+    for _ in range(2):
+        start = time.perf_counter()
+        ik = jax.block_until_ready(ctr.inverse_kinematics(three, targets, ik_loads, limits=limits, solver=ik_solver,
+                                                          table=table))
+        ik_seconds.append(time.perf_counter() - start)
+    ik_rate, forward_rate = targets.shape[0] / ik_seconds[1], ik_count / forward.seconds
+    reached = np.asarray(ik.converged) & (np.asarray(ik.position_error) <= 1e-5) & np.asarray(ik.stable)
+    print(f"inverse kinematics, 3 tubes, 0.5 N tip force ({ik_solver.num_steps} steps, newton, stability="
+          f"{ik_solver.stability}): {targets.shape[0]} targets (tips of the stable ones of {ik_count} random joints), "
+          f"seed table {table.joints.shape[0]} entries: first call {ik_seconds[0]:.1f} s, steady state "
+          f"{ik_seconds[1]:.1f} s = {ik_rate:,.1f} targets/s; forward sweep of the same joints {forward_rate:,.0f} "
+          f"equilibria/s; ratio {ik_rate / forward_rate:.3f} (issue 13 asks >= 0.05); within 0.01 mm on stable "
+          f"equilibria {reached.mean():.2%}")
 
     # cost of the stability verdict on a soft robot (issue 15): comet_nylon at random joints, unloaded
     soft = ctr.load_robot("comet_nylon")

@@ -15,6 +15,38 @@ TOLERANCE = 1e-6  # m: the IK's default position tolerance
 
 
 
+def test_constrained_step_holds_what_it_would_cross_on_the_boundary():
+    """The real-time step's constraint handling (hold_crossed=True): no constraint violated, the
+    crossed ones met exactly, and the step is the damped least-squares optimum on that face (KKT)."""
+    from ctr_jax._inverse_kinematics import constrained_step
+
+    robot = three_tube_robot()
+    limits = ctr.JointLimits(rotation_min=-1.0, rotation_max=1.0)
+    feasible = feasible_joints(robot, limits)
+    q = jnp.asarray([-0.01, -0.03, -0.05, 0.9, 0.0, -0.5])  # near the rotation bound of tube 0
+    scale = jnp.asarray([0.25] * 3 + [1.0] * 3)
+    rng = np.random.default_rng(3)
+    jacobian = jnp.asarray(rng.normal(size=(3, 6)))
+    want = jnp.asarray([0.0, 0.0, 0.0, 0.5, 0.1, 0.0])  # a move that crosses alpha_0 <= 1
+    residual = -jacobian @ want
+    damping = 1e-6
+    d = np.asarray(constrained_step(jacobian, residual, damping, jnp.zeros(6), q, feasible, scale, hold_crossed=True))
+    rows = np.asarray(feasible.rows) * np.asarray(scale)
+    slack = np.asarray(feasible.bounds) - np.asarray(feasible.rows) @ np.asarray(q)
+    assert np.all(rows @ d <= slack + 1e-7)
+    held = np.abs(rows @ d - slack) < 1e-7
+    assert held.any()  # the crossed bound is met exactly
+    # KKT of min |r + J d|^2 + damping |d|^2 subject to the held rows as equalities
+    a, r = np.asarray(jacobian), np.asarray(residual)
+    c = rows[held]
+    kkt = np.block([[a.T @ a + damping * np.eye(6), c.T], [c, np.zeros((c.shape[0], c.shape[0]))]])
+    expected = np.linalg.solve(kkt, np.concatenate([-a.T @ r, slack[held]]))[:6]
+    np.testing.assert_allclose(d, expected, atol=1e-6)
+    # without hold_crossed only constraints already active are held: this step crosses the bound
+    free = np.asarray(constrained_step(jacobian, residual, damping, jnp.zeros(6), q, feasible, scale))
+    assert np.any(rows @ free > slack + 1e-6)
+
+
 def test_feasible_set_is_the_nesting_rules_plus_the_limits():
     robot = three_tube_robot()
     limits = ctr.JointLimits(translation_min=[-0.05, -0.12, -0.2], translation_max=[0.0, -0.01, -0.02],
