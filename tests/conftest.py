@@ -1,7 +1,20 @@
+import os
+import pathlib
+
 import jax
 import pytest
 
 jax.config.update("jax_enable_x64", True)
+
+# JAX's persistent compilation cache, shared by the test modules and the pytest-xdist workers: the
+# same solver programs are compiled by many modules (and again after each module's cache release
+# below), and compilation dominates the suite's time. Programs with host callbacks (traced checks)
+# are not cached, so those still compile. CTR_JAX_TEST_CACHE=off turns it off.
+_TEST_CACHE = os.environ.get("CTR_JAX_TEST_CACHE", str(pathlib.Path(__file__).parent.parent / ".pytest_cache" / "jax"))
+if _TEST_CACHE.strip().lower() not in ("off", "0", "none", ""):
+    jax.config.update("jax_compilation_cache_dir", _TEST_CACHE)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
 @pytest.fixture(autouse=True, scope="module")
