@@ -9,10 +9,12 @@ equilibria continuously.
 - Joint limits (`ctr.JointLimits` plus the nesting rules, `_joint_limits.py`): the step is solved with
   the active constraints it would violate held as equalities, and what remains is clamped into the
   feasible set; every iterate is feasible (no clipping of the answer after the fact).
-- Redundancy (more joints than target components): the damping term pulls towards the start joints
-  (`secondary="start"`: the step minimises |r + J dq|^2 + lambda |dq - gamma (q_start - q)|^2), so
-  the iteration moves along the solution set towards the start, without biasing the tip (at
-  convergence lambda -> 0); `secondary="none"`: plain Levenberg-Marquardt from the start.
+- Redundancy (more joints than target components): `secondary="start"` adds to every step the pull
+  towards the start joints projected onto the null space of J ((A + eps I)^-1 eps v, eps a tiny
+  fraction of the largest curvature), so the iteration moves along the solution set towards the start
+  without biasing the tip; `secondary="none"`: plain Levenberg-Marquardt from the start.
+- Batching: the targets run through a fixed number of slots, a few iterations per compiled call;
+  slots whose target finished take the next one (`_levenberg_marquardt`).
 - Stability: the answer's equilibrium is tested (conjugate points) and must be stable with
   `margin > min_margin`; else the element counts as failed and the next start is tried.
 - Starts: the `guess` joints when given, then the nearest entries (tip space) of a seed table: a
