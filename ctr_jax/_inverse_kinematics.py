@@ -348,7 +348,7 @@ def _levenberg_marquardt(robot, loads, target: _Target, count: int, settings: _S
         inputs = take_elements((loads, target), np.maximum(slot_element, 0))
         state = jax.tree_util.tree_map(np.array, _advance_batch(robot, *inputs, state, settings,
                                                                 _ITERATIONS_PER_CALL))
-        finished = active & (state.done | (state.num_steps >= settings.max_steps)) & ~state.fresh
+        finished = active & (state.done | (state.num_steps >= settings.max_steps))
         element = slot_element[finished]
         q[element], unknowns[element], num_steps[element] = (state.q[finished], state.unknowns[finished],
                                                              state.num_steps[finished])
