@@ -2,14 +2,11 @@
 
 import importlib.metadata
 
+from . import datasets as datasets
 from ._calibration import Calibration as Calibration
 from ._calibration import calibrate as calibrate
 from ._calibration import predict_tip_positions as predict_tip_positions
 from ._calibration import rigid_registration as rigid_registration
-from ._comet_data import CometSession as CometSession
-from ._comet_data import comet_joints as comet_joints
-from ._comet_data import load_comet_dataset as load_comet_dataset
-from ._comet_data import load_comet_session as load_comet_session
 from ._derivatives import compliance as compliance
 from ._derivatives import jacobian as jacobian
 from ._derivatives import stiffness as stiffness
@@ -68,11 +65,21 @@ __version__ = importlib.metadata.version("ctr_jax")
 _PLOTTING = ("plot_backbone", "plot_tube_profiles", "plot_workspace", "plot_sweep", "plot_snap_risk")
 
 
+# the dataset loaders moved to `ctr_jax.datasets`; the old top-level names still work, with a warning
+_MOVED_TO_DATASETS = ("CometSession", "comet_joints", "load_comet_dataset", "load_comet_session")
+
+
 def __getattr__(name):  # the plotting functions import matplotlib on first use, not at `import ctr_jax`
     if name in _PLOTTING:
         from . import _plot
 
         return getattr(_plot, name)
+    if name in _MOVED_TO_DATASETS:
+        import warnings
+
+        warnings.warn(f"ctr_jax.{name} is deprecated: use ctr_jax.datasets.{name}", DeprecationWarning,
+                      stacklevel=2)
+        return getattr(datasets, name)
     raise AttributeError(f"module 'ctr_jax' has no attribute {name!r}")
 
 

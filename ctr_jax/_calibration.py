@@ -37,6 +37,7 @@ from ._configuration import configuration_flags, first_broken_rule
 from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
+from ._rotation import rotation_from_vector
 from ._shooting import ShootingSolver, solve
 from ._sweep import flatten_loads
 
@@ -242,24 +243,6 @@ def _apply(z, spec: _Spec, robot: Robot) -> _Values:
     )
 
 
-def _hat(w):
-    zero = jnp.zeros_like(w[0])
-    return jnp.stack([jnp.stack([zero, -w[2], w[1]]), jnp.stack([w[2], zero, -w[0]]),
-                      jnp.stack([-w[1], w[0], zero])])
-
-
-def _rotation_from_vector(w):
-    """exp(hat(w)) (Rodrigues), smooth at w = 0."""
-    theta2 = jnp.sum(w * w)
-    small = theta2 < 1e-12
-    safe = jnp.where(small, 1.0, theta2)
-    theta = jnp.sqrt(safe)
-    a = jnp.where(small, 1.0 - theta2 / 6.0, jnp.sin(theta) / theta)
-    b = jnp.where(small, 0.5 - theta2 / 24.0, (1.0 - jnp.cos(theta)) / safe)
-    k = _hat(w)
-    return jnp.eye(3, dtype=w.dtype) + a * k + b * (k @ k)
-
-
 def _gravity(g0, angles):
     """g0 rotated by the small rotation angles[0] e1 + angles[1] e2, with e1, e2 orthogonal to g0."""
     direction = g0 / jnp.linalg.norm(g0)
@@ -268,7 +251,7 @@ def _gravity(g0, angles):
     e1 = jnp.cross(direction, helper)
     e1 = e1 / jnp.linalg.norm(e1)
     e2 = jnp.cross(direction, e1)
-    return _rotation_from_vector(angles[0] * e1 + angles[1] * e2) @ g0
+    return rotation_from_vector(angles[0] * e1 + angles[1] * e2) @ g0
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -432,7 +415,7 @@ def _initial_registration(tips, measured, weights, labels, num_sessions):
 
 def _registration(y_registration, rotation0, translation0):
     """(S, 3, 3), (S, 3): exp(hat(w_s)) R0_s and t0_s + dt_s from the internal (S, 6) vector."""
-    rotation = jax.vmap(_rotation_from_vector)(y_registration[:, :3]) @ rotation0
+    rotation = jax.vmap(rotation_from_vector)(y_registration[:, :3]) @ rotation0
     return rotation, translation0 + y_registration[:, 3:] * _LENGTH_UNIT
 
 

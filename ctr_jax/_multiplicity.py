@@ -156,7 +156,7 @@ def count_stable_equilibria(
     call per chunk: `chunk_size * num_starts` solves side by side). Configurations whose joints break
     the nesting rules are not solved and get -1. **Returns:** an int array of the batch shape.
     """
-    from ._sweep import _progress_bar
+    from ._sweep import progress_bar
 
     loads = Loads() if loads is None else loads
     if not isinstance(chunk_size, int) or chunk_size < 1:
@@ -177,7 +177,7 @@ def count_stable_equilibria(
     todo = np.flatnonzero(valid)
     key = jax.random.PRNGKey(seed)
     chunk_size = max(1, min(chunk_size, int(todo.size)))
-    bar, task = _progress_bar(progress, int(todo.size))
+    bar, task = progress_bar(progress, int(todo.size))
     with bar:
         for lo in range(0, todo.size, chunk_size):
             index = todo[lo:lo + chunk_size]

@@ -198,6 +198,33 @@ class Tube(eqx.Module):
             name=name,
         )
 
+    @property
+    def curvature(self) -> Float[Array, ""]:
+        """Precurvature of the curved part (1/m, about the tube's x axis) of the usual two-section tube
+        `Tube(length, curved_length, curvature, ...)`. A general profile (`Tube.from_sections`) raises
+        ValueError: read `section_curvatures` there."""
+        self._require_usual_profile("curvature")
+        return self.section_curvatures[-1, 0]
+
+    @property
+    def curved_length(self) -> Float[Array, ""]:
+        """Length of the curved distal part (m) of the usual two-section tube; see `curvature`."""
+        self._require_usual_profile("curved_length")
+        return self.length - self.section_starts[-1]
+
+    def _require_usual_profile(self, attribute: str) -> None:
+        """Raise unless the profile is 'straight, then curved about x' (checked on concrete values)."""
+        usual = self.section_starts.shape == (2,)
+        if usual and is_concrete(self.section_curvatures):
+            curvatures = np.asarray(self.section_curvatures)
+            usual = bool(np.all(curvatures[0] == 0) and curvatures[1, 1] == 0)
+        if not usual:
+            raise ValueError(
+                f"Tube.{attribute}: this tube has a general precurvature profile "
+                f"({self.section_starts.shape[0]} sections, see Tube.from_sections); read "
+                "Tube.section_starts and Tube.section_curvatures instead"
+            )
+
     def with_name(self, name: str | None) -> Tube:
         """A copy of this tube with another `name` (the arrays are shared)."""
         if name is not None and not isinstance(name, str):

@@ -205,7 +205,7 @@ def _default_chunk_size(devices) -> int:
     return 1024 if platform == "cpu" else 65536
 
 
-def _progress_bar(enabled: bool, total: int):
+def progress_bar(enabled: bool, total: int):
     """A rich progress bar on stderr (stdout stays free for results)."""
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
@@ -288,7 +288,7 @@ def sweep(
     def solve_batch(j, lo):
         return _solve_batch(robot, j, lo, solver, samples)
 
-    bar, task = _progress_bar(progress, total)
+    bar, task = progress_bar(progress, total)
     with bar:
         if continuation_axis is None:
             per_call = steps_per_call or _STEPS_PER_CALL[solver.method]

@@ -5,7 +5,7 @@ Workload (issue 7): the paper's Table 1 robot, random base rotations with relati
 a 3-tube robot with staggered transitions (and whether Broyden and Newton end on the same stable
 equilibrium there), and inverse kinematics there under a 0.5 N tip force next to the forward sweep of
 the same joints; one solve; the SciPy implementation of the same model
-(`ctr_jax.scipy_reference`) as the baseline, measured in the same run. Compile time and steady
+(`tests/scipy_reference.py`) as the baseline, measured in the same run. Compile time and steady
 state are timed separately, outputs blocked with `jax.block_until_ready`.
 
 Every row names its `ShootingSolver(stability=...)` setting (the default is "ensure"). The cost of
@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import pathlib
 import platform
 import time
 
@@ -62,11 +63,16 @@ def main() -> None:
     import jax
 
     jax.config.update("jax_enable_x64", not args.float32)
+    import sys
+
     import jax.numpy as jnp
     import numpy as np
 
     import ctr_jax as ctr
-    from ctr_jax.scipy_reference import TubeSpec, solve_equilibrium
+
+    # the SciPy reference solver is a test oracle, not part of the package: it lives in tests/
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
+    from scipy_reference import TubeSpec, solve_equilibrium
 
     dtype = jnp.float32 if args.float32 else jnp.float64
     chunk = args.chunk or (1024 if jax.devices()[0].platform == "cpu" else 65536)  # ctr.sweep's default

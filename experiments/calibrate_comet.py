@@ -3,7 +3,7 @@
     .venv/bin/python experiments/calibrate_comet.py --data ../shared/datasets/comet-ctr-ndi --out out/comet
 
 What it does (details and the figures measured: experiments/calibrate_comet.md):
-- loads the nine sessions (`ctr_jax._comet_data`), maps the lab's joints to ours (distal end of tube i
+- loads the nine sessions (`ctr_jax.datasets`), maps the lab's joints to ours (distal end of tube i
   at e + rho_i, e = 50 mm exposed at q = 0; alpha_i = theta_i);
 - for two models, the Kirchhoff-rod model with torsion ("torsion") and a torsionally rigid one
   ("bending_only", GJ = 1000 EI), fits the shared parameters (curvatures, for "torsion" one GJ/EI
@@ -44,7 +44,7 @@ import numpy as np  # noqa: E402
 
 import ctr_jax as ctr  # noqa: E402
 from ctr_jax._calibration import calibrate, rigid_registration  # noqa: E402
-from ctr_jax._comet_data import CometSession, comet_joints, load_comet_dataset  # noqa: E402
+from ctr_jax.datasets import CometSession, comet_joints, load_comet_dataset  # noqa: E402
 
 HOLDOUT = ("2Tube_rotation/2023-11-20_03-33-12", "3Tube_rotation/2023-11-20_01-51-26")
 EXTRA = ("2Tube_rotation/2023-11-21_01-41-07",)  # November, rotations: neither trained on nor held out

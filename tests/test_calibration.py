@@ -16,7 +16,7 @@ import pytest
 
 import ctr_jax as ctr
 from ctr_jax._calibration import _parse_fit, calibrate, predict_tip_positions, rigid_registration
-from ctr_jax._comet_data import comet_joints, load_comet_dataset, load_comet_session
+from ctr_jax.datasets import comet_joints, load_comet_dataset, load_comet_session
 
 DATA = Path(__file__).parent / "data" / "comet_synthetic"
 TRUTH = json.loads((DATA / "truth.json").read_text())
@@ -83,13 +83,13 @@ def test_loader_tip_rotations_are_the_tip_tool_in_the_home_frame():
 def test_mean_rotation_of_symmetric_perturbations_is_the_centre():
     from scipy.spatial.transform import Rotation
 
-    from ctr_jax._comet_data import _nearest_rotation
+    from ctr_jax._rotation import nearest_rotation
 
     centre = Rotation.from_rotvec([0.3, -1.1, 0.7])
     wobble = Rotation.from_rotvec(np.array([[0.2, 0.0, 0.0], [0.0, 0.15, 0.05]]))
     frames = np.concatenate([(centre * wobble).as_matrix(), (centre * wobble.inv()).as_matrix()])
-    np.testing.assert_allclose(_nearest_rotation(frames.sum(axis=0)), centre.as_matrix(), atol=1e-12)
-    assert np.linalg.det(_nearest_rotation(-np.eye(3))) > 0  # a proper rotation even for a reflection
+    np.testing.assert_allclose(nearest_rotation(frames.sum(axis=0)), centre.as_matrix(), atol=1e-12)
+    assert np.linalg.det(nearest_rotation(-np.eye(3))) > 0  # a proper rotation even for a reflection
 
 
 def test_loader_rejects_malformed_files(tmp_path):

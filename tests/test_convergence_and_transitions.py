@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 import ctr_jax as ctr
-from ctr_jax.scipy_reference import TubeSpec, solve_equilibrium
 from helpers import joints_deg, reference_robot, solver, three_tube_robot
+from scipy_reference import TubeSpec, solve_equilibrium
 
 
 def observed_orders(robot, joints, loads, steps):

@@ -254,3 +254,21 @@ def test_tube_names_pass_through_files_and_print_readably(tmp_path):
     assert_same_tree(load_robot(path), unnamed)
     with pytest.raises(TypeError, match="Tube.name"):
         ctr.Tube(0.1, 0.05, 10.0, 0.02, 0.015, name=3)
+
+
+def test_usual_tube_reads_back_its_curvature_and_curved_length():
+    tube = ctr.Tube(0.1, 0.04, 12.5, 0.02, 0.015)
+    assert float(tube.curvature) == 12.5 and float(tube.curved_length) == pytest.approx(0.04, abs=1e-15)
+    straight = ctr.Tube(0.1, 0.0, 0.0, 0.02, 0.015)
+    assert float(straight.curvature) == 0.0 and float(straight.curved_length) == 0.0
+    # a copy with other arrays (as calibration makes) reads back its own values
+    bent_more = ctr.Tube.from_sections(0.1, tube.section_starts, tube.section_curvatures * 2, 0.02, 0.015)
+    assert float(bent_more.curvature) == 25.0
+    # under jit the properties are traced values of the same meaning
+    assert float(jax.jit(lambda t: t.curvature * t.curved_length)(tube)) == pytest.approx(0.5)
+    general = ctr.Tube.from_sections(0.1, [0.0, 0.03, 0.07], [[0.0, 0.0], [5.0, -1.5], [1 / 0.06, 0.3]], 0.02, 0.015)
+    with pytest.raises(ValueError, match=r"Tube.curvature: this tube has a general precurvature profile \(3 sections"):
+        general.curvature
+    twisted = ctr.Tube.from_sections(0.1, [0.0, 0.05], [[0.0, 0.0], [5.0, 1.0]], 0.02, 0.015)
+    with pytest.raises(ValueError, match="Tube.curved_length: this tube has a general"):
+        twisted.curved_length

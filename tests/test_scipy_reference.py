@@ -1,10 +1,10 @@
-"""Tests of the plain NumPy/SciPy reference solver ``ctr_jax.scipy_reference``."""
+"""Tests of the plain NumPy/SciPy reference solver ``tests/scipy_reference.py``."""
 
 import numpy as np
 import pytest
 
-from ctr_jax.scipy_reference import TubeSpec, solve_equilibrium
 from helpers import REFERENCE
+from scipy_reference import TubeSpec, solve_equilibrium
 
 # Two identical tubes, fully overlapped, both bases at s = 0, curved over the whole length.
 KAPPA = 1.0 / 0.060

@@ -21,7 +21,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import ctr_jax as ctr  # noqa: E402
-from ctr_jax._comet_data import comet_joints  # noqa: E402
+from ctr_jax.datasets import comet_joints  # noqa: E402
 
 HERE = Path(__file__).parent
 CURVATURES = (13.6, 12.7, 16.7)  # 1/m, the truth

@@ -1,4 +1,6 @@
-"""Loader for the COMET lab's tracked-tip recordings (NDI optical tracker, CSV, one file per session).
+"""Measured-robot datasets: the COMET lab's tracked-tip recordings (NDI optical tracker, CSV, one file
+per session). Public as `ctr_jax.datasets` (`load_comet_dataset`, `load_comet_session`, `CometSession`,
+`comet_joints`); the solver core does not depend on it.
 
 The format is that of `shared/datasets/comet-ctr-ndi/README.md` (WPI COMET lab,
 CTR_Kinematic_Verification): no header, 20 consecutive rows (tracker frames) per commanded
@@ -36,6 +38,7 @@ import numpy as np
 
 from ._joints import Joints
 from ._robot import Robot
+from ._rotation import nearest_rotation, quaternion_matrices_numpy
 
 FRAMES_PER_CONFIGURATION = 20
 ENABLED = "Enabled"
@@ -118,25 +121,6 @@ def comet_joints(rho, theta, robot: Robot, exposed_length: float) -> Joints:
     return Joints(jnp.asarray(translation), jnp.asarray(theta))
 
 
-def _quaternion_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) of quaternions (..., 4) ordered (w, x, y, z), normalised here."""
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
-
-
-def _nearest_rotation(m: np.ndarray) -> np.ndarray:
-    """The rotations (..., 3, 3) nearest to matrices m (..., 3, 3) in the Frobenius norm (polar
-    factor by SVD); the chordal mean of rotations R_k is `_nearest_rotation(sum_k R_k)`."""
-    u, _, vt = np.linalg.svd(m)
-    sign = np.sign(np.linalg.det(u @ vt))
-    return u @ (np.concatenate([np.ones(sign.shape + (2,)), sign[..., None]], -1)[..., None] * vt)
-
-
 def _read_rows(path: Path) -> list[list[str]]:
     with open(path, newline="") as file:
         rows = [row for row in csv.reader(file) if row and any(cell.strip() for cell in row)]
@@ -176,7 +160,7 @@ def load_comet_session(path, *, name: str | None = None) -> CometSession:
     enabled = np.array([row[7].strip() == ENABLED and row[16].strip() == ENABLED for row in rows])
     tip = np.array([[float(v) for v in row[8:12]] + [float(v) for v in row[12:15]] for row in rows])
     home = np.array([[float(v) for v in row[17:20]] + [float(v) for v in row[20:24]] for row in rows])
-    home_rotation = _quaternion_matrix(home[:, 3:])
+    home_rotation = quaternion_matrices_numpy(home[:, 3:])
     relative = np.einsum("fji,fj->fi", home_rotation, tip[:, :3] - home[:, :3]) * 1e-3  # m, home frame
     relative = relative.reshape(-1, FRAMES_PER_CONFIGURATION, 3)
     enabled = enabled.reshape(-1, FRAMES_PER_CONFIGURATION)
@@ -186,9 +170,9 @@ def load_comet_session(path, *, name: str | None = None) -> CometSession:
     mean = np.where(enabled[..., None], relative, 0.0).sum(axis=1) / safe_counts
     spread = np.sqrt(np.where(enabled, np.sum((relative - mean[:, None]) ** 2, axis=-1), 0.0).sum(axis=1)
                      / safe_counts[:, 0])
-    rotations = np.einsum("fji,fjk->fik", home_rotation, _quaternion_matrix(tip[:, 3:]))
+    rotations = np.einsum("fji,fjk->fik", home_rotation, quaternion_matrices_numpy(tip[:, 3:]))
     rotations = np.where(enabled.reshape(-1)[:, None, None], rotations, 0.0)
-    mean_rotation = _nearest_rotation(rotations.reshape(-1, FRAMES_PER_CONFIGURATION, 3, 3).sum(axis=1))
+    mean_rotation = nearest_rotation(rotations.reshape(-1, FRAMES_PER_CONFIGURATION, 3, 3).sum(axis=1))
     config = joints_mm_deg[:, 0]
     rho, theta = config[:, :3] * 1e-3, np.deg2rad(config[:, 3:])
     gcode = tuple(rows[FRAMES_PER_CONFIGURATION * k][0] for k in range(config.shape[0]))

@@ -1,0 +1,36 @@
+"""The installed package stands on its declared dependencies: SciPy is a test extra only."""
+
+import subprocess
+import sys
+
+_WITHOUT_SCIPY = """
+import importlib.abc, sys
+class NoScipy(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name == "scipy" or name.startswith("scipy."):
+            raise ImportError(f"{name} is blocked by the test")
+sys.meta_path.insert(0, NoScipy())
+import ctr_jax, ctr_jax._cli, ctr_jax._plot, ctr_jax.datasets
+assert "scipy" not in sys.modules
+print("imported")
+"""
+
+
+def test_the_package_imports_without_scipy():
+    result = subprocess.run([sys.executable, "-c", _WITHOUT_SCIPY], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "imported"
+
+
+def test_dataset_loaders_live_in_ctr_jax_datasets_and_the_old_names_warn():
+    import pytest
+
+    import ctr_jax as ctr
+    import ctr_jax.datasets
+
+    assert "load_comet_dataset" not in dir(ctr)
+    for name in ("CometSession", "comet_joints", "load_comet_dataset", "load_comet_session"):
+        with pytest.warns(DeprecationWarning, match=f"use ctr_jax.datasets.{name}"):
+            assert getattr(ctr, name) is getattr(ctr_jax.datasets, name)
+    with pytest.raises(AttributeError, match="no attribute 'load_comet'"):
+        ctr.load_comet
