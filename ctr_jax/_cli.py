@@ -587,40 +587,29 @@ def _joints_overridden(setup: _Setup) -> bool:
 
 # ------------------------------------------------------------------------------------------- sweep
 
-_VECTOR_AXES = {"x": 0, "y": 1, "z": 2}
-_GRID_UNITS = {"translation": "m", "rotation": "rad", "rotation_deg": "deg", "tip_force": "N",
-               "tip_moment": "N m"}
-_GRID_MEANING = {"translation": "base translation", "rotation": "base rotation",
-                 "rotation_deg": "base rotation", "tip_force": "tip force", "tip_moment": "tip moment"}
-
-
 class GridAxis:
-    """One swept variable: `name[index]=values` with values `start:stop:count` (inclusive) or `a,b,c`."""
+    """One --grid option, `NAME[INDEX]=START:STOP:COUNT` (inclusive) or `NAME[INDEX]=A,B,C`: `key` is the
+    `ctr.sweep_grid` axis name (`rotation_deg[1]`), `axis` the library's resolved `GridAxis` (field, index,
+    dimension name, units), `values` the 1-D values."""
 
     def __init__(self, spec: str, tube_names: Sequence[str]):
+        import numpy as np
+
+        from ctr_jax._grid import parse_axis
+
         match = re.fullmatch(r"\s*(\w+)\s*\[\s*([\w-]+)\s*\]\s*=\s*(.+?)\s*", spec)
         if not match:
             raise CLIError(f"--grid: expected NAME[INDEX]=START:STOP:COUNT or NAME[INDEX]=A,B,C (e.g. "
                            f"'rotation_deg[1]=-180:180:73'), got {spec!r}")
         kind, index, values = match.groups()
-        if kind not in _GRID_UNITS:
-            raise CLIError(f"--grid: unknown variable {kind!r} in {spec!r} (choose from: "
-                           f"{', '.join(_GRID_UNITS)})")
-        self.kind = kind
-        if kind in ("tip_force", "tip_moment"):
-            size, names = 3, list(_VECTOR_AXES)
-        else:
-            size, names = len(tube_names), list(tube_names)
-        if index in names:
-            self.index = names.index(index)
-        else:
-            try:
-                self.index = int(index)
-            except ValueError:
-                self.index = -1
-        if not 0 <= self.index < size:
-            raise CLIError(f"--grid: index {index!r} of {kind} in {spec!r} must be 0..{size - 1} or one of "
-                           f"{', '.join(names)}")
+        fields = ("translation", "rotation_deg", "rotation", "tip_force", "tip_moment")
+        if kind not in fields:
+            raise CLIError(f"--grid: unknown variable {kind!r} in {spec!r} (choose from: {', '.join(fields)})")
+        try:
+            self.axis = parse_axis(f"{kind}[{index}]", tube_names)
+        except ValueError as error:
+            raise CLIError(f"--grid: {str(error).split(': ', 1)[1]} (in {spec!r})") from None
+        self.key = f"{kind}[{self.axis.index}]"
         if ":" in values:
             parts = values.split(":")
             if len(parts) != 3:
@@ -632,155 +621,52 @@ class GridAxis:
                 raise CLIError(f"--grid: COUNT must be an integer in {spec!r}") from None
             if count < 1:
                 raise CLIError(f"--grid: COUNT must be >= 1 in {spec!r}")
-            import numpy as np
-
             self.values = np.linspace(start[0], stop[0], count)
         else:
-            import numpy as np
-
             self.values = np.asarray(_numbers(values, "--grid"), float)
-        suffix = "xyz"[self.index] if kind in ("tip_force", "tip_moment") else str(self.index)
-        self.name = f"{kind}_{suffix}"
-        self.units = _GRID_UNITS[kind]
-        what = _GRID_MEANING[kind]
-        owner = (f"{'xyz'[self.index]} component" if kind in ("tip_force", "tip_moment")
-                 else f"tube {self.index} ({tube_names[self.index]})")
-        self.long_name = f"{what}, {owner}"
-
-
-def solve_grid(robot, base_loads, solver, translation, rotation, tip_force, tip_moment, *,
-               chunk_size=_DEFAULT_CHUNK, progress: bool = False) -> dict[str, Any]:
-    """Batched equilibria of M configurations by `ctr.sweep` (chunks, refilling slots, retries of the
-    failures: load ramping, then the zero guess).
-
-    **Arguments:**
-    - `robot`, `base_loads` (its tip force and moment are replaced per point), `solver`.
-    - `translation`, `rotation`: (M, N) m and rad; `tip_force`, `tip_moment`: (M, 3) N and N m.
-    - `chunk_size`: configurations per compiled batch; `progress`: show `ctr.sweep`'s progress bar
-      (stderr).
-
-    Points whose joints break the solver's rules (nesting, tube ends) are not solved: `valid` is False,
-    `converged` False and the outputs NaN there; `invalid_reason` names the first broken rule.
-
-    **Returns:** numpy arrays: `tip_position` (M, 3) m, `tip_rotation` (M, 3, 3), `tube_twist` (M, N) rad,
-    `converged` (M,), `valid` (M,), `num_newton_steps` (M,), `base_force` (M, 3) N, `base_moment` (M, 3) N m,
-    `stable` (M,) and `margin` (M,) (the stability verdict), `start` (M,) (a `ctr.Start` code).
-    """
-    import equinox as eqx
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-
-    from ctr_jax._configuration import first_broken_rule as rule_broken_by
-    from ctr_jax._joints import Joints
-    from ctr_jax._sweep import sweep as sweep_equilibria
-
-    joints = Joints(jnp.asarray(translation, float), jnp.asarray(rotation, float))
-    loads = eqx.tree_at(lambda x: (x.tip_force, x.tip_moment), base_loads,
-                        (jnp.asarray(tip_force, float), jnp.asarray(tip_moment, float)))
-
-    def first_broken_rule(k: int) -> str:
-        point_loads = eqx.tree_at(lambda x: (x.tip_force, x.tip_moment), loads,
-                                  (loads.tip_force[k], loads.tip_moment[k]))
-        return rule_broken_by(robot, jax.tree.map(lambda x: x[k], joints), point_loads)
-
-    try:
-        result = sweep_equilibria(robot, joints, loads, solver=solver, chunk_size=chunk_size, progress=progress)
-    except ValueError as error:
-        if "no element of the batch passes" not in str(error):
-            raise
-        raise CLIError(f"no grid point has valid joints: {first_broken_rule(0)}") from None
-    valid = np.asarray(result.valid)
-    reason = None if np.all(valid) else first_broken_rule(int(np.argmin(valid)))
-    eq = result.equilibrium
-    return {"tip_position": np.asarray(eq.tip_position), "tip_rotation": np.asarray(eq.tip_rotation),
-            "tube_twist": np.asarray(eq.tube_twist), "converged": np.asarray(eq.converged) & valid,
-            "num_newton_steps": np.asarray(eq.num_newton_steps), "base_force": np.asarray(eq.base_force),
-            "base_moment": np.asarray(eq.base_moment), "valid": valid, "invalid_reason": reason,
-            "stable": np.asarray(eq.stable) & valid, "margin": np.asarray(eq.margin),
-            "start": np.asarray(result.start)}
 
 
 def sweep_dataset(setup: _Setup, axes: Sequence[GridAxis], *, chunk_size: int = _DEFAULT_CHUNK,
                   show_progress: bool = True):
-    """Solve the outer product of the grid axes around the setup's joints and loads: an `xarray.Dataset`.
-
-    Coordinates: one dimension per swept variable (in the order given), plus `xyz`, `frame_axis` and `tube`.
-    Variables: `tip_position` (..., xyz) m, `tip_rotation` (..., xyz, frame_axis), `tube_twist`
-    (..., tube) rad, `converged`, `valid`, `stable`, `margin`, `start`, `num_newton_steps`, `base_force`
-    (..., xyz) N, `base_moment` (..., xyz) N m, and the full joint values `translation`, `rotation`
-    (..., tube) m and rad.
-    """
+    """`ctr.sweep_grid` of the grid axes around the setup's joints and loads (the library's dataset
+    layout, see `ctr.sweep_grid`), with the robot (as TOML), the fixed joints, the loads and the solve
+    time as attributes. Points whose joints break the nesting rules are not solved (`valid` False); the
+    attribute `invalid_points` names the first broken rule."""
+    import equinox as eqx
+    import jax.numpy as jnp
     import numpy as np
-    import xarray as xr
 
-    from ctr_jax._dataset import START_DESCRIPTION
+    from ctr_jax._configuration import first_broken_rule
+    from ctr_jax._grid import grid_fields, sweep_grid
+    from ctr_jax._joints import Joints
     from ctr_jax._robot_file import robot_to_toml
 
-    names = [axis.name for axis in axes]
-    duplicates = {n for n in names if names.count(n) > 1}
-    if duplicates:
-        raise CLIError(f"--grid: {', '.join(sorted(duplicates))} swept twice")
-    if any(a.kind == "rotation" for a in axes) and any(a.kind == "rotation_deg" and a.index == b.index
-                                                      for a in axes for b in axes if b.kind == "rotation"):
-        raise CLIError("--grid: the same tube's rotation swept in rad and in deg")
-    shape = tuple(axis.values.size for axis in axes)
-    total = int(np.prod(shape))
-    mesh = np.meshgrid(*[axis.values for axis in axes], indexing="ij")
-    n = setup.robot.num_tubes
-    columns = {
-        "translation": np.tile(np.asarray(setup.joints.translation, float), (total, 1)),
-        "rotation": np.tile(np.asarray(setup.joints.rotation, float), (total, 1)),
-        "tip_force": np.tile(np.asarray(setup.loads.tip_force, float), (total, 1)),
-        "tip_moment": np.tile(np.asarray(setup.loads.tip_moment, float), (total, 1)),
-    }
-    for axis, values in zip(axes, mesh):
-        flat = values.reshape(-1)
-        if axis.kind == "rotation_deg":
-            columns["rotation"][:, axis.index] = np.deg2rad(flat)
-        else:
-            columns[axis.kind][:, axis.index] = flat
+    named = {axis.key: axis.values for axis in axes}
+    if len(named) != len(axes):
+        raise CLIError("--grid: the same variable swept twice")
+    try:
+        _, _, fields = grid_fields(setup.robot, named, setup.joints, setup.loads)
+    except ValueError as error:  # the same tube's rotation in rad and in deg
+        raise CLIError(f"--grid: {str(error).split(': ', 1)[1]}") from None
+
+    def rule_broken_at(k: int) -> str:
+        point = {name: jnp.asarray(value.reshape(-1, value.shape[-1])[k]) for name, value in fields.items()}
+        loads = eqx.tree_at(lambda x: (x.tip_force, x.tip_moment), setup.loads,
+                            (point["tip_force"], point["tip_moment"]))
+        return first_broken_rule(setup.robot, Joints(point["translation"], point["rotation"]), loads)
 
     started = time.perf_counter()
-    out = solve_grid(setup.robot, setup.loads, setup.solver, columns["translation"], columns["rotation"],
-                     columns["tip_force"], columns["tip_moment"], chunk_size=chunk_size, progress=show_progress)
+    try:
+        dataset = sweep_grid(setup.robot, named, joints=setup.joints, loads=setup.loads, solver=setup.solver,
+                             chunk_size=chunk_size, progress=show_progress)
+    except ValueError as error:
+        if "no element of the batch passes" not in str(error):
+            raise
+        raise CLIError(f"no grid point has valid joints: {rule_broken_at(0)}") from None
     elapsed = time.perf_counter() - started
-
-    dims = tuple(names)
-    coords: dict[str, Any] = {
-        axis.name: (axis.name, axis.values, {"units": axis.units, "long_name": axis.long_name})
-        for axis in axes}
-    coords.update(xyz=("xyz", ["x", "y", "z"]), frame_axis=("frame_axis", ["x", "y", "z"]),
-                  tube=("tube", list(setup.file.tube_names)))
-
-    variables = {}
-    specs = [
-        ("tip_position", ("xyz",), {"units": "m", "long_name": "tip position, world frame"}),
-        ("tip_rotation", ("xyz", "frame_axis"), {"units": "1", "long_name": "tip rotation: columns are the "
-                                                 "inner tube's material axes in the world frame"}),
-        ("tube_twist", ("tube",), {"units": "rad", "long_name": "twist: material angle at the distal end "
-                                   "minus the base rotation"}),
-        ("converged", (), {"long_name": "Newton solve converged (and the joints are valid)"}),
-        ("valid", (), {"long_name": "joint values satisfy the nesting rules (else not solved)"}),
-        ("stable", (), {"long_name": "converged and stable (conjugate-point test); False where not "
-                         "established"}),
-        ("margin", (), {"long_name": "conjugate-point stability margin (> 0: stable)"}),
-        ("start", (), {"long_name": START_DESCRIPTION}),
-        ("num_newton_steps", (), {"long_name": "Newton iterations"}),
-        ("base_force", ("xyz",), {"units": "N", "long_name": "internal force at s = 0 (on the actuation "
-                                  "unit)"}),
-        ("base_moment", ("xyz",), {"units": "N m", "long_name": "internal moment at s = 0 (on the actuation "
-                                   "unit)"}),
-    ]
-    for key, extra, attrs in specs:
-        variables[key] = (dims + extra, out[key].reshape(shape + out[key].shape[1:]), attrs)
-    variables["translation"] = (dims + ("tube",), columns["translation"].reshape(shape + (n,)),
-                                {"units": "m", "long_name": "base translation beta_i of each tube"})
-    variables["rotation"] = (dims + ("tube",), columns["rotation"].reshape(shape + (n,)),
-                             {"units": "rad", "long_name": "base rotation alpha_i of each tube"})
     from importlib.metadata import version
 
-    attrs = {
+    dataset.attrs.update({
         "title": f"ctr_jax sweep of {setup.file.name}",
         "robot_name": setup.file.name,
         "robot_source": setup.file.source,
@@ -795,10 +681,11 @@ def sweep_dataset(setup: _Setup, axes: Sequence[GridAxis], *, chunk_size: int = 
         "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "solve_seconds": round(elapsed, 3),
         "conventions": "SI units; world frame at the base, z along the base tangent; tubes outermost first",
-    }
-    if out["invalid_reason"]:
-        attrs["invalid_points"] = f"{int(np.sum(~out['valid']))} not solved: {out['invalid_reason']}"
-    dataset = xr.Dataset({k: xr.Variable(*v) for k, v in variables.items()}, coords=coords, attrs=attrs)
+    })
+    valid = dataset["valid"].values.reshape(-1)
+    if not valid.all():
+        dataset.attrs["invalid_points"] = (f"{int(np.sum(~valid))} not solved: "
+                                           f"{rule_broken_at(int(np.argmin(valid)))}")
     return dataset
 
 
@@ -905,9 +792,9 @@ def snap_risk(
     axes = [GridAxis(spec, setup.file.tube_names) for spec in grid]
     if not 1 <= len(axes) <= 2:
         raise CLIError(f"--grid: give one or two joint axes, got {len(axes)}")
-    if any(axis.kind not in ("translation", "rotation", "rotation_deg") for axis in axes):
+    if any(axis.axis.field not in ("translation", "rotation", "rotation_deg") for axis in axes):
         raise CLIError("--grid: only joint axes (translation, rotation_deg, rotation) in a snap-risk map")
-    named = {f"{axis.kind}[{axis.index}]": axis.values for axis in axes}
+    named = {axis.key: axis.values for axis in axes}
     if len(named) != len(axes):
         raise CLIError("--grid: the same variable swept twice")
     dataset = snap_risk_map(setup.robot, named, joints=setup.joints, loads=setup.loads, num_starts=num_starts,

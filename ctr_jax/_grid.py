@@ -14,17 +14,51 @@ from ._loads import Loads
 from ._robot import Robot
 from ._sweep import sweep
 
-_AXIS = re.compile(r"^(translation|rotation|rotation_deg|tip_force|tip_moment)\[(\d+)\]$")
+_AXIS = re.compile(r"^\s*(translation|rotation|rotation_deg|tip_force|tip_moment)\s*\[\s*([\w-]+)\s*\]\s*$")
 _UNITS = {"translation": "m", "rotation": "rad", "rotation_deg": "deg", "tip_force": "N", "tip_moment": "N m"}
+_MEANING = {"translation": "base translation", "rotation": "base rotation", "rotation_deg": "base rotation",
+            "tip_force": "tip force", "tip_moment": "tip moment"}
+_COMPONENTS = ("x", "y", "z")
 
 
-def parse_axis(name: str) -> tuple[str, int]:
-    """'rotation_deg[1]' -> ('rotation_deg', 1); raises ValueError naming the rule."""
+class GridAxis(eqx.Module):
+    """One swept variable of a grid, resolved against a robot: `field` (translation, rotation,
+    rotation_deg, tip_force, tip_moment), `index` (a tube, outermost 0, or a world axis 0-2), the
+    dimension name `dim` (`rotation_deg_1`, `tip_force_y`), its `units` and `long_name`."""
+
+    field: str = eqx.field(static=True)
+    index: int = eqx.field(static=True)
+    dim: str = eqx.field(static=True)
+    units: str = eqx.field(static=True)
+    long_name: str = eqx.field(static=True)
+
+
+def parse_axis(name: str, tube_names=None) -> GridAxis:
+    """`'rotation_deg[1]'`, `'rotation_deg[inner]'` (a tube name), `'tip_force[y]'` or `'tip_force[1]'`
+    -> a `GridAxis`; raises ValueError naming the rule. `tube_names`: the robot's (outermost first);
+    without them only the field is checked and a tube index must be a number."""
     match = _AXIS.match(name)
     if match is None:
         raise ValueError(f"grid axis {name!r}: expected FIELD[INDEX] with FIELD one of "
-                         f"{', '.join(_UNITS)} (e.g. 'rotation_deg[1]')")
-    return match.group(1), int(match.group(2))
+                         f"{', '.join(_UNITS)} (e.g. 'rotation_deg[1]' or 'tip_force[y]')")
+    field, label = match.groups()
+    vector = field in ("tip_force", "tip_moment")
+    names = list(_COMPONENTS) if vector else list(tube_names or ())
+    if label in names:
+        index = names.index(label)
+    elif label.isdigit():
+        index = int(label)
+    else:
+        index = -1
+    size = 3 if vector else (len(names) if tube_names is not None else None)
+    if index < 0 or (size is not None and index >= size):
+        allowed = f"0..{size - 1}" if size else "a tube index"
+        raise ValueError(f"grid axis {name!r}: index {label!r} must be {allowed}"
+                         + (f" or one of {', '.join(names)}" if names else ""))
+    suffix = _COMPONENTS[index] if vector else str(index)
+    owner = (f"{_COMPONENTS[index]} component" if vector else
+             f"tube {index}" + (f" ({names[index]})" if tube_names is not None else ""))
+    return GridAxis(field, index, f"{field}_{suffix}", _UNITS[field], f"{_MEANING[field]}, {owner}")
 
 
 def sweep_grid(
@@ -39,20 +73,21 @@ def sweep_grid(
 
     **Arguments:**
     - `axes`: ordered mapping from axis name to 1-D values, e.g.
-      `{"rotation_deg[1]": np.linspace(-180, 180, 73), "tip_force[1]": [0.0, 1.0]}`. Names:
-      `translation[i]` (m), `rotation[i]` (rad), `rotation_deg[i]` (deg), `tip_force[k]` (N),
-      `tip_moment[k]` (N m), with i a tube index (outermost 0) and k a world axis (0, 1, 2).
+      `{"rotation_deg[1]": np.linspace(-180, 180, 73), "tip_force[y]": [0.0, 1.0]}`. Names:
+      `translation[i]` (m), `rotation[i]` (rad), `rotation_deg[i]` (deg) with i a tube index (outermost
+      0) or a tube name; `tip_force[k]` (N), `tip_moment[k]` (N m) with k a world axis (0-2 or x, y, z).
     - `joints`, `loads`: the values of everything not swept (defaults: zero joints, no loads).
     - `sweep_options`: passed to `ctr.sweep` (solver, chunk_size, progress, devices,
-      continuation_axis, ...).
+      continuation_axis, samples, ...).
 
-    **Returns:** `Sweep.to_xarray` of the sweep: a Dataset with one dimension per axis (coordinates:
-    the swept values) and the library's variables (`ctr_jax._dataset`), among them `tip_position`
-    (..., xyz) m, `tip_rotation` (..., row, col), `tube_twist` (..., tube) rad, `base_force` and
-    `base_moment` (..., xyz) (the wrench on the actuation unit), `converged`, `stable`, `margin`
-    (the stability verdict), `start` (a `ctr.Start` code: 0 cold, 1 neighbour, 2 load ramping,
-    3 zero guess, 4 stabilised), `valid`, `num_newton_steps`. It saves with
-    `.to_netcdf(path)` or `.to_zarr(path)`.
+    **Returns:** `Sweep.to_xarray` of the sweep, in the library's one layout (`ctr_jax._dataset`): one
+    dimension per axis (named `rotation_deg_1`, `tip_force_y`, ...; coordinates: the swept values with
+    `units` and `long_name`), then `sample`, `xyz`, `row`/`col`, `tube` (the robot's tube names). Among
+    the variables: `tip_position` (..., xyz) m, `tip_rotation` (..., row, col), `tube_twist` (..., tube)
+    rad, `base_force` and `base_moment` (..., xyz) (the wrench on the actuation unit), `converged`,
+    `stable`, `margin` (the stability verdict), `start` (a `ctr.Start` code: 0 cold, 1 neighbour, 2 load
+    ramping, 3 zero guess, 4 stabilised), `valid`, `num_newton_steps`, and the grid's full joint values
+    `translation`, `rotation` (..., tube) m and rad. It saves with `.to_netcdf(path)` or `.to_zarr(path)`.
     """
 
     loads = Loads() if loads is None else loads
@@ -61,19 +96,28 @@ def sweep_grid(
     grid_loads = eqx.tree_at(lambda x: (x.tip_force, x.tip_moment), loads,
                              (jnp.asarray(fields["tip_force"]), jnp.asarray(fields["tip_moment"])))
     result = sweep(robot, grid_joints, grid_loads, **sweep_options)
-    return result.to_xarray(dims, coords)
+    data = result.to_xarray(dims, {**coords, "tube": ("tube", list(robot.tube_names))})
+    data["translation"] = (dims + ["tube"], fields["translation"], {"units": "m", "long_name":
+                           "base translation beta_i of each tube"})
+    data["rotation"] = (dims + ["tube"], fields["rotation"], {"units": "rad", "long_name":
+                        "base rotation alpha_i of each tube"})
+    return data
 
 
 def grid_fields(robot: Robot, axes: Mapping[str, np.ndarray], joints: Joints | None, loads: Loads):
     """The outer product of `axes` (see `sweep_grid`): dimension names ('rotation_deg[1]' ->
-    'rotation_deg_1'), their coordinates, and the full `translation`, `rotation` (..., N) and
-    `tip_force`, `tip_moment` (..., 3) numpy arrays of the grid (SI units, rad)."""
+    'rotation_deg_1', 'tip_force[1]' -> 'tip_force_y'), their coordinates, and the full `translation`,
+    `rotation` (..., N) and `tip_force`, `tip_moment` (..., 3) numpy arrays of the grid (SI units, rad)."""
     n = robot.num_tubes
     joints = Joints(jnp.zeros(n), jnp.zeros(n)) if joints is None else joints
     if not axes:
         raise ValueError("sweep_grid: axes: give at least one axis")
-    names = list(axes)
-    values = [np.asarray(axes[name], dtype=float).reshape(-1) for name in names]
+    grid_axes = [parse_axis(name, robot.tube_names) for name in axes]
+    values = [np.asarray(axes[name], dtype=float).reshape(-1) for name in axes]
+    targets = [("rotation" if a.field == "rotation_deg" else a.field, a.index) for a in grid_axes]
+    for name, axis, target in zip(axes, grid_axes, targets):
+        if targets.count(target) > 1:
+            raise ValueError(f"grid axis {name!r}: {target[0]}[{target[1]}] is swept twice")
     shape = tuple(v.size for v in values)
     fields = {
         "translation": np.broadcast_to(np.asarray(joints.translation), shape + (n,)).copy(),
@@ -81,17 +125,11 @@ def grid_fields(robot: Robot, axes: Mapping[str, np.ndarray], joints: Joints | N
         "tip_force": np.broadcast_to(np.asarray(loads.tip_force), shape + (3,)).copy(),
         "tip_moment": np.broadcast_to(np.asarray(loads.tip_moment), shape + (3,)).copy(),
     }
-    for axis, (name, axis_values) in enumerate(zip(names, values)):
-        field, index = parse_axis(name)
-        target = "rotation" if field == "rotation_deg" else field
-        size = fields[target].shape[-1]
-        if index >= size:
-            raise ValueError(f"grid axis {name!r}: index {index} out of range (0..{size - 1})")
-        grid_values = np.deg2rad(axis_values) if field == "rotation_deg" else axis_values
+    for axis, (grid_axis, (target, index), axis_values) in enumerate(zip(grid_axes, targets, values)):
+        grid_values = np.deg2rad(axis_values) if grid_axis.field == "rotation_deg" else axis_values
         expand = [1] * len(shape)
         expand[axis] = axis_values.size
         fields[target][..., index] = np.broadcast_to(grid_values.reshape(expand), shape)
-    dims = [re.sub(r"\[(\d+)\]$", r"_\1", name) for name in names]
-    coords = {dim: (dim, v, {"units": _UNITS[parse_axis(name)[0]]}) for dim, name, v in zip(dims, names, values)}
+    dims = [a.dim for a in grid_axes]
+    coords = {a.dim: (a.dim, v, {"units": a.units, "long_name": a.long_name}) for a, v in zip(grid_axes, values)}
     return dims, coords, fields
-

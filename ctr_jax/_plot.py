@@ -394,8 +394,9 @@ def _sweep_variable(dataset, name: str):
     degrees = base.endswith("_deg") and base not in dataset.variables and base[:-4] in dataset.variables
     key = base[:-4] if degrees else base
     if key not in dataset.variables:
-        choices = sorted(str(v) for v in dataset.variables if set(dataset[v].dims) <= set(grid_dims) | {
-            "xyz", "tube", "frame_axis"} and str(v) not in ("xyz", "tube", "frame_axis"))
+        extra_dims = {"xyz", "tube", "row", "col"}  # a variable with one of these is picked as var[i]
+        choices = sorted(str(v) for v in dataset.variables if set(dataset[v].dims) <= set(grid_dims) | extra_dims
+                         and str(v) not in extra_dims)
         raise ValueError(f"--color: no variable {base!r} in the sweep (choose from: {', '.join(choices)}; "
                          "index extra dimensions as tip_position[z] or tube_twist[1])")
     variable = dataset[key]

@@ -97,7 +97,7 @@ def test_sweep_writes_a_labelled_netcdf_and_plot_reads_it(tmp_path):
     with xr.open_dataset(out) as opened:
         ds = opened.load()
     assert ds["tip_position"].dims == ("rotation_deg_1", "tip_force_y", "xyz")
-    assert ds["tip_rotation"].dims == ("rotation_deg_1", "tip_force_y", "xyz", "frame_axis")
+    assert ds["tip_rotation"].dims == ("rotation_deg_1", "tip_force_y", "row", "col")
     assert ds["tube_twist"].dims == ("rotation_deg_1", "tip_force_y", "tube")
     np.testing.assert_allclose(ds["rotation_deg_1"], np.linspace(-90, 150, 9))
     np.testing.assert_allclose(ds["tip_force_y"], [0, 2.5, 5])

@@ -7,6 +7,7 @@ import textwrap
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 import xarray as xr
 
 import ctr_jax as ctr
@@ -112,22 +113,50 @@ def test_sweep_grid_dataset_round_trips_through_netcdf(tmp_path):
     robot = reference_robot()
     axes = {"rotation_deg[1]": np.linspace(-90.0, 90.0, 5), "tip_force[1]": [0.0, 1.0]}
     data = ctr.sweep_grid(robot, axes, solver=SOLVER, progress=False)
-    assert data["tip_position"].dims == ("rotation_deg_1", "tip_force_1", "xyz")
+    assert data["tip_position"].dims == ("rotation_deg_1", "tip_force_y", "xyz")
     np.testing.assert_allclose(data["rotation_deg_1"], axes["rotation_deg[1]"])
     single = ctr.solve(robot, ctr.Joints(jnp.zeros(2), jnp.deg2rad(jnp.array([0.0, 45.0]))),
                        ctr.Loads(tip_force=jnp.array([0.0, 1.0, 0.0])), solver=SOLVER)
-    np.testing.assert_allclose(data["tip_position"].sel(rotation_deg_1=45.0, tip_force_1=1.0), single.tip_position,
+    np.testing.assert_allclose(data["tip_position"].sel(rotation_deg_1=45.0, tip_force_y=1.0), single.tip_position,
                                atol=1e-14)
-    np.testing.assert_allclose(data["base_moment"].sel(rotation_deg_1=45.0, tip_force_1=1.0), single.base_moment,
+    np.testing.assert_allclose(data["base_moment"].sel(rotation_deg_1=45.0, tip_force_y=1.0), single.base_moment,
                                atol=1e-14)
     # the stability verdict travels with the dataset (every point of this grid is stable)
     assert bool(data["stable"].all()) and bool((data["margin"] > 0).all())
-    np.testing.assert_allclose(float(data["margin"].sel(rotation_deg_1=45.0, tip_force_1=1.0)), float(single.margin),
+    np.testing.assert_allclose(float(data["margin"].sel(rotation_deg_1=45.0, tip_force_y=1.0)), float(single.margin),
                                rtol=1e-9)
+    # the full joint values of every point, the tube coordinate by name, labelled coordinates
+    np.testing.assert_allclose(np.rad2deg(data["rotation"].sel(rotation_deg_1=45.0, tip_force_y=1.0)), [0, 45])
+    assert list(data["tube"].values) == ["tube0", "tube1"] and data["tip_rotation"].dims[-2:] == ("row", "col")
+    assert data["tip_force_y"].attrs == {"units": "N", "long_name": "tip force, y component"}
     path = tmp_path / "sweep.nc"
     data.to_netcdf(path)
     with xr.open_dataset(path) as loaded:
         xr.testing.assert_allclose(loaded.load(), data)
+
+
+def test_grid_axes_by_tube_name_or_component_letter_and_their_errors():
+    from ctr_jax._grid import grid_fields, parse_axis
+
+    names = ("outer", "inner")
+    assert parse_axis("rotation_deg[inner]", names) == parse_axis("rotation_deg[1]", names)
+    assert parse_axis("rotation_deg[inner]", names).dim == "rotation_deg_1"
+    assert parse_axis("tip_force[y]").dim == parse_axis("tip_force[1]").dim == "tip_force_y"
+    assert parse_axis("translation[0]", names).long_name == "base translation, tube 0 (outer)"
+    with pytest.raises(ValueError, match=r"'rotation_deg\[2\]': index '2' must be 0..1 or one of outer, inner"):
+        parse_axis("rotation_deg[2]", names)
+    with pytest.raises(ValueError, match=r"index 'w' must be 0..2 or one of x, y, z"):
+        parse_axis("tip_moment[w]")
+    with pytest.raises(ValueError, match="expected FIELD\\[INDEX\\] with FIELD one of"):
+        parse_axis("spin[0]")
+    robot = reference_robot()
+    with pytest.raises(ValueError, match=r"rotation\[1\] is swept twice"):
+        grid_fields(robot, {"rotation_deg[1]": [0.0], "rotation[1]": [0.0]}, None, ctr.Loads())
+    dims, coords, fields = grid_fields(robot, {"rotation_deg[tube1]": [0.0, 90.0], "tip_force[z]": [1.0]}, None,
+                                       ctr.Loads())
+    assert dims == ["rotation_deg_1", "tip_force_z"] and fields["rotation"].shape == (2, 1, 2)
+    np.testing.assert_allclose(fields["rotation"][1, 0], [0, np.pi / 2])
+    np.testing.assert_allclose(fields["tip_force"][0, 0], [0, 0, 1])
 
 
 def test_sharded_sweep_over_four_cpu_devices_changes_nothing():
