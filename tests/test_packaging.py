@@ -34,3 +34,20 @@ def test_dataset_loaders_live_in_ctr_jax_datasets_and_the_old_names_warn():
             assert getattr(ctr, name) is getattr(ctr_jax.datasets, name)
     with pytest.raises(AttributeError, match="no attribute 'load_comet'"):
         ctr.load_comet
+
+
+def test_the_api_reference_covers_every_public_name():
+    import pathlib
+    import re
+    import types
+
+    import ctr_jax as ctr
+
+    docs = pathlib.Path(__file__).resolve().parents[1] / "docs" / "api"
+    pages = "\n".join(p.read_text() for p in docs.glob("*.md"))
+    documented = set(re.findall(r"^::: ctr_jax\.(?:_plot\.)?(\w+)", pages, re.M))
+    public = {name for name in dir(ctr)
+              if not name.startswith("_") and not isinstance(getattr(ctr, name), types.ModuleType)}
+    public -= {"COLD", "NEIGHBOUR", "RAMPED", "ZERO_GUESS", "STABILISED"}  # members of ctr.Start, documented there
+    public |= {"datasets"}
+    assert public - documented == set()
