@@ -109,14 +109,15 @@ def compliance(
 
 def stiffness(
     robot: Robot, joints: Joints, loads: Loads | None = None, *, solver: ShootingSolver = ShootingSolver(),
-    max_condition: float = 1e12,
+    guess: Equilibrium | Array | None = None, max_condition: float = 1e12,
 ) -> Float[Array, "6 6"]:
     """Tip stiffness (6, 6): the inverse of `compliance` (wrench change per pose change, world frame).
 
-    Where the compliance is singular (condition number above `max_condition`, e.g. the axial
-    direction of a straight robot), or the solve did not converge, the result is NaN.
+    `guess`: warm start of the solve, as in `ctr.solve`. Where the compliance is singular (condition
+    number above `max_condition`, e.g. the axial direction of a straight robot), or the solve did not
+    converge, the result is NaN.
     """
-    matrix = compliance(robot, joints, loads, solver=solver)
+    matrix = compliance(robot, joints, loads, solver=solver, guess=guess)
     safe = jnp.where(jnp.all(jnp.isfinite(matrix)), matrix, jnp.eye(6, dtype=matrix.dtype))
     invertible = jnp.linalg.cond(safe) < max_condition
     return jnp.where(invertible & jnp.all(jnp.isfinite(matrix)), jnp.linalg.inv(safe), jnp.nan)

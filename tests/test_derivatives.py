@@ -130,3 +130,6 @@ def test_compliance_matches_finite_differences_and_is_reciprocal(name, make_robo
     assert np.max(np.abs(c - c.T)) < 1e-7 * np.max(np.abs(c))
     k = np.asarray(ctr.stiffness(robot, joints, loads, solver=TIGHT))
     np.testing.assert_allclose(k @ c, np.eye(6), atol=1e-6)
+    # warm-started from a point off the root: the same stiffness
+    warm = np.asarray(ctr.stiffness(robot, joints, loads, solver=TIGHT, guess=base.shooting_unknowns * 1.01))
+    np.testing.assert_allclose(warm, k, rtol=1e-6, atol=1e-8 * np.max(np.abs(k)))
