@@ -296,3 +296,43 @@ def test_tip_mass_and_rotation_gain_are_recovered():
     np.testing.assert_allclose(predicted, tips, atol=1e-9)
     with pytest.raises(ValueError, match="'tip_mass' needs gravity="):
         calibrate(sub, joints, tips, fit=("tip_mass",))
+
+
+def test_residual_jacobian_of_the_fit_matches_finite_differences():
+    """The custom JVP of the model tips (a jacfwd through a restarted implicit solve) and the registration
+    chain rule, against central differences of the residual, with the parameters that enter differently:
+    registration, gravity_direction, tip_mass, curved_length, torsion_ratio, curvature, translation_offset."""
+    from ctr_jax import _calibration as calibration
+
+    robot = ctr.Robot(nylon_robot((12.5, 20.0, 25.0)).tubes[:2])
+    rng = np.random.default_rng(5)
+    m = 4
+    beta1 = rng.uniform(-0.08, -0.06, m)
+    joints = ctr.Joints(jnp.asarray(np.stack([beta1, beta1 - rng.uniform(0.02, 0.06, m)], 1)),
+                        jnp.asarray(rng.uniform(-1.0, 1.0, (m, 2))))
+    gravity = jnp.array([0.0, -9.81, -1.0])
+    fit = ("curvature", "torsion_ratio[0,1]", "curved_length[1]", "translation_offset[1]", "gravity_direction",
+           "tip_mass")
+    spec = _parse_fit(fit, robot, True)
+    solver = ctr.ShootingSolver(num_steps=16, rtol=1e-13, atol=1e-13, stability="check")
+    problem = calibration._starting(calibration._Problem(
+        robot, calibration._groups(robot, joints, None), gravity, spec, solver, (), (), jnp.zeros((2, 3)),
+        jnp.asarray(0.002)), None)
+    rotation0 = jnp.asarray(calibration.rotation_from_vector(jnp.array([0.3, -0.2, 0.5])))[None]
+    data = calibration._Data(problem, jnp.zeros((m, 3)), jnp.ones((m, 3)), jnp.zeros(m, int), rotation0,
+                             jnp.array([[0.01, -0.02, 0.03]]), True)
+    y = {"robot": jnp.asarray(rng.normal(0, 0.05, spec.size)), "registration": jnp.asarray(rng.normal(0, 0.05, (1, 6)))}
+    flat, unflatten = jax.flatten_util.ravel_pytree(y)
+
+    def residual(x):
+        return calibration._residual(unflatten(x), data)[0].reshape(-1)
+
+    r0 = np.asarray(residual(flat))
+    assert np.all(np.isfinite(r0)) and np.all(np.abs(r0) < 1e3)  # every solve converged (no penalty)
+    exact = np.asarray(jax.jacfwd(residual)(flat))
+    step = 1e-6
+    numeric = np.stack([(np.asarray(residual(flat + step * e)) - np.asarray(residual(flat - step * e))) / (2 * step)
+                        for e in np.eye(flat.size)], axis=1)
+    scale = np.max(np.abs(numeric), axis=0, keepdims=True)
+    assert np.all(scale > 0)  # every parameter moves some residual
+    assert np.max(np.abs(exact - numeric) / scale) < 1e-5
