@@ -626,6 +626,22 @@ def calibrate(
     if not isinstance(robot, Robot):
         raise TypeError(f"robot: expected a ctr.Robot, got {type(robot).__name__}")
     groups = _groups(robot, joints, loads)
+    measured, weights, labels, num_sessions, gravity, tip_offset, tip_mass = _measurements(
+        robot, groups, measured_tip_positions, weights, sessions, gravity, tip_offset, tip_mass)
+    spec = _parse_fit(fit, robot, gravity is not None)
+    _check_configurations(robot, groups)
+    problem = _starting(_Problem(robot, groups, gravity, spec, solver, (), (), tip_offset, tip_mass), guesses)
+    y, result, num_steps, covariance, predictions, rotation, translation, usable = _fit(
+        problem, measured, jnp.asarray(np.sqrt(weights), measured.dtype), jnp.asarray(labels), num_sessions,
+        bool(registration), optimizer, int(max_steps))
+    return _summary(problem, y, result, num_steps, covariance, predictions, measured, labels, num_sessions,
+                    bool(registration), rotation, translation, usable)
+
+
+def _measurements(robot: Robot, groups, measured_tip_positions, weights, sessions, gravity, tip_offset, tip_mass):
+    """Check and normalise the measurement side of `calibrate`: tips (M, 3), weights (M, 3), session labels
+    (M,) 0..S-1 and S, gravity (3,) or None, starting tool offsets (N, 3) and tip mass (); ValueError
+    naming the argument otherwise."""
     m = sum(g.joints.translation.shape[0] for g in groups)
     measured = jnp.asarray(measured_tip_positions)
     if measured.shape != (m, 3):
@@ -646,12 +662,10 @@ def calibrate(
             raise ValueError(f"sessions: expected integer labels of shape ({m},), got {sessions.shape} "
                              f"{sessions.dtype}")
         names, labels = np.unique(sessions, return_inverse=True)
-    num_sessions = len(names)
     if gravity is not None:
         gravity = jnp.asarray(gravity, dtype)
         if gravity.shape != (3,):
             raise ValueError(f"gravity: expected shape (3,), got {gravity.shape}")
-    spec = _parse_fit(fit, robot, gravity is not None)
     if tip_offset is None:
         tip_offset = np.zeros((robot.num_tubes, 3))
     tip_offset = jnp.asarray(tip_offset, dtype)
@@ -662,12 +676,15 @@ def calibrate(
         raise ValueError(f"tip_mass: expected a finite scalar (kg), got {tip_mass!r}")
     if gravity is None and float(tip_mass) != 0.0:
         raise ValueError("tip_mass: a tip mass needs gravity= (its weight is tip_mass * gravity)")
-    _check_configurations(robot, groups)
-    problem = _starting(_Problem(robot, groups, gravity, spec, solver, (), (), tip_offset, tip_mass), guesses)
-    y, result, num_steps, covariance, predictions, rotation, translation, usable = _fit(
-        problem, measured, jnp.asarray(np.sqrt(weights), dtype), jnp.asarray(labels), num_sessions,
-        bool(registration), optimizer, int(max_steps))
+    return measured, weights, labels, len(names), gravity, tip_offset, tip_mass
 
+
+def _summary(problem: _Problem, y, result, num_steps, covariance, predictions, measured, labels, num_sessions: int,
+             registration: bool, rotation, translation, usable) -> Calibration:
+    """The `Calibration` of a finished fit: the fitted robot and parameters in natural units, their
+    standard errors, the residual statistics (overall and per session)."""
+    robot, spec, gravity, tip_offset, tip_mass = (problem.robot, problem.spec, problem.gravity, problem.tip_offset,
+                                                   problem.tip_mass)
     values = _apply(y["robot"], spec, robot)
     fitted_robot = values.robot
     residuals = predictions - measured
@@ -691,7 +708,7 @@ def calibrate(
     if gravity is not None:
         parameters["gravity"] = _gravity(gravity, values.gravity_angles)
         parameters["tip_mass"] = tip_mass + values.tip_mass
-    names_all = _names(spec, num_sessions, bool(registration))
+    names_all = _names(spec, num_sessions, registration)
     standard_errors = _standard_errors(covariance, names_all, spec, parameters, num_sessions, robot.num_tubes)
     return Calibration(
         robot=fitted_robot,

@@ -45,8 +45,17 @@ from ._equilibrium import Equilibrium
 from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
+from ._rod import bending_curvature
 from ._rotation import rotation_z
-from ._segments import StepGrid, breakpoints, distal_ends, num_breakpoints, step_grid
+from ._segments import (
+    StepGrid,
+    breakpoints,
+    distal_ends,
+    distributed_force_rate,
+    num_breakpoints,
+    precurvatures_at,
+    step_grid,
+)
 from ._validation import error_if
 
 # -------------------------------------------------------------------------------------------------
@@ -135,18 +144,10 @@ def _interval_data(robot: Robot, joints: Joints, loads: Loads, arc_length) -> _I
     middle = 0.5 * (arc_length[1:] + arc_length[:-1])
     ends = distal_ends(robot, joints)
     present = (middle[:, None] < ends[None, :]).astype(arc_length.dtype)
-    precurvature = []
-    for i, tube in enumerate(robot.tubes):
-        section = jnp.clip(jnp.searchsorted(tube.section_starts, middle - joints.translation[i],
-                                            side="right") - 1, 0, tube.section_starts.shape[0] - 1)
-        precurvature.append(tube.section_curvatures[section])
-    force_rate = jnp.broadcast_to(loads.distributed_force, (middle.shape[0], 3))
-    if loads.tube_distributed_force is not None:
-        force_rate = force_rate + present @ loads.tube_distributed_force
     segment = jnp.searchsorted(breakpoints(robot, joints, loads), middle, side="right") - 1
     return _IntervalData(size=arc_length[1:] - arc_length[:-1], present=present,
-                         precurvature=jnp.stack(precurvature, axis=1), force_rate=force_rate,
-                         segment=segment)
+                         precurvature=precurvatures_at(robot, joints, middle),
+                         force_rate=distributed_force_rate(loads, present), segment=segment)
 
 
 def _composite_weights(local, count):
@@ -190,10 +191,11 @@ def _bishop_moment(robot: Robot, omega, theta, present, precurvature):
 
 
 def _curvature_from_moment(robot: Robot, moment, theta, present, precurvature):
-    """Inverse of `_bishop_moment`: omega from the Bishop bending moment and the present tubes."""
-    stiffness = robot.bending_stiffness * present
-    preferred = jnp.sum(stiffness[:, None] * _rotate_xy(theta, precurvature), axis=0)
-    return (moment + preferred) / jnp.sum(stiffness)
+    """Inverse of `_bishop_moment`: omega from the Bishop bending moment and the present tubes (the
+    rod's constitutive law, `_rod.bending_curvature`)."""
+    phasors = jnp.stack([jnp.cos(theta), jnp.sin(theta)], axis=1)
+    omega_x, omega_y, _, _ = bending_curvature(moment, phasors, precurvature, robot.bending_stiffness * present)
+    return jnp.stack([omega_x, omega_y])
 
 
 # -------------------------------------------------------------------------------------------------

@@ -115,6 +115,28 @@ def _segment_force_at_end(
     return loads.tip_force[None, :] + beyond + points
 
 
+def precurvatures_at(robot: Robot, joints: Joints, arc_length: Float[Array, " G"]) -> Float[Array, "G N 2"]:
+    """Each tube's precurvature (kappa_x, kappa_y) (1/m, its material frame) at the backbone arc lengths
+    `arc_length` (m): the section of tube i that contains s - beta_i (the first or last section beyond
+    the tube's ends)."""
+    precurvature = []
+    for i, tube in enumerate(robot.tubes):
+        local = arc_length - joints.translation[i]
+        section = jnp.clip(jnp.searchsorted(tube.section_starts, local, side="right") - 1,
+                           0, tube.section_starts.shape[0] - 1)
+        precurvature.append(tube.section_curvatures[section])
+    return jnp.stack(precurvature, axis=1)
+
+
+def distributed_force_rate(loads: Loads, present: Float[Array, "G N"]) -> Float[Array, "G 3"]:
+    """The distributed force per unit length (N/m, world) on pieces of the backbone where the tubes
+    `present` (G, N) (0/1) are: the uniform force plus each present tube's own (e.g. its weight)."""
+    force_rate = jnp.broadcast_to(loads.distributed_force, (present.shape[0], 3))
+    if loads.tube_distributed_force is not None:
+        force_rate = force_rate + present @ loads.tube_distributed_force
+    return force_rate
+
+
 def step_grid(robot: Robot, joints: Joints, loads: Loads, num_steps: int) -> StepGrid:
     """Segment the backbone of one configuration and lay `num_steps` integration steps over it."""
     num_segments = num_breakpoints(robot, loads) - 1
@@ -135,17 +157,8 @@ def step_grid(robot: Robot, joints: Joints, loads: Loads, num_steps: int) -> Ste
     present = (breaks[:-1, None] < ends[None, :]).astype(dtype)  # (G, N)
     previous = jnp.concatenate([jnp.zeros_like(present[:, :1]), present[:, :-1]], axis=1)
     outermost = present * (1 - previous)
-    precurvature = []
-    for i, tube in enumerate(robot.tubes):
-        local = middle - joints.translation[i]
-        section = jnp.clip(jnp.searchsorted(tube.section_starts, local, side="right") - 1,
-                           0, tube.section_starts.shape[0] - 1)
-        precurvature.append(tube.section_curvatures[section])
-    precurvature = jnp.stack(precurvature, axis=1)  # (G, N, 2)
-
-    force_rate = jnp.broadcast_to(loads.distributed_force, (num_segments, 3))
-    if loads.tube_distributed_force is not None:
-        force_rate = force_rate + present @ loads.tube_distributed_force
+    precurvature = precurvatures_at(robot, joints, middle)  # (G, N, 2)
+    force_rate = distributed_force_rate(loads, present)
     force_at_end = _segment_force_at_end(breaks, force_rate, loads)
 
     counts = _allocate_steps(lengths, num_steps)
