@@ -115,7 +115,7 @@ def grid_fields(robot: Robot, axes: Mapping[str, np.ndarray], joints: Joints | N
     grid_axes = [parse_axis(name, robot.tube_names) for name in axes]
     values = [np.asarray(axes[name], dtype=float).reshape(-1) for name in axes]
     targets = [("rotation" if a.field == "rotation_deg" else a.field, a.index) for a in grid_axes]
-    for name, axis, target in zip(axes, grid_axes, targets):
+    for name, target in zip(axes, targets):
         if targets.count(target) > 1:
             raise ValueError(f"grid axis {name!r}: {target[0]}[{target[1]}] is swept twice")
     shape = tuple(v.size for v in values)
