@@ -252,10 +252,9 @@ def sweep(
       ramping stages (0 disables the retry).
     - `retry_from_zero_guess`: elements that still did not converge are solved again from the zero
       guess (no base moments). For soft tubes with long transmissions, where the default (torsionally
-      rigid) guess can be far from the equilibrium, this finds one for many of them (e.g. the
-      `comet_nylon` preset at 2,000 random joint values: 66% converged from the default guess, 75%
-      after load ramping, 94% after this retry too); where several equilibria exist it may be another
-      one than a continuation would follow.
+      rigid) guess can be far from the equilibrium, this finds one for many of them (measured figures:
+      `experiments/stability_cost.py`); where several equilibria exist it may be another one than a
+      continuation would follow.
     - `samples`: "tip" (default; light) or "backbone".
     - `steps_per_call`: cold sweeps run at most this many Newton (Broyden) iterations per compiled
       call; an element that needs more keeps its slot and continues from its iterate in the next
