@@ -644,12 +644,9 @@ def sweep_dataset(setup: _Setup, axes: Sequence[GridAxis], *, chunk_size: int = 
     named = {axis.key: axis.values for axis in axes}
     if len(named) != len(axes):
         raise CLIError("--grid: the same variable swept twice")
-    try:
-        _, _, fields = grid_fields(setup.robot, named, setup.joints, setup.loads)
-    except ValueError as error:  # the same tube's rotation in rad and in deg
-        raise CLIError(f"--grid: {str(error).split(': ', 1)[1]}") from None
 
-    def rule_broken_at(k: int) -> str:
+    def rule_broken_at(k: int) -> str:  # only where some point is invalid: rebuild that point's inputs
+        _, _, fields = grid_fields(setup.robot, named, setup.joints, setup.loads)
         point = {name: jnp.asarray(value.reshape(-1, value.shape[-1])[k]) for name, value in fields.items()}
         loads = eqx.tree_at(lambda x: (x.tip_force, x.tip_moment), setup.loads,
                             (point["tip_force"], point["tip_moment"]))
@@ -660,6 +657,8 @@ def sweep_dataset(setup: _Setup, axes: Sequence[GridAxis], *, chunk_size: int = 
         dataset = sweep_grid(setup.robot, named, joints=setup.joints, loads=setup.loads, solver=setup.solver,
                              chunk_size=chunk_size, progress=show_progress)
     except ValueError as error:
+        if "swept twice" in str(error):  # the same tube's rotation in rad and in deg
+            raise CLIError(f"--grid: {str(error).split(': ', 1)[1]}") from None
         if "no element of the batch passes" not in str(error):
             raise
         raise CLIError(f"no grid point has valid joints: {rule_broken_at(0)}") from None

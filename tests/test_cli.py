@@ -171,6 +171,8 @@ BAD_ROBOT = "[[tubes]]\nlength = 0.1\ncurved_length = 0.05\ncurvature = 'abc'\nb
     (["solve", "BAD"], "Error: BAD: tubes[0].curvature: must be a number (got 'abc')"),
     (["sweep", "huang2017", "--grid", "rotation_deg[7]=0:1:2", "--out", "x.nc"], "Error: --grid: index '7'"),
     (["sweep", "huang2017", "--grid", "spin[0]=0:1:2", "--out", "x.nc"], "Error: --grid: unknown variable"),
+    (["sweep", "huang2017", "--grid", "rotation_deg[1]=0,1", "--grid", "rotation[1]=0,1", "--out", "x.nc"],
+     "Error: --grid: rotation[1] is swept twice"),
     (["sweep", "huang2017", "--grid", "rotation_deg[0]=0:1", "--out", "x.nc"], "Error: --grid: expected "
                                                                                 "START:STOP:COUNT"),
     (["sweep", "huang2017", "--grid", "rotation_deg[0]=0:1:2", "--out", "x.txt"], "Error: --out: expected a "
