@@ -38,7 +38,7 @@ from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
 from ._rotation import rotation_from_vector
-from ._shooting import ShootingSolver, solve
+from ._shooting import ShootingSolver, solve_traced
 from ._sweep import flatten_loads
 
 #: Robot parameters `calibrate` can fit, per tube (`"name"`: every tube, `"name[i]"`: tube i only,
@@ -339,7 +339,9 @@ def _tip_positions_impl(z, problem: _Problem):
                 loads = eqx.tree_at(lambda x: x.tip_force, loads, loads.tip_force + tip_weight)
             loads = jax.tree.map(lambda x: jnp.where(excluded, jnp.zeros_like(x), x), loads)
             guess = jnp.where(excluded, jnp.zeros_like(guess), guess)
-            eq = solve(sub_robot, joints, loads, solver=problem.solver, samples="tip", guess=guess)
+            # checked=True: the joints are valid (or excluded and replaced by valid ones) by construction
+            eq = solve_traced(sub_robot, joints, loads, problem.solver, guess, "tip", False,
+                              stabilise=problem.solver.stability == "ensure", checked=True)[0]
             # a prediction is the robot's shape only if it is stable (with the default "ensure" the
             # solve has descended to a stable equilibrium where it could; what is left is a failure)
             ok = eq.converged & ~excluded & (eq.stable if problem.solver.stability == "ensure" else True)

@@ -15,7 +15,7 @@ from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
 from ._segments import distal_ends
-from ._validation import error_if, is_concrete
+from ._validation import branched_error_if, is_concrete
 
 # Nesting checks allow this much rounding (m), so that tube ends meant to coincide may differ by an ulp.
 NESTING_TOLERANCE = 1e-9
@@ -86,9 +86,12 @@ def apply_checks(checks, joints: Joints) -> Joints:
             if not bool(condition):
                 raise ValueError(message)
         return joints
-    translation = joints.translation
-    for condition, message in checks:
-        translation = error_if(translation, jnp.logical_not(condition), message)
+    # one run-time check for all the rules (one host callback, not one per rule: each callback makes
+    # the program slower to compile and keeps it out of JAX's persistent compilation cache); it
+    # raises the message of the first broken rule (of the highest-numbered one across a vmapped batch)
+    broken = jnp.stack([jnp.logical_not(condition) for condition, _ in checks])
+    translation = branched_error_if(joints.translation, jnp.any(broken), jnp.argmax(broken),
+                                    [message for _, message in checks])
     return Joints(translation, joints.rotation)
 
 

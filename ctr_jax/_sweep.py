@@ -103,20 +103,22 @@ class Sweep(eqx.Module):
         return data
 
 
+# The batched programs below solve with checked=True (no run-time checks): `sweep` has computed each
+# element's validity (`_valid_batch`) and put a valid stand-in in place of every invalid element.
 @eqx.filter_jit
 def _solve_batch(robot, joints, loads, solver, samples):
     """vmap of the solve over a chunk, not stabilised (a later pass does that for the elements that need
     it); module-level so that repeated sweeps reuse the compilation."""
-    return jax.vmap(lambda j, lo: solve_traced(robot, j, lo, solver, None, samples, False, stabilise=False)[0])(
-        joints, loads)
+    return jax.vmap(lambda j, lo: solve_traced(robot, j, lo, solver, None, samples, False, stabilise=False,
+                                               checked=True)[0])(joints, loads)
 
 
 @eqx.filter_jit
 def _solve_batch_zero_guess(robot, joints, loads, solver, samples):
     """vmap of the solve over a chunk, every solve started from the zero guess (no base moments)."""
     zero = jnp.zeros(robot.num_tubes + 2, joints.translation.dtype)
-    return jax.vmap(lambda j, lo: solve_traced(robot, j, lo, solver, zero, samples, False, stabilise=False)[0])(
-        joints, loads)
+    return jax.vmap(lambda j, lo: solve_traced(robot, j, lo, solver, zero, samples, False, stabilise=False,
+                                               checked=True)[0])(joints, loads)
 
 
 @eqx.filter_jit
@@ -124,7 +126,7 @@ def _stabilise_batch(robot, joints, loads, solver, samples, unknowns):
     """vmap over a chunk: the energy descent from each root `unknowns` (N m; not converged ones from
     the torsionally rigid shape) to a stable equilibrium (`ShootingSolver.stability == "ensure"`)."""
     return jax.vmap(lambda j, lo, u: solve_traced(robot, j, lo, solver, u, samples, False, stabilise=True,
-                                                  known_root=True)[0])(joints, loads, unknowns)
+                                                  known_root=True, checked=True)[0])(joints, loads, unknowns)
 
 
 @eqx.filter_jit
@@ -136,7 +138,7 @@ def _solve_slots(robot, joints, loads, solver, samples, guess, jacobian, step_ca
 
     def one(j, lo, g, jac, cap):
         eq, final = solve_traced(robot, j, lo, solver, g, samples, False, stabilise=False,
-                                 jacobian=jac if broyden else None, step_cap=cap)
+                                 jacobian=jac if broyden else None, step_cap=cap, checked=True)
         return eq, (final if broyden else jac)
 
     return jax.vmap(one)(joints, loads, guess, jacobian, step_cap)
@@ -400,7 +402,7 @@ def _follow_lines(robot, joints, loads, solver, samples):
     def solve_one(j, lo, guess=None, jacobian=None):
         # stabilised in the line, so that the next element continues from the stable branch
         eq, final = solve_traced(robot, j, lo, solver, guess, samples, False,
-                                 stabilise=solver.stability == "ensure", jacobian=jacobian)
+                                 stabilise=solver.stability == "ensure", jacobian=jacobian, checked=True)
         return eq, (final if broyden else jnp.zeros((0, 0), eq.shooting_unknowns.dtype))
 
     def line_solve(line_joints, line_loads):

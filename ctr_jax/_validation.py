@@ -64,3 +64,8 @@ def require_rotations(rotation, name: str) -> None:
 def error_if(x, condition, message: str):
     """`eqx.error_if` for checks that must also hold under `jit`/`vmap` (raises at run time)."""
     return eqx.error_if(x, condition, message)
+
+
+def branched_error_if(x, condition, index, messages):
+    """`eqx.branched_error_if`: one run-time check raising `messages[index]` where `condition` holds."""
+    return eqx.branched_error_if(x, condition, index, messages)

@@ -5,6 +5,7 @@ import subprocess
 import sys
 import textwrap
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -250,3 +251,27 @@ def test_equilibrium_and_sweep_save_in_the_one_dataset_layout(tmp_path):
     np.testing.assert_allclose(swept["tip_position"].sel(case=45.0), result.equilibrium.tip_position[1])
     # the same variables as one equilibrium, with the batch dimension in front
     assert set(data.data_vars) <= set(swept.data_vars)
+
+
+def test_the_sweep_programs_carry_no_run_time_checks():
+    """The sweep checks every element before solving (`valid`), so its compiled programs carry no
+    `eqx.error_if` host callbacks (which would keep them out of JAX's persistent compilation cache)."""
+    from ctr_jax import _sweep
+
+    robot = reference_robot()
+    joints = ctr.Joints(jnp.zeros((2, 2)), jnp.zeros((2, 2)))
+    loads = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (2,) + jnp.shape(x)), ctr.Loads())
+    unknowns = jnp.zeros((2, 4))
+    programs = {
+        "_solve_batch": _sweep._solve_batch.lower(robot, joints, loads, SOLVER, "tip"),
+        "_stabilise_batch": _sweep._stabilise_batch.lower(robot, joints, loads, SOLVER, "tip", unknowns),
+        "_solve_slots": _sweep._solve_slots.lower(robot, joints, loads, SOLVER, "tip", unknowns,
+                                                  jnp.full((2, 4, 4), jnp.nan), jnp.full(2, 8)),
+    }
+    for name, lowered in programs.items():
+        assert "callback" not in lowered.as_text(), name
+    # a traced ctr.solve keeps its checks, as one eqx.error_if for all the rules (two callbacks: the
+    # raise and equinox's TPU fallback), not one per rule
+    traced = jax.jit(lambda j: ctr.solve(robot, j, solver=SOLVER).tip_position).lower(
+        ctr.Joints(jnp.zeros(2), jnp.zeros(2))).as_text()
+    assert traced.count("callback") == 2
