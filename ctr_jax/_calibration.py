@@ -22,6 +22,7 @@ iteration is well conditioned.
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from collections.abc import Sequence
 from functools import partial
@@ -277,10 +278,14 @@ class _Problem(eqx.Module):
     excluded: tuple[Array, ...]  # per group (M_g,) bool: measurements left out (solved in-plane, NaN out)
     tip_offset: Array  # (N, 3) m: starting tool offsets, to which the fitted ones are added
     tip_mass: Array  # () kg: starting tip mass, to which the fitted change is added
+    # True: the guesses are equilibria already found and tested at these parameters; each "solve" only
+    # attaches the implicit derivative there (no search, no stability test, no descent)
+    at_known_roots: bool = eqx.field(static=True, default=False)
 
 
-def _with_starts(problem: _Problem, guesses, excluded) -> _Problem:
-    return eqx.tree_at(lambda p: (p.guesses, p.excluded), problem, (tuple(guesses), tuple(excluded)))
+def _with_starts(problem: _Problem, guesses, excluded, at_known_roots: bool = False) -> _Problem:
+    problem = eqx.tree_at(lambda p: (p.guesses, p.excluded), problem, (tuple(guesses), tuple(excluded)))
+    return dataclasses.replace(problem, at_known_roots=at_known_roots)
 
 
 def _starting(problem: _Problem, guesses) -> _Problem:
@@ -340,11 +345,16 @@ def _tip_positions_impl(z, problem: _Problem):
             loads = jax.tree.map(lambda x: jnp.where(excluded, jnp.zeros_like(x), x), loads)
             guess = jnp.where(excluded, jnp.zeros_like(guess), guess)
             # checked=True: the joints are valid (or excluded and replaced by valid ones) by construction
-            eq = solve_traced(sub_robot, joints, loads, problem.solver, guess, "tip", False,
-                              stabilise=problem.solver.stability == "ensure", checked=True)[0]
-            # a prediction is the robot's shape only if it is stable (with the default "ensure" the
-            # solve has descended to a stable equilibrium where it could; what is left is a failure)
-            ok = eq.converged & ~excluded & (eq.stable if problem.solver.stability == "ensure" else True)
+            if problem.at_known_roots:
+                eq = solve_traced(sub_robot, joints, loads, dataclasses.replace(problem.solver, stability="off"),
+                                  guess, "tip", False, stabilise=False, known_root=True, checked=True)[0]
+                ok = eq.converged & ~excluded
+            else:
+                eq = solve_traced(sub_robot, joints, loads, problem.solver, guess, "tip", False,
+                                  stabilise=problem.solver.stability == "ensure", checked=True)[0]
+                # a prediction is the robot's shape only if it is stable (with the default "ensure" the
+                # solve has descended to a stable equilibrium where it could; what is left is a failure)
+                ok = eq.converged & ~excluded & (eq.stable if problem.solver.stability == "ensure" else True)
             return (jnp.where(ok, eq.tip_position + eq.tip_rotation @ tool, jnp.nan),
                     jnp.where(ok, jax.lax.stop_gradient(eq.shooting_unknowns), jnp.nan))
 
@@ -371,10 +381,11 @@ def _tip_positions_jvp(primals, tangents):
     tips, unknowns = _tip_positions_impl(z, problem)
     if dz is None:
         return tips, jnp.zeros_like(tips)
-    # differentiate a second solve started at the first one's solution (one Newton step), with the
-    # measurements whose first solve failed excluded
+    # differentiate at the first solve's equilibria (implicit function theorem there: no second search,
+    # so the tangent program holds no root finder, stability test or descent), with the measurements
+    # whose first solve failed excluded
     failed = [jnp.any(~jnp.isfinite(u), axis=1) for u in unknowns]
-    restarted = _with_starts(problem, unknowns, failed)
+    restarted = _with_starts(problem, unknowns, failed, at_known_roots=True)
     jacobian = jax.jacfwd(lambda x: _tip_positions_impl(x, restarted)[0])(z)
     jacobian = jnp.where(jnp.isfinite(jacobian), jacobian, 0.0)
     return tips, jacobian @ dz

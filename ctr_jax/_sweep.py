@@ -405,26 +405,31 @@ def _follow_lines(robot, joints, loads, solver, samples):
                                  stabilise=solver.stability == "ensure", jacobian=jacobian, checked=True)
         return eq, (final if broyden else jnp.zeros((0, 0), eq.shooting_unknowns.dtype))
 
+    def step(carry, inputs):
+        # predictor: secant through the two previous solutions, else the previous one; a non-finite
+        # guess means the default one (at the line's start, and where the neighbour did not converge)
+        previous, previous_ok, before, before_ok, jacobian = carry
+        j, lo = inputs
+        guess = jnp.where(before_ok, 2 * previous - before, previous)
+        guess = jnp.where(previous_ok, guess, jnp.nan)
+        eq, final = solve_one(j, lo, guess=guess, jacobian=jacobian if broyden else None)
+        if broyden:
+            final = jnp.where(eq.converged & jnp.all(jnp.isfinite(final)), final, jacobian)
+        return (eq.shooting_unknowns, eq.converged, previous, previous_ok, final), eq
+
     def line_solve(line_joints, line_loads):
-        first, first_jacobian = solve_one(take_elements(line_joints, 0), take_elements(line_loads, 0))
-
-        def step(carry, inputs):
-            # predictor: secant through the two previous solutions, else the previous one; a
-            # non-finite guess means the default one (when the neighbour did not converge)
-            previous, before, jacobian = carry
-            j, lo = inputs
-            secant = 2 * previous.shooting_unknowns - before.shooting_unknowns
-            guess = jnp.where(before.converged, secant, previous.shooting_unknowns)
-            guess = jnp.where(previous.converged, guess, jnp.nan)
-            eq, final = solve_one(j, lo, guess=guess, jacobian=jacobian if broyden else None)
-            if broyden:
-                final = jnp.where(eq.converged & jnp.all(jnp.isfinite(final)), final, jacobian)
-            return (eq, previous, final), eq
-
-        rest = take_elements((line_joints, line_loads), slice(1, None))
-        not_converged = eqx.tree_at(lambda e: e.converged, first, jnp.zeros((), bool))
-        _, tail = jax.lax.scan(step, (first, not_converged, first_jacobian), rest)
-        return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, tail)
+        if broyden:
+            # the first element forms the exact Jacobian that the rest of the line updates
+            first, first_jacobian = solve_one(take_elements(line_joints, 0), take_elements(line_loads, 0))
+            no_root = jnp.full_like(first.shooting_unknowns, jnp.nan)
+            carry = (first.shooting_unknowns, first.converged, no_root, jnp.array(False), first_jacobian)
+            _, tail = jax.lax.scan(step, carry, take_elements((line_joints, line_loads), slice(1, None)))
+            return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, tail)
+        # Newton: every element, the first included, is one pass of the scan (the stabilised solve is
+        # compiled once; the first element's NaN guess is the default guess)
+        no_root = jnp.full(robot.num_tubes + 2, jnp.nan, jnp.result_type(robot.lengths, line_joints.translation))
+        carry = (no_root, jnp.array(False), no_root, jnp.array(False), jnp.zeros((0, 0), no_root.dtype))
+        return jax.lax.scan(step, carry, (line_joints, line_loads))[1]
 
     return jax.vmap(line_solve, in_axes=(1, 1), out_axes=1)(joints, loads)
 

@@ -1,8 +1,12 @@
 import os
 import pathlib
 
-import jax
-import pytest
+# XLA's CPU fusion emitters off: the solver programs compile 1.2x-1.6x faster and run as fast or faster
+# (experiments/compile_flags.py); set before JAX starts its CPU backend, inherited by the subprocess tests.
+os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
