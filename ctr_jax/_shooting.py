@@ -6,8 +6,7 @@ The problem (unknowns, residual) is defined in `_problem.py`. A solve has three 
    load ramping;
 2. physics: the conjugate-point test (`_stability.py`) on the root; with `stability="ensure"` an
    unstable root (or a failed search) is replaced by descending the potential energy from it
-   (`_energy.py`) and polishing the minimum with the root finder (for Newton, stages 1 and 2 are
-   one loop of at most two passes, so that the stabilised program holds the search and test once);
+   (`_energy.py`) and polishing the minimum with the root finder;
 3. derivatives: the root is handed to `optx.root_find` with `KnownRoot` and `optx.ImplicitAdjoint`,
    so derivatives come from the implicit function theorem at the root, however it was found.
 """
@@ -175,85 +174,48 @@ def _search(problem, solver, unknowns0, options):
     return solution
 
 
-def _tested(solution, problem, solver, steps_before, stabilised) -> _Root:
-    """The root finder's `solution` with its convergence and conjugate-point test."""
-    converged = _converged(solution.value, solution.result, problem, solver)
-    return _Root(unknowns=solution.value, converged=converged, result=solution.result,
-                 num_steps=steps_before + solution.stats["num_steps"],
-                 margin=_margin(solution.value, converged, problem, solver), stabilised=jnp.asarray(stabilised))
-
-
-def _descent_start(robot, joints, loads, problem, solver, root: _Root):
-    """Where the polish starts: the minimum of the discrete potential energy reached by descending from
-    `root` (from the torsionally rigid shape if `root` did not converge), as scaled shooting unknowns
-    (`root`'s where the descent failed)."""
-    num_segments = num_breakpoints(robot, loads) - 1
-    nodes = max(solver.descent_nodes, num_segments + 1)
-    tolerance = _DESCENT_TOLERANCE.get(jnp.dtype(root.unknowns.dtype), 1e-10)
-    states = integrate_backbone(root.unknowns, problem, solver.integrator)
-    backbone = equilibrium_from_states(
-        states, problem, root.unknowns, jnp.zeros_like(root.unknowns), converged=root.converged,
-        result=root.result, num_steps=root.num_steps, stable=jnp.array(False), margin=root.margin,
-        stabilised=jnp.array(False), samples="backbone")
-    start = jnp.where(root.converged, project_onto_grid(robot, joints, loads, nodes, backbone), 0.0)
-    start = jnp.where(jnp.all(jnp.isfinite(start)), start, 0.0)
-    minimum = minimise_energy(robot, joints, loads, nodes, start, jnp.logical_not(root.converged),
-                              rtol=tolerance, atol=tolerance, max_steps=_DESCENT_MAX_STEPS,
-                              escape_saddles=False)
-    guess = minimum.equilibrium.shooting_unknowns / problem.moment_scale
-    return jnp.where(jnp.all(jnp.isfinite(guess)), guess, root.unknowns)
-
-
-def _better(new: _Root, root: _Root) -> _Root:
-    """`new` (a polished descent) where it improves on `root`: stable, or converged where `root` was not."""
-    better = _is_stable(new) | (new.converged & jnp.logical_not(root.converged))
-    return jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), new, root)
-
-
 def _descend_to_stable(robot, joints, loads, problem, solver, root: _Root) -> _Root:
     """Replace an unstable root, or a failed search, by the stable equilibrium that the energy
     descent reaches from it (from the torsionally rigid shape after a failed search), polished by
     the root finder and tested again. Kept only if it improves on `root` (stable; or converged where
     `root` was not). Written as a loop of at most one pass, so that under `jax.vmap` it costs nothing
-    unless some element of the batch needs it (a `lax.cond` would run it for every element)."""
+    unless some element of the batch needs it (a `lax.cond` would run it for every element).
+
+    Not merged with the first search into one loop of two passes (which would compile the search and
+    the test once, a fifth less StableHLO): with the descent nested in that loop, a vmapped solve of
+    1,000 elements that need no descent took 24x as long (8.2 s against 0.34 s, 2026-12-20)."""
+    num_segments = num_breakpoints(robot, loads) - 1
+    nodes = max(solver.descent_nodes, num_segments + 1)
+    tolerance = _DESCENT_TOLERANCE.get(jnp.dtype(root.unknowns.dtype), 1e-10)
 
     def descend(carry):
         root, _ = carry
-        guess = _descent_start(robot, joints, loads, problem, solver, root)
-        new = _tested(_search(problem, solver, guess, None), problem, solver, root.num_steps, True)
-        return _better(new, root), jnp.array(True)
+        states = integrate_backbone(root.unknowns, problem, solver.integrator)
+        backbone = equilibrium_from_states(
+            states, problem, root.unknowns, jnp.zeros_like(root.unknowns), converged=root.converged,
+            result=root.result, num_steps=root.num_steps, stable=jnp.array(False), margin=root.margin,
+            stabilised=jnp.array(False), samples="backbone")
+        start = jnp.where(root.converged, project_onto_grid(robot, joints, loads, nodes, backbone), 0.0)
+        start = jnp.where(jnp.all(jnp.isfinite(start)), start, 0.0)
+        minimum = minimise_energy(robot, joints, loads, nodes, start, jnp.logical_not(root.converged),
+                                  rtol=tolerance, atol=tolerance, max_steps=_DESCENT_MAX_STEPS,
+                                  escape_saddles=False)
+        guess = minimum.equilibrium.shooting_unknowns / problem.moment_scale
+        guess = jnp.where(jnp.all(jnp.isfinite(guess)), guess, root.unknowns)
+        polished = _search(problem, solver, guess, None)
+        converged = _converged(polished.value, polished.result, problem, solver)
+        new = _Root(unknowns=polished.value, converged=converged, result=polished.result,
+                    num_steps=root.num_steps + polished.stats["num_steps"],
+                    margin=_margin(polished.value, converged, problem, solver), stabilised=jnp.array(True))
+        better = _is_stable(new) | (converged & jnp.logical_not(root.converged))
+        kept = jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), new, root)
+        return kept, jnp.array(True)
 
     def needed(carry):
         root, tried = carry
         return jnp.logical_not(tried) & jnp.logical_not(_is_stable(root)) & moments_are_zero(loads)
 
     return jax.lax.while_loop(needed, descend, (root, jnp.array(False)))[0]
-
-
-def _search_until_stable(robot, joints, loads, problem, solver, unknowns0) -> _Root:
-    """The search from `unknowns0` and its test, then, where that root is unstable or the search failed,
-    `_descend_to_stable`'s descent, polish and test: written as one loop of at most two passes (the
-    second starts from the descent's minimum), so that the root finder and the test are compiled once
-    (the stabilised program is about a fifth smaller than search, test, then `_descend_to_stable`)."""
-
-    def one_pass(carry):
-        root, passes = carry
-
-        def descend(inner):
-            return _descent_start(robot, joints, loads, problem, solver, root), jnp.array(False)
-
-        # second pass only: a loop of at most one pass, not a `lax.cond` (see `_descend_to_stable`)
-        start = jax.lax.while_loop(lambda inner: inner[1], descend, (unknowns0, passes > 0))[0]
-        new = _tested(_search(problem, solver, start, None), problem, solver, root.num_steps, passes > 0)
-        return jax.tree_util.tree_map(lambda a, b: jnp.where(passes > 0, a, b), _better(new, root), new), passes + 1
-
-    def needed(carry):
-        root, passes = carry
-        return (passes == 0) | ((passes == 1) & jnp.logical_not(_is_stable(root)) & moments_are_zero(loads))
-
-    nothing = _Root(unknowns=unknowns0, converged=jnp.array(False), result=optx.RESULTS.successful,
-                    num_steps=jnp.array(0), margin=jnp.full((), jnp.nan, unknowns0.dtype), stabilised=jnp.array(False))
-    return jax.lax.while_loop(needed, one_pass, (nothing, jnp.array(0)))[0]
 
 
 def solve(
@@ -382,22 +344,18 @@ def solve_traced(robot, joints, loads, solver, guess, samples, throw, *, stabili
         guess = jax.lax.stop_gradient(guess) / fixed.moment_scale
         unknowns0 = jnp.where(jnp.all(jnp.isfinite(guess)), guess, default)
 
-    options = _root_options(jacobian, step_cap)
-    plain = jax.lax.stop_gradient((robot, joints, loads))
-    if stabilise and not known_root and options is None and solver.method == "newton":
-        root, final_jacobian = _search_until_stable(*plain, fixed, solver, unknowns0), None
+    if known_root:
+        found, result, num_steps, final_jacobian = unknowns0, optx.RESULTS.successful, jnp.array(0), None
     else:
-        if known_root:
-            found, result, num_steps, final_jacobian = unknowns0, optx.RESULTS.successful, jnp.array(0), None
-        else:
-            search = _search(fixed, solver, unknowns0, options)
-            found, result, num_steps = search.value, search.result, search.stats["num_steps"]
-            final_jacobian = getattr(search.state, "jacobian", None)
-        converged = _converged(found, result, fixed, solver)
-        root = _Root(unknowns=found, converged=converged, result=result, num_steps=num_steps,
-                     margin=_margin(found, converged, fixed, solver), stabilised=jnp.array(False))
-        if stabilise:
-            root = _descend_to_stable(*plain, fixed, solver, root)
+        search = _search(fixed, solver, unknowns0, _root_options(jacobian, step_cap))
+        found, result, num_steps = search.value, search.result, search.stats["num_steps"]
+        final_jacobian = getattr(search.state, "jacobian", None)
+    converged = _converged(found, result, fixed, solver)
+    root = _Root(unknowns=found, converged=converged, result=result, num_steps=num_steps,
+                 margin=_margin(found, converged, fixed, solver), stabilised=jnp.array(False))
+    if stabilise:
+        root = _descend_to_stable(jax.lax.stop_gradient(robot), jax.lax.stop_gradient(joints),
+                                  jax.lax.stop_gradient(loads), fixed, solver, root)
 
     # derivatives: the implicit function theorem at the root (no iterations here)
     unknowns = optx.root_find(shooting_residual, KnownRoot(), root.unknowns, args=(problem, solver.integrator),

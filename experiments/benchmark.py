@@ -6,7 +6,8 @@ a 3-tube robot with staggered transitions (and whether Broyden and Newton end on
 equilibrium there), and inverse kinematics there under a 0.5 N tip force next to the forward sweep of
 the same joints; one solve; the SciPy implementation of the same model
 (`tests/scipy_reference.py`) as the baseline, measured in the same run. Compile time and steady
-state are timed separately, outputs blocked with `jax.block_until_ready`.
+state are timed separately, outputs blocked with `jax.block_until_ready`; the 2-tube steady-state
+figures are the fastest of `--repeats` (5) identical calls, the 3-tube and IK ones a single call each.
 
 Every row names its `ShootingSolver(stability=...)` setting (the default is "ensure"). The cost of
 the stability verdict (issue 15): the Table 1 cold batch with stability "off", "check" and "ensure",
@@ -56,6 +57,8 @@ def main() -> None:
                         help="comet_nylon random configurations for the stability-cost rows")
     parser.add_argument("--ik", type=int, default=200, help="random joints whose stable tips are the IK targets")
     parser.add_argument("--ik-table", type=int, default=256, help="IK seed table entries")
+    parser.add_argument("--repeats", type=int, default=5,
+                        help="timed calls per 2-tube steady-state figure (the fastest is reported)")
     args = parser.parse_args()
     if args.devices > 1:
         os.environ["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={args.devices}"
@@ -119,9 +122,12 @@ def main() -> None:
                      ("jacobian", lambda j: ctr.jacobian(robot, j, loads_one, solver=default))]:
         batched_fn = jax.jit(jax.vmap(fn))
         jax.block_until_ready(batched_fn(joints_batch))
-        start = time.perf_counter()
-        jax.block_until_ready(batched_fn(joints_batch))
-        timings[name] = time.perf_counter() - start
+        calls = []
+        for _ in range(args.repeats):
+            start = time.perf_counter()
+            jax.block_until_ready(batched_fn(joints_batch))
+            calls.append(time.perf_counter() - start)
+        timings[name] = min(calls)
     print(f"batch of 1000, default settings (stability=ensure): solve {timings['solve']:.3f} s "
           f"({1000 / timings['solve']:,.0f}/s), "
           f"compliance {timings['compliance']:.3f} s = {timings['compliance'] / timings['solve']:.2f} solves, "
@@ -146,12 +152,13 @@ def main() -> None:
     loads = ctr.Loads(tip_force=forces)
 
     def run_sweep(solver=fast, **kwargs):
-        # first call compiles; the second, identical, is the steady state
-        first = ctr.sweep(robot, joints, loads, solver=solver, chunk_size=chunk, progress=False,
-                          devices=devices, retry_with_load_steps=0, retry_from_zero_guess=False, **kwargs)
-        second = ctr.sweep(robot, joints, loads, solver=solver, chunk_size=chunk, progress=False,
-                           devices=devices, retry_with_load_steps=0, retry_from_zero_guess=False, **kwargs)
-        return first, second
+        # first call compiles; the steady state is the fastest of `--repeats` identical calls after it
+        def call():
+            return ctr.sweep(robot, joints, loads, solver=solver, chunk_size=chunk, progress=False,
+                             devices=devices, retry_with_load_steps=0, retry_from_zero_guess=False, **kwargs)
+
+        first = call()
+        return first, min((call() for _ in range(args.repeats)), key=lambda result: result.seconds)
 
     first, second = run_sweep()
     reference = jax.jit(jax.vmap(lambda r, f: solve_one(r, f, fine)))(rotations[:500], forces[:500])
