@@ -1,7 +1,7 @@
 import os
 import pathlib
 
-# XLA's CPU fusion emitters off: the solver programs compile 1.2x-1.6x faster and run as fast or faster
+# XLA's CPU fusion emitters off: the solver programs compile 1.2x-2x faster and run as fast or faster
 # (experiments/compile_flags.py); set before JAX starts its CPU backend, inherited by the subprocess tests.
 os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
 
