@@ -33,7 +33,16 @@ from ._loads import Loads
 from ._robot import Robot
 from ._rotation import skew_vee
 from ._shooting import ShootingSolver, solve_traced
-from ._sweep import blank_invalid, chunked, flatten_joints, flatten_loads, joint_batch_shape, load_batch_shape, sweep
+from ._sweep import (
+    batch_size,
+    blank_invalid,
+    chunked,
+    flatten_joints,
+    flatten_loads,
+    joint_batch_shape,
+    load_batch_shape,
+    sweep,
+)
 from ._validation import as_float_array, require_rotations
 
 # a measurement whose trial solve failed gets this whitened residual per component (LM rejects the step)
@@ -374,7 +383,7 @@ def estimate_tip_force(
                    search_solver=dataclasses.replace(solver, stability="off"),
                    check_solver=dataclasses.replace(solver, stability="check"),
                    optimizer=optimizer, max_steps=max_steps)
-    chunk = min(total, chunk_size or 1024)
+    chunk = batch_size(total, chunk_size or 1024)
     out = chunked(lambda j, lo, m: _estimate_batch(robot, j, lo, m, model), (flat_joints, flat_loads, measurement),
                   total, chunk, None, lambda n: None)
     out = blank_invalid(out, ~valid)

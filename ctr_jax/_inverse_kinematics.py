@@ -42,7 +42,7 @@ from ._robot import Robot
 from ._rotation import skew_vee
 from ._shooting import ShootingSolver, solve_traced
 from ._small_linalg import solve as small_solve
-from ._sweep import blank_invalid, chunked, flatten_loads, load_batch_shape, sweep, take_elements
+from ._sweep import batch_size, blank_invalid, chunked, flatten_loads, load_batch_shape, sweep, take_elements
 from ._validation import as_float_array, require_rotations
 
 # the penalty on an active constraint's row, relative to the largest curvature of the step's problem
@@ -576,7 +576,7 @@ def inverse_kinematics(
             continue
         stand_in = np.where(usable, np.arange(todo.size), np.flatnonzero(usable)[0])
         target, sub_loads = jax.tree_util.tree_map(lambda x: x[stand_in], (target, sub_loads))
-        slots = min(total, chunk_size or _SLOTS)  # one shape for every attempt: one compilation
+        slots = batch_size(total, chunk_size or _SLOTS)  # one shape for every attempt: one compilation
         out = _levenberg_marquardt(robot, sub_loads, target, todo.size, settings, slots)
         out = blank_invalid(out, ~usable)
         out["attempt"] = np.full(todo.size, attempt)

@@ -54,7 +54,11 @@ _DEFAULT_TOLERANCE = {jnp.dtype("float64"): 1e-8, jnp.dtype("float32"): 1e-4}
 _RESIDUAL_FACTOR = 100.0
 # the energy descent of the stabilisation stops at this Newton step on its dimensionless unknowns
 _DESCENT_TOLERANCE = {jnp.dtype("float64"): 1e-8, jnp.dtype("float32"): 1e-4}
-_DESCENT_MAX_STEPS = 60
+# and after this many minimiser steps. Under jax.vmap a batch of descents runs as long as its slowest
+# element, so the limit is what a descent that does not converge costs the whole batch: converged
+# descents took at most 23 steps (2026-12-21: 126 of 128 on the benchmark's 3-tube workload, 124 of 124
+# on comet_nylon at random joints); 30 instead of 60 cut that 3-tube descent pass from 21 to 12 s.
+_DESCENT_MAX_STEPS = 30
 # implicit derivatives by the unrolled LU, not LAPACK (batched LAPACK can deadlock on CPU: _small_linalg.py)
 _IMPLICIT_ADJOINT = optx.ImplicitAdjoint(linear_solver=SmallLU())
 

@@ -194,6 +194,14 @@ def _sharding(devices):
     return NamedSharding(mesh, PartitionSpec(mesh.axis_names[0])), mesh.devices.size
 
 
+def batch_size(total: int, limit: int) -> int:
+    """Elements per compiled call for a batch of `total`: `total` rounded up to a power of two (at
+    least 8), at most `limit`. The calls are padded (with copies of the last element), so batches of
+    nearby sizes share one compiled program: compiling a new shape costs seconds to minutes, padding
+    at most doubles the run time of a batch smaller than `limit`."""
+    return min(limit, max(8, 1 << (max(total, 1) - 1).bit_length()))
+
+
 def _multiple_of(size: int, num_devices: int) -> int:
     """`size` rounded up so that a batch of it shards evenly over `num_devices`."""
     return num_devices * math.ceil(size / num_devices)
@@ -242,9 +250,11 @@ def sweep(
     **Arguments:**
     - `joints`: arrays of shape S_j + (N,); `loads`: fields of shape S_l + (event shape); the batch
       shapes broadcast to S.
-    - `chunk_size`: equilibria solved side by side per compiled call (default min(B, 1024) on CPU,
-      where larger chunks measured slower, and min(B, 65536) on accelerators); bounds memory. With
-      continuation it counts lines (each line runs sequentially inside the call).
+    - `chunk_size`: equilibria solved side by side per compiled call (default 1024 on CPU, where
+      larger chunks measured slower, and 65536 on accelerators); bounds memory. A smaller batch B
+      runs as one call of B rounded up to a power of two (at least 8, padded): batches of nearby
+      sizes share one compilation. With continuation it counts lines (each line runs sequentially
+      inside the call).
     - `progress`: show a progress bar with equilibria/s (rich; harmless when not on a terminal).
     - `devices`: a sequence of devices or a `jax.sharding.Mesh`: each chunk is sharded over them
       along the batch axis (with continuation: along the lines).
@@ -283,8 +293,7 @@ def sweep(
         stand_in = np.where(valid, np.arange(total), np.flatnonzero(valid)[0])
         flat_joints, flat_loads = take_elements((flat_joints, flat_loads), stand_in)
     sharding, num_devices = _sharding(devices)
-    chunk = min(total, chunk_size or _default_chunk_size(devices))
-    chunk = _multiple_of(chunk, num_devices)
+    chunk = _multiple_of(batch_size(total, chunk_size or _default_chunk_size(devices)), num_devices)
 
     def solve_batch(j, lo):
         return _solve_batch(robot, j, lo, solver, samples)
@@ -442,19 +451,38 @@ def _continuation(robot, solver, samples, joints, loads, batch_shape, axis, chun
     order = np.moveaxis(np.arange(math.prod(batch_shape)).reshape(batch_shape), axis, 0).reshape(length, -1)
     num_lines = order.shape[1]
     # lines solved side by side: the width of the vmap, bounds the memory; sharded over the lines
-    per_chunk = _multiple_of(min(chunk, num_lines), num_devices)
-    pieces = []
-    for begin in range(0, num_lines, per_chunk):
-        index = np.minimum(np.arange(begin, begin + per_chunk), num_lines - 1)
-        line_joints, line_loads = take_elements((joints, loads), order[:, index])
-        if sharding is not None:  # arrays (length, lines, ...): shard the lines
-            line_sharding = NamedSharding(sharding.mesh, PartitionSpec(None, *sharding.spec))
-            line_joints, line_loads = jax.device_put((line_joints, line_loads), line_sharding)
-        out = jax.block_until_ready(_follow_lines(robot, line_joints, line_loads, solver, samples))
-        count = min(per_chunk, num_lines - begin)
-        pieces.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:, :count], out))
-        advance(count * length)
-    stacked = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=1), *pieces)
+    per_chunk = _multiple_of(batch_size(num_lines, chunk), num_devices)
+
+    def follow(line_order, line_solver, progress):
+        pieces = []
+        for begin in range(0, line_order.shape[1], per_chunk):
+            index = np.minimum(np.arange(begin, begin + per_chunk), line_order.shape[1] - 1)
+            line_joints, line_loads = take_elements((joints, loads), line_order[:, index])
+            if sharding is not None:  # arrays (length, lines, ...): shard the lines
+                line_sharding = NamedSharding(sharding.mesh, PartitionSpec(None, *sharding.spec))
+                line_joints, line_loads = jax.device_put((line_joints, line_loads), line_sharding)
+            out = jax.block_until_ready(_follow_lines(robot, line_joints, line_loads, line_solver, samples))
+            count = min(per_chunk, line_order.shape[1] - begin)
+            pieces.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:, :count], out))
+            progress(count * length)
+        return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=1), *pieces)
+
+    if solver.stability != "ensure":
+        stacked = follow(order, solver, advance)
+    else:
+        # every line first with the test only; the lines with an element that is not stable (and loads
+        # that allow the energy descent) again with the descent in the line, so that they continue from
+        # the stable branch. Identical results to stabilising every line (the descent changes nothing
+        # on a line whose roots are all stable), but the descent, which slows a vmapped line several
+        # times even where it never runs, runs only on the lines that need it.
+        stacked = follow(order, dataclasses.replace(solver, stability="check"), advance)
+        line_loads = take_elements(loads, order)
+        descent_possible = np.all(np.asarray(line_loads.tip_moment) == 0, axis=-1) & np.all(
+            np.asarray(line_loads.distributed_moment).reshape(order.shape + (-1,)) == 0, axis=-1)
+        redo = np.flatnonzero(np.any(~np.asarray(stacked.stable) & descent_possible, axis=0))
+        if redo.size:
+            again = follow(order[:, redo], solver, lambda n: None)
+            stacked = jax.tree_util.tree_map(lambda a, b: _set_lines(a, redo, b), stacked, again)
     flat = np.empty(order.size, dtype=np.int64)
     flat[order.reshape(-1)] = np.arange(order.size)
     eq = jax.tree_util.tree_map(lambda x: x.reshape((order.size,) + x.shape[2:])[flat], stacked)
@@ -465,6 +493,12 @@ def _continuation(robot, solver, samples, joints, loads, batch_shape, axis, chun
     return eq, start
 
 
+def _set_lines(lines, index, new):
+    lines = np.array(lines)
+    lines[:, index] = new
+    return lines
+
+
 def _retry(eq, start, joints, loads, fn, code, chunk, sharding, failed=None, extra=None):
     """Solve the elements of `eq` that did not converge (or those flagged in `failed`) again with
     `fn(joints, loads[, extra])` (a batched solve) and keep the new equilibria that converged (that are
@@ -473,8 +507,7 @@ def _retry(eq, start, joints, loads, fn, code, chunk, sharding, failed=None, ext
     failed = np.flatnonzero(~np.asarray(eq.converged) if failed is None else failed)
     if failed.size == 0:
         return eq, start
-    # a power of two (padded) as the batch size: few distinct shapes, so few compilations over many sweeps
-    size = min(chunk, max(8, 1 << (failed.size - 1).bit_length()))
+    size = batch_size(failed.size, chunk)
     if sharding is not None:
         size = _multiple_of(size, sharding.mesh.devices.size)
     inputs = take_elements((joints, loads), failed) + (() if extra is None else (extra[failed],))

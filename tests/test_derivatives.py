@@ -1,7 +1,6 @@
 """Tip Jacobian, compliance and stiffness: analytic cases, reciprocity, finite differences."""
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -71,7 +70,11 @@ def test_jacobian_matches_finite_differences(name, make_robot, translation, rota
     loads = ctr.Loads(tip_force=jnp.asarray(force))
     n = robot.num_tubes
     jac = np.asarray(ctr.jacobian(robot, joints, loads, solver=TIGHT))
-    solve = jax.jit(lambda q: ctr.solve(robot, ctr.Joints(q[:n], q[n:]), loads, solver=TIGHT, samples="tip"))
+    # eager solves: concrete inputs run the search-and-test program that ctr.jacobian's first solve compiled
+    # (a jitted solve would compile the energy descent into a program of its own)
+    def solve(q):
+        return ctr.solve(robot, ctr.Joints(q[:n], q[n:]), loads, solver=TIGHT, samples="tip")
+
     q0 = np.concatenate([np.asarray(joints.translation), np.asarray(joints.rotation)])
     base = solve(jnp.asarray(q0))
     step = 1e-6
@@ -106,8 +109,7 @@ def test_compliance_matches_finite_differences_and_is_reciprocal(name, make_robo
     loads = ctr.Loads(tip_force=jnp.asarray(force))
     c = np.asarray(ctr.compliance(robot, joints, loads, solver=TIGHT))
 
-    @jax.jit
-    def solve(wrench):
+    def solve(wrench):  # eager, as above
         changed = eqx.tree_at(lambda x: (x.tip_force, x.tip_moment), loads,
                               (loads.tip_force + wrench[:3], wrench[3:]))
         return ctr.solve(robot, joints, changed, solver=TIGHT, samples="tip")

@@ -24,7 +24,7 @@ def tip(params):
 def test_length_diameter_and_modulus_derivatives_match_finite_differences():
     params = np.array([0.14, 2.0e-3, 55e9])
     jac = np.asarray(jax.jacfwd(tip)(jnp.asarray(params)))
-    solve = jax.jit(tip)
+    solve = tip  # eager: concrete inputs solve without compiling the energy descent (jacfwd above traces it)
     columns = []
     for k in range(3):
         step = np.zeros(3)

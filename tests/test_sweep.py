@@ -35,8 +35,17 @@ def test_sweep_broadcasts_and_equals_single_solves():
                            ctr.Loads(tip_force=loads.tip_force[k]), solver=SOLVER)
         np.testing.assert_allclose(result.equilibrium.tip_position[i, k], single.tip_position, atol=1e-14)
         np.testing.assert_allclose(result.equilibrium.tube_twist[i, k], single.tube_twist, atol=1e-13)
-    other = ctr.sweep(robot, joints, loads, solver=SOLVER, chunk_size=21, progress=False)
+    # the default chunk: one call of 32 (21 padded to a power of two)
+    other = ctr.sweep(robot, joints, loads, solver=SOLVER, progress=False)
     np.testing.assert_allclose(other.equilibrium.tip_position, result.equilibrium.tip_position, atol=1e-14)
+
+
+def test_batches_smaller_than_a_chunk_are_padded_to_a_power_of_two():
+    from ctr_jax._sweep import batch_size
+
+    assert [batch_size(n, 1024) for n in (1, 3, 8, 9, 21, 32, 33, 600, 1024, 5000)] == [
+        8, 8, 8, 16, 32, 32, 64, 1024, 1024, 1024]
+    assert batch_size(21, 21) == 21 and batch_size(5, 6) == 6  # never above the chunk size asked for
 
 
 def test_invalid_elements_are_flagged_not_fatal():
@@ -61,6 +70,29 @@ def test_continuation_starts_from_the_neighbour_and_agrees():
     warm = ctr.sweep(robot, joints, loads, solver=SOLVER, continuation_axis=0, progress=False)
     assert np.all(warm.start[0] == ctr.COLD) and np.all(warm.start[1:] == ctr.NEIGHBOUR)
     np.testing.assert_allclose(warm.equilibrium.tip_position, cold.equilibrium.tip_position, atol=1e-12)
+
+
+def test_continuation_stabilises_in_line_only_where_a_line_needs_it():
+    """With stability="ensure" every line is first followed with the test only, and the lines with an
+    element that is not stable are followed again with the energy descent in the line: the result
+    must be that of stabilising every line (`_follow_lines` with "ensure"), element by element."""
+    from ctr_jax import _sweep
+
+    robot = reference_robot()
+    # line 0 starts at the half turn (0 / 180 deg), where the root from the default guess is the straight,
+    # unstable shape (test_physical_equilibria.py); line 1 stays within +-30 deg, stable throughout
+    angles = jnp.deg2rad(jnp.stack([jnp.linspace(180.0, 240.0, 25), jnp.linspace(-30.0, 30.0, 25)], -1))
+    rotation = jnp.stack([jnp.zeros_like(angles), angles], -1)  # (25 samples, 2 lines, 2 tubes)
+    joints = ctr.Joints(jnp.zeros_like(rotation), rotation)
+    path = ctr.sweep(robot, joints, solver=SOLVER, continuation_axis=0, progress=False)
+    assert bool(np.all(path.stable))
+    assert path.start[0, 0] == ctr.STABILISED and not np.any(path.start[:, 1] == ctr.STABILISED)
+    # the reference: every line stabilised in the line, 8 lines (the sweep's padded width: one program)
+    lines = jnp.concatenate([rotation, jnp.broadcast_to(rotation[:, 1:], (25, 6, 2))], axis=1)
+    loads = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (25, 8) + jnp.shape(x)), ctr.Loads())
+    reference = _sweep._follow_lines(robot, ctr.Joints(jnp.zeros_like(lines), lines), loads, SOLVER, "tip")
+    np.testing.assert_allclose(path.equilibrium.tip_position, reference.tip_position[:, :2], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(path.equilibrium.stabilised, reference.stabilised[:, :2])
 
 
 def test_continuation_and_ramping_recover_loads_a_cold_start_fails_on():
@@ -206,7 +238,7 @@ def test_sharded_sweep_over_four_cpu_devices_changes_nothing():
 def test_refilling_slots_change_nothing_but_speed():
     """Cold sweeps stop each compiled call after `steps_per_call` iterations and refill finished slots;
     the unfinished ones continue from their iterate (and Broyden Jacobian): results equal those of
-    uninterrupted solves, iteration counts included (within one for the searches that fail)."""
+    uninterrupted solves, iteration counts included (the searches that fail fail in both)."""
     robot = three_tube_robot()
     rng = np.random.default_rng(3)
     beta1 = rng.uniform(-0.03, 0.0, 24)
@@ -225,10 +257,11 @@ def test_refilling_slots_change_nothing_but_speed():
         assert np.sum(steps > 2) >= 12  # many slots continue over calls
         np.testing.assert_array_equal(pieces.converged, whole.converged)
         ok = np.asarray(whole.converged)
-        # a search that fails may take one iteration more when resumed across calls (its divergence
-        # test restarts with the call; measured: 30 against 29 for one of these 24 with Newton)
         np.testing.assert_array_equal(pieces.equilibrium.num_newton_steps[ok], steps[ok])
-        assert np.all(np.abs(np.asarray(pieces.equilibrium.num_newton_steps) - steps) <= 1)
+        # a search that fails wanders, and its resumed iterates need not repeat the uninterrupted ones to
+        # the last bit (measured: 30 against 29 iterations for one of these 24 with Newton on one machine,
+        # 29 against 25 on another CPU): it must fail in both, within the iteration limit
+        assert np.all(np.asarray(pieces.equilibrium.num_newton_steps)[~ok] <= solver.max_newton_steps)
         np.testing.assert_allclose(pieces.equilibrium.tip_position[ok], whole.equilibrium.tip_position[ok],
                                    rtol=0, atol=1e-13)
 
