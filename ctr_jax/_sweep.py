@@ -449,11 +449,10 @@ def _continuation(robot, solver, samples, joints, loads, batch_shape, axis, chun
     axis = axis % len(batch_shape)
     length = batch_shape[axis]
     order = np.moveaxis(np.arange(math.prod(batch_shape)).reshape(batch_shape), axis, 0).reshape(length, -1)
-    num_lines = order.shape[1]
-    # lines solved side by side: the width of the vmap, bounds the memory; sharded over the lines
-    per_chunk = _multiple_of(batch_size(num_lines, chunk), num_devices)
 
     def follow(line_order, line_solver, progress):
+        # lines solved side by side: the width of the vmap, bounds the memory; sharded over the lines
+        per_chunk = _multiple_of(batch_size(line_order.shape[1], chunk), num_devices)
         pieces = []
         for begin in range(0, line_order.shape[1], per_chunk):
             index = np.minimum(np.arange(begin, begin + per_chunk), line_order.shape[1] - 1)
