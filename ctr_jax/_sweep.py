@@ -27,6 +27,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ._configuration import configuration_flags
+from ._energy import moments_are_zero
 from ._equilibrium import Equilibrium
 from ._joints import Joints
 from ._loads import Loads
@@ -475,9 +476,7 @@ def _continuation(robot, solver, samples, joints, loads, batch_shape, axis, chun
         # on a line whose roots are all stable), but the descent, which slows a vmapped line several
         # times even where it never runs, runs only on the lines that need it.
         stacked = follow(order, dataclasses.replace(solver, stability="check"), advance)
-        line_loads = take_elements(loads, order)
-        descent_possible = np.all(np.asarray(line_loads.tip_moment) == 0, axis=-1) & np.all(
-            np.asarray(line_loads.distributed_moment).reshape(order.shape + (-1,)) == 0, axis=-1)
+        descent_possible = np.asarray(jax.vmap(moments_are_zero)(loads))[order]
         redo = np.flatnonzero(np.any(~np.asarray(stacked.stable) & descent_possible, axis=0))
         if redo.size:
             again = follow(order[:, redo], solver, lambda n: None)
