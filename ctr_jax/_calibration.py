@@ -314,7 +314,7 @@ def _tip_positions_impl(z, problem: _Problem):
     An excluded measurement is solved at its translations with every tube's curvature plane aligned
     (absolute rotations 0) and no load, from the zero guess: that torsion-free planar state is an
     exact equilibrium whatever the parameters, so the solve converges at once and derivatives stay
-    finite (`ctr.solve`'s implicit derivative raises on a NaN equilibrium). (Jitted on its own so that
+    finite (a NaN equilibrium would make the fit's derivatives NaN). (Jitted on its own so that
     its calls with the same structure share one compilation.)
     """
     values = _apply(z, problem.spec, problem.robot)

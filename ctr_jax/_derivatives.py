@@ -1,7 +1,7 @@
 """Derivatives of the equilibrium's tip pose: joint Jacobian, compliance and stiffness.
 
 All of them differentiate `ctr.solve` in forward mode; the shooting solve itself is differentiated
-implicitly (`optx.ImplicitAdjoint`), so each column costs one linear solve with the shooting
+implicitly (the implicit function theorem at the root), so each column costs one linear solve with the shooting
 Jacobian plus one tangent integration, not a pass through Newton's iterations.
 
 Tip pose changes are (delta p, delta phi) in the world frame: delta p (m) is the tip displacement,

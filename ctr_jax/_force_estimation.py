@@ -129,7 +129,7 @@ def _equilibrium_at(robot, joints, loads, wrench, base_wrench, guess, solver) ->
     """Equilibrium under loads + tip `wrench`, searched from `guess` (the equilibrium under loads +
     `base_wrench`), no derivatives. Returns it, whether the search converged, and the wrench it
     belongs to: where the search failed, `guess` under `base_wrench` (a true root, so that implicit
-    derivatives taken there stay finite: lineax raises on NaN; the caller masks them)."""
+    derivatives taken there stay finite; the caller masks them)."""
     found = solve_traced(robot, joints, _with_tip_wrench(loads, wrench), solver, guess, "tip", False,
                          stabilise=False, checked=True)[0]
     ok = found.converged & jnp.all(jnp.isfinite(found.shooting_unknowns))
@@ -174,8 +174,8 @@ def _trial_pose(wrench, trial: _Trial):
 @_trial_pose.def_jvp
 def _trial_pose_jvp(primals, tangents):
     # the Jacobian is formed here with jacfwd (K tangents through the implicit solve), so that the
-    # least-squares solver's linearisation is a matrix product (optimistix's Levenberg-Marquardt
-    # transposes it, which lineax's implicit solve inside does not survive: a NaN error)
+    # least-squares solver's linearisation, which optimistix's Levenberg-Marquardt transposes, is a
+    # matrix product
     wrench, trial = primals
     dw = tangents[0]
     eq, ok, used = _equilibrium_at(trial.robot, trial.joints, trial.loads, wrench, trial.base_wrench, trial.guess,

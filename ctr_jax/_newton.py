@@ -3,8 +3,8 @@
 `optx.Newton` forms its Jacobian through `jax.linearize` and a lineax operator; for our small dense
 systems (N + 2 unknowns) a forward-mode `jax.jacfwd` (one primal pass plus N + 2 tangents, batched)
 and an LU solve measured about 1.4x cheaper under `jax.vmap`. Being an `optx.AbstractRootFinder`,
-it runs inside `optx.root_find`, so implicit differentiation (`optx.ImplicitAdjoint`), result codes
-and step statistics work as for optimistix's own solvers.
+it runs inside `optx.root_find`, so result codes and step statistics work as for optimistix's own
+solvers; derivatives come from `attach_implicit_derivative` at the root found.
 
 Globalisation: steps are limited to `max_step * (1 + |y|)` (max norms of the scaled unknowns), so
 that a far-off iterate cannot throw the integration into a meaningless region. (A backtracking line
@@ -64,7 +64,7 @@ class ShootingNewton(optx.AbstractRootFinder):
         finite = jnp.all(jnp.isfinite(newton_step))
         new_state = _NewtonState(diff=newton_step, finite=finite, step=state.step + 1)
         # on divergence keep the last finite iterate: the solve stops and reports failure, and implicit
-        # differentiation downstream sees finite values (NaN there makes lineax raise, not flag)
+        # differentiation downstream sees finite values
         return jnp.where(finite, y - diff, y), new_state, aux
 
     def terminate(self, fn, y, args, options, state: _NewtonState, tags):
@@ -160,28 +160,34 @@ class ShootingBroyden(optx.AbstractRootFinder):
         return y, aux, {}
 
 
-class KnownRoot(optx.AbstractRootFinder):
-    """A root finder that takes no step: `y0` is already a root (found by any method: Newton,
-    Broyden, energy descent, continuation). `optx.root_find(fn, KnownRoot(), root,
-    adjoint=optx.ImplicitAdjoint())` returns `root` unchanged with the implicit-function-theorem
-    derivative attached, so that how a root was found never affects its derivatives."""
+def _is_none(x) -> bool:
+    return x is None
 
-    rtol: float = 0.0
-    atol: float = 0.0
-    norm: Callable[[PyTree], Scalar] = optx.max_norm
 
-    def init(self, fn, y, args, options, f_struct, aux_struct, tags):
-        del fn, y, args, options, f_struct, aux_struct, tags
-        return None
+@eqx.filter_custom_jvp
+def attach_implicit_derivative(root, args, fn):
+    """`root` (a root of `fn(y, args)`, found by any method: Newton, Broyden, energy descent,
+    continuation; its own tangent is ignored) with the implicit-function-theorem derivative attached:
+    d root = -(dfn/dy)^-1 (dfn/dargs) d args, so that how a root was found never affects its
+    derivatives. `fn` returns a 1-D array of root's size.
 
-    def step(self, fn, y, args, options, state, tags):
-        del options, tags
-        return y, state, fn(y, args)[1]
+    This is `optx.ImplicitAdjoint` for a known root, with the linear solve by the unrolled LU of
+    `_small_linalg` (no LAPACK, which can deadlock batched on CPU) and without lineax's run-time
+    check of the solve: that check is a host callback, which keeps every differentiated program out
+    of JAX's persistent compilation cache. A singular Jacobian (a failed or bifurcating element) gives
+    a non-finite derivative instead of an error; its `converged` / `stable` flags already say so."""
+    del args, fn
+    return root
 
-    def terminate(self, fn, y, args, options, state, tags):
-        del fn, y, args, options, state, tags
-        return jnp.array(True), optx.RESULTS.successful
 
-    def postprocess(self, fn, y, aux, args, options, state, tags, result) -> tuple[Any, Any, dict]:
-        del fn, args, options, state, tags, result
-        return y, aux, {}
+@attach_implicit_derivative.def_jvp
+def _attach_implicit_derivative_jvp(primals, tangents):
+    root, args, fn = primals
+    _, t_args, _ = tangents
+    if t_args is None or all(t is None for t in jax.tree_util.tree_leaves(t_args, is_leaf=_is_none)):
+        return root, jnp.zeros_like(root)
+    no_tangent = jax.tree_util.tree_map(_is_none, t_args, is_leaf=_is_none)
+    fixed, moving = eqx.partition(args, no_tangent, is_leaf=_is_none)
+    _, d_residual = jax.jvp(lambda m: fn(root, eqx.combine(m, fixed)), (moving,), (t_args,))
+    jacobian = jax.jacfwd(lambda y: fn(y, args))(root)
+    return root, -small_linalg.solve(jacobian, d_residual)

@@ -7,8 +7,8 @@ The problem (unknowns, residual) is defined in `_problem.py`. A solve has three 
 2. physics: the conjugate-point test (`_stability.py`) on the root; with `stability="ensure"` an
    unstable root (or a failed search) is replaced by descending the potential energy from it
    (`_energy.py`) and polishing the minimum with the root finder;
-3. derivatives: the root is handed to `optx.root_find` with `KnownRoot` and `optx.ImplicitAdjoint`,
-   so derivatives come from the implicit function theorem at the root, however it was found.
+3. derivatives: `attach_implicit_derivative` (`_newton.py`) gives the root the implicit function
+   theorem's derivative at the root, however it was found.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from ._equilibrium import Equilibrium
 from ._integrate import RK4
 from ._joints import Joints
 from ._loads import Loads
-from ._newton import KnownRoot, ShootingBroyden, ShootingNewton
+from ._newton import ShootingBroyden, ShootingNewton, attach_implicit_derivative
 from ._problem import (
     ShootingProblem,
     equilibrium_from_states,
@@ -45,7 +45,6 @@ from ._problem import (
 )
 from ._robot import Robot
 from ._segments import num_breakpoints
-from ._small_linalg import SmallLU
 from ._stability import conjugate_point_test
 from ._validation import error_if, is_concrete
 
@@ -59,8 +58,6 @@ _DESCENT_TOLERANCE = {jnp.dtype("float64"): 1e-8, jnp.dtype("float32"): 1e-4}
 # descents took at most 23 steps (2026-12-21: 126 of 128 on the benchmark's 3-tube workload, 124 of 124
 # on comet_nylon at random joints); 30 instead of 60 cut that 3-tube descent pass from 21 to 12 s.
 _DESCENT_MAX_STEPS = 30
-# implicit derivatives by the unrolled LU, not LAPACK (batched LAPACK can deadlock on CPU: _small_linalg.py)
-_IMPLICIT_ADJOINT = optx.ImplicitAdjoint(linear_solver=SmallLU())
 
 
 class ShootingSolver(eqx.Module):
@@ -362,8 +359,7 @@ def solve_traced(robot, joints, loads, solver, guess, samples, throw, *, stabili
                                   jax.lax.stop_gradient(loads), fixed, solver, root)
 
     # derivatives: the implicit function theorem at the root (no iterations here)
-    unknowns = optx.root_find(shooting_residual, KnownRoot(), root.unknowns, args=(problem, solver.integrator),
-                              adjoint=_IMPLICIT_ADJOINT, throw=False).value
+    unknowns = attach_implicit_derivative(root.unknowns, (problem, solver.integrator), shooting_residual)
     states = integrate_backbone(unknowns, problem, solver.integrator)
     residual = tip_residual(jax.tree_util.tree_map(lambda x: x[-1], states), problem)
     stable = _is_stable(root) if solver.stability != "off" else jnp.array(False)

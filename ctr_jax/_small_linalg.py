@@ -5,14 +5,14 @@ Why: on CPU, jaxlib 0.10's batched LAPACK kernels (what `jnp.linalg.solve`, `det
 become under `jax.vmap`) split the batch into tasks for XLA's intra-op thread pool from inside a
 worker of that pool and block until they are done; when every worker does so at once, the program
 deadlocks at 0% CPU (see the README's "Known issues"). Here there is no custom call, so nothing can
-wait on the pool; for matrices this small the unrolled code is also cheap.
+wait on the pool; for matrices this small the unrolled code is also cheap. Used by the Newton steps,
+the stability test and the implicit derivatives (`_newton.attach_implicit_derivative`).
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import lineax as lx
 from jaxtyping import Array, Bool, Float
 
 
@@ -73,31 +73,3 @@ def is_positive_definite(a: Float[Array, "n n"]) -> Bool[Array, ""]:
 
 batched_det = jax.vmap(det)
 batched_is_positive_definite = jax.vmap(is_positive_definite)
-
-
-class SmallLU(lx.AbstractLinearSolver):
-    """A lineax solver for small square systems by `solve` (no LAPACK; see the module docstring), for
-    `optx.ImplicitAdjoint(linear_solver=SmallLU())`. The operator is materialised; vectors and
-    solutions are single 1-D arrays (as the shooting unknowns are)."""
-
-    def init(self, operator, options):
-        del options
-        if operator.in_size() != operator.out_size():
-            raise ValueError("SmallLU: the operator must be square")
-        return operator.as_matrix(), False
-
-    def compute(self, state, vector, options):
-        del options
-        matrix, transposed = state
-        matrix = matrix.T if transposed else matrix
-        return solve(matrix, vector), lx.RESULTS.successful, {}
-
-    def transpose(self, state, options):
-        matrix, transposed = state
-        return (matrix, not transposed), {}
-
-    def conj(self, state, options):
-        return state, {}  # real matrices only
-
-    def assume_full_rank(self):
-        return True

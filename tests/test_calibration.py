@@ -219,7 +219,7 @@ def test_calibrate_rejects_bad_arguments():
 
 def test_a_measurement_whose_solve_fails_is_left_out_and_the_fit_goes_on():
     # one measurement under a tip force no shooting solve survives (1 kN on nylon tubes): it must be
-    # reported unused, not turn the derivatives into NaN (lineax raises on them) or spoil the fit,
+    # reported unused, not turn the derivatives into NaN or spoil the fit,
     # also while a rotation offset is fitted (the left-out measurement is solved at aligned planes)
     robot = nylon_robot(TRUTH["curvatures"])
     sub = ctr.Robot(robot.tubes[:2])

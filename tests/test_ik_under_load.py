@@ -42,7 +42,15 @@ def test_ik_under_a_tip_force_on_a_three_tube_robot():
         q_found = jnp.concatenate([result.joints.translation, result.joints.rotation], -1)
         return np.linalg.norm((np.asarray(q_found) - start) / scale, axis=-1)
 
-    assert np.mean(distance(near)) < np.mean(distance(plain))
+    # where both searches end on the same branch of solutions (distances within 0.1 of each other),
+    # the pulled one ends as close or closer, and closer in total; an element or two can end on
+    # different branches (measured 2026-12-21: 3 or 4 of 16, which way depends on rounding, so a mean
+    # over all 16 is decided by them)
+    near_distance, plain_distance = distance(near), distance(plain)
+    same = np.abs(near_distance - plain_distance) < 0.1
+    assert np.count_nonzero(same) >= 10, (near_distance, plain_distance)
+    assert np.all(near_distance[same] <= plain_distance[same] + 1e-4), (near_distance, plain_distance)
+    assert np.sum(plain_distance[same] - near_distance[same]) > 0
     # the load matters: the same joints without the force put the tip elsewhere (mm, not um)
     unloaded = ctr.sweep(robot, ik.joints, solver=SOLVER, progress=False).equilibrium
     assert np.min(np.linalg.norm(np.asarray(unloaded.tip_position) - targets, axis=-1)) > 1e-3

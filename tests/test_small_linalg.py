@@ -35,17 +35,33 @@ def test_positive_definite_test_matches_eigenvalues():
     assert not bool(small.is_positive_definite(np.full((3, 3), np.nan)))
 
 
-def test_small_lu_lineax_solver_solves_and_transposes():
-    import lineax as lx
+def test_implicit_derivative_is_the_implicit_function_theorem_forward_and_reverse():
+    """The root y of A(p) y = b(p) (A 4x4, pivoting needed) found without derivatives: its attached
+    derivative is d y / d p = -A^-1 (dA/dp y - db/dp), in forward and reverse mode; a singular A gives
+    a non-finite derivative, not an error."""
+    import jax.numpy as jnp
 
-    rng = np.random.default_rng(1)
-    a = rng.normal(size=(5, 5))
-    b = rng.normal(size=5)
-    operator = lx.MatrixLinearOperator(jax.numpy.asarray(a))
-    np.testing.assert_allclose(lx.linear_solve(operator, b, small.SmallLU()).value, np.linalg.solve(a, b),
-                               rtol=1e-10)
-    np.testing.assert_allclose(lx.linear_solve(operator.T, b, small.SmallLU()).value, np.linalg.solve(a.T, b),
-                               rtol=1e-10)
-    # reverse mode through the solve uses the solver's transpose
-    grad = jax.grad(lambda v: lx.linear_solve(operator, v, small.SmallLU()).value @ b)(jax.numpy.asarray(b))
-    np.testing.assert_allclose(grad, np.linalg.solve(a.T, b), rtol=1e-10)
+    from ctr_jax._newton import attach_implicit_derivative
+
+    rng = np.random.default_rng(2)
+    a0, a1 = rng.normal(size=(2, 4, 4))
+    a0[0, 0] = 0.0
+    b0, b1 = rng.normal(size=(2, 4))
+
+    def residual(y, args):
+        p, scale = args  # scale: an argument without a tangent
+        return (a0 + p * a1) @ y - scale * (b0 + p * b1)
+
+    def root(p):
+        y = jnp.linalg.solve(a0 + p * a1, b0 + p * b1)
+        return attach_implicit_derivative(jax.lax.stop_gradient(y), (p, 1.0), residual)
+
+    p = 0.3
+    y = np.linalg.solve(a0 + p * a1, b0 + p * b1)
+    expected = np.linalg.solve(a0 + p * a1, b1 - a1 @ y)
+    np.testing.assert_allclose(jax.jacfwd(root)(p), expected, rtol=1e-10)
+    np.testing.assert_allclose(jax.jacrev(root)(p), expected, rtol=1e-10)
+    step = 1e-6
+    np.testing.assert_allclose((root(p + step) - root(p - step)) / (2 * step), expected, rtol=1e-6)
+    singular = lambda q: attach_implicit_derivative(jnp.zeros(4), (q, 1.0), lambda y, args: 0.0 * y + args[0])  # noqa: E731
+    assert not np.all(np.isfinite(np.asarray(jax.jacfwd(singular)(p))))
