@@ -4,9 +4,10 @@ compilation; tests/conftest.py sets the flag measured here).
 Programs: a 3-tube robot (`--tubes 2`: the paper's Table 1 robot) under a 1 N tip force, `jax.jit`
 of `ctr.solve(..., samples="tip")` with `stability="check"` (one solve), `stability="ensure"` (one
 solve with the energy descent compiled in) and `stability="check"` vmapped over 256 base rotations.
-Each program in a fresh process (no caches), with the default XLA flags and with
-`--xla_cpu_use_fusion_emitters=false`; trace + lower, compile and the steady-state run time
-(minimum of 5 calls, outputs blocked) are printed separately.
+Each program in a fresh process (no caches), with the default XLA flags, with
+`--xla_cpu_use_fusion_emitters=false`, and with that plus `--xla_backend_optimization_level` 1 and 0;
+trace + lower, compile and the steady-state run time (minimum of 5 calls, outputs blocked) are
+printed separately.
 
     python experiments/compile_flags.py [--programs check ensure check_vmap] [--tubes 3]
 """
@@ -19,7 +20,12 @@ import subprocess
 import sys
 import time
 
-FLAGS = {"default": "", "no fusion emitters": "--xla_cpu_use_fusion_emitters=false"}
+_NO_FUSION = "--xla_cpu_use_fusion_emitters=false"
+FLAGS = {"default": "", "no fusion emitters": _NO_FUSION,
+         # LLVM's optimisation level of XLA's CPU backend (default 3): a test suite whose time is
+         # compilation might trade run time for it
+         "+ backend opt 1": _NO_FUSION + " --xla_backend_optimization_level=1",
+         "+ backend opt 0": _NO_FUSION + " --xla_backend_optimization_level=0"}
 
 
 def measure(program: str, num_tubes: int) -> str:
