@@ -1,9 +1,15 @@
 import os
 import pathlib
 
-# XLA's CPU fusion emitters off: the solver programs compile 1.2x-2x faster and run as fast or faster
-# (experiments/compile_flags.py); set before JAX starts its CPU backend, inherited by the subprocess tests.
-os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
+# The suite's time is mostly XLA compiling programs that then run a few times, so compile for speed of
+# compilation: XLA's CPU fusion emitters off (1.2x-2x faster compiles, runs as fast or faster) and LLVM's
+# optimisation level 0 (the 3-tube solve compiles in 16 s instead of 27 s; a vmapped program runs up to
+# 5x slower). experiments/compile_flags.py measures both; on two test files the wall went 409 -> 251 s.
+# Tests only: the library leaves XLA's defaults to its users. Set before JAX starts its CPU backend,
+# inherited by the subprocess tests.
+os.environ["XLA_FLAGS"] = (
+    os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false --xla_backend_optimization_level=0"
+).strip()
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
