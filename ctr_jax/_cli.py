@@ -270,8 +270,8 @@ class _Setup:
 
 
 def _vector(values, digits: int = 6) -> str:
-    """`(a, b, c)` with `digits` significant digits."""
-    return "(" + ", ".join(f"{v:.{digits}g}" for v in values) + ")"
+    """`(a, b, c)` with `digits` significant digits (a value that rounds to zero prints unsigned)."""
+    return "(" + ", ".join(f"{v:z.{digits}g}" for v in values) + ")"
 
 
 def _replace_loads(loads, **changes):
@@ -547,7 +547,7 @@ def _print_solve(setup: _Setup, result: dict[str, Any]) -> None:
     console = Console(highlight=False, markup=False)
 
     def vec(values, scale=1.0, digits=4):
-        return "(" + ", ".join(f"{v * scale:.{digits}f}" for v in values) + ")"
+        return "(" + ", ".join(f"{v * scale:z.{digits}f}" for v in values) + ")"  # z: no "-0.0000"
 
     names = result["tube_names"]
     table = Table(title=f"{result['robot']} ({len(names)} tubes, {result['source']}; tubes {', '.join(names)})",
@@ -575,7 +575,7 @@ def _print_solve(setup: _Setup, result: dict[str, Any]) -> None:
     table.add_row("tip tangent", vec(result["tip_tangent"], 1.0, 5))
     rows = result["tip_rotation"]
     table.add_row("tip rotation (rows)", "\n".join(vec(row, 1.0, 5) for row in rows))
-    table.add_row("twist [deg]", ", ".join(f"{n} {t:+.3f}" for n, t in zip(names, result["tube_twist_deg"])))
+    table.add_row("twist [deg]", ", ".join(f"{n} {t:+z.3f}" for n, t in zip(names, result["tube_twist_deg"])))
     table.add_row("base force [N]", vec(result["base_force"], 1.0, 5))
     table.add_row("base moment [N m]", vec(result["base_moment"], 1.0, 6))
     console.print(table)
@@ -914,8 +914,7 @@ def demo(
         eq = equilibria[key]
         tip, twist = np.asarray(eq.tip_position) * 1e3, np.rad2deg(np.asarray(eq.tube_twist))
         deviations.append(float(np.max(np.abs(tip - np.asarray(_DEMO_REFERENCE[key])))))
-        tip = np.where(np.abs(tip) < 5e-5, 0.0, tip)  # no "-0.0000"
-        table.add_row(_DEMO_FORCES[key], *(f"{v:.4f}" for v in tip), *(f"{v:+.3f}" for v in twist),
+        table.add_row(_DEMO_FORCES[key], *(f"{v:z.4f}" for v in tip), *(f"{v:+z.3f}" for v in twist),
                       "yes" if bool(eq.converged) else "NO")
     console.print(table)
     console.print(f"Largest deviation from the reference tip positions (three independent solvers, "

@@ -492,7 +492,8 @@ def inverse_kinematics(
     - `position_tolerance` (m), `orientation_tolerance` (rad): what counts as on target.
     - `min_margin`: the answer's stability margin (`Equilibrium.margin`) must exceed this.
     - `secondary`: with more joints than target components, "start" moves along the solutions
-      towards the start joints (the guess, or the seed); "none": plain Levenberg-Marquardt.
+      towards the start joints (the guess, or the seed) until the tip is within tolerance (a bias
+      towards the start, not a search for the nearest solution); "none": plain Levenberg-Marquardt.
     - `solver`: the shooting solver (its `stability` setting is used for the seed table and starts;
       the iterations skip the test; the answer is tested).
     - `table`: a `ctr.ik_seed_table` to reuse (else one of `table_size` entries is swept here, under

@@ -43,13 +43,18 @@ def test_ik_under_a_tip_force_on_a_three_tube_robot():
         return np.linalg.norm((np.asarray(q_found) - start) / scale, axis=-1)
 
     # where both searches end on the same branch of solutions (distances within 0.1 of each other),
-    # the pulled one ends as close or closer, and closer in total; an element or two can end on
-    # different branches (measured 2026-12-21: 3 or 4 of 16, which way depends on rounding, so a mean
-    # over all 16 is decided by them)
+    # the pulled one ends closer in total, and closer more often than farther; an element or two can
+    # end on different branches (measured 2026-12-21: 3 or 4 of 16, which way depends on rounding, so a
+    # mean over all 16 is decided by them). The pull acts until the tip is within tolerance, so it biases
+    # the answer, it does not find the nearest solution: one element can end a little farther (measured
+    # 2026-12-21 with XLA's optimisation level 0: one by 0.0045 while the total fell 2.55 -> 2.48).
     near_distance, plain_distance = distance(near), distance(plain)
     same = np.abs(near_distance - plain_distance) < 0.1
     assert np.count_nonzero(same) >= 10, (near_distance, plain_distance)
-    assert np.all(near_distance[same] <= plain_distance[same] + 1e-4), (near_distance, plain_distance)
+    assert np.sum(near_distance[same]) < np.sum(plain_distance[same]) - 0.01, (near_distance, plain_distance)
+    closer = np.count_nonzero(near_distance[same] < plain_distance[same] - 1e-4)
+    farther = np.count_nonzero(near_distance[same] > plain_distance[same] + 1e-4)
+    assert closer > farther, (near_distance, plain_distance)
     assert np.sum(plain_distance[same] - near_distance[same]) > 0
     # the load matters: the same joints without the force put the tip elsewhere (mm, not um)
     unloaded = ctr.sweep(robot, ik.joints, solver=SOLVER, progress=False).equilibrium
