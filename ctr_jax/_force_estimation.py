@@ -106,7 +106,9 @@ class _Model(eqx.Module):
     position_weight: Array  # (3,) 1/m
     rotation_weight: Array | None  # (3,) 1/rad
     prior_mean: Array  # (K,)
-    prior_sqrt_information: Array | None  # (K, K): L^T with L L^T = prior covariance^-1
+    # (K, K): L^T with L L^T = prior covariance^-1; zeros without a prior (rows that add nothing, so
+    # that a fit with and one without a prior are one compiled program)
+    prior_sqrt_information: Array
     scale: Array  # (K,) N, N m: the size of a unit step of the fitted unknowns
     search_solver: ShootingSolver  # stability off: the fit's trial solves
     check_solver: ShootingSolver  # stability check: the final equilibrium
@@ -214,9 +216,7 @@ def _estimate_one(robot: Robot, joints: Joints, loads: Loads, measurement: _Meas
         w = jnp.where(plausible(y), wrench(y), model.prior_mean)
         r = _whitened_residual(*_trial_pose(w, trial), measurement, model)
         r = jnp.where(plausible(y) & jnp.all(jnp.isfinite(r)), r, _FAILED_RESIDUAL)
-        if model.prior_sqrt_information is not None:
-            r = jnp.concatenate([r, model.prior_sqrt_information @ (w - model.prior_mean)])
-        return r
+        return jnp.concatenate([r, model.prior_sqrt_information @ (w - model.prior_mean)])
 
     y0 = jnp.zeros_like(model.scale)
     solution = optx.least_squares(residual, model.optimizer, y0, max_steps=model.max_steps, throw=False)
@@ -231,9 +231,7 @@ def _estimate_one(robot: Robot, joints: Joints, loads: Loads, measurement: _Meas
         rows.append(model.rotation_weight[:, None] * d_phi)
     jacobian = jnp.concatenate(rows)  # whitened residual per wrench unit
     jacobian = jnp.where(jnp.isfinite(jacobian), jacobian, 0.0)
-    information = jacobian.T @ jacobian
-    if model.prior_sqrt_information is not None:
-        information = information + model.prior_sqrt_information.T @ model.prior_sqrt_information
+    information = jacobian.T @ jacobian + model.prior_sqrt_information.T @ model.prior_sqrt_information
     covariance, observed, unobserved = _covariance(information)
     measured_rank = _covariance(jacobian.T @ jacobian)[1]
     measured = _whitened_residual(eq.tip_position, eq.tip_rotation, measurement, model)
@@ -273,8 +271,9 @@ def _std(value, name: str, dtype) -> Array:
 
 
 def _prior(prior, size: int, dtype):
+    """The prior's mean (K,) and square-root information L^T (K, K); without a prior zeros of both."""
     if prior is None:
-        return jnp.zeros(size, dtype), None
+        return jnp.zeros(size, dtype), jnp.zeros((size, size), dtype)
     try:
         mean, covariance = prior
     except (TypeError, ValueError) as error:

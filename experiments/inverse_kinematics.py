@@ -7,6 +7,7 @@ rules, stable equilibrium. Throughput is measured on a second call (compiled), b
 
     python experiments/inverse_kinematics.py --count 500            # the 3-tube robot of the tests
     python experiments/inverse_kinematics.py --count 100 --robot huang2017
+    python experiments/inverse_kinematics.py --count 100 --float32   # the same in single precision
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import time
 
 import jax
 
-jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_enable_x64", "--float32" not in sys.argv)  # before any array exists
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
@@ -80,11 +81,15 @@ def main():
     parser.add_argument("--table-size", type=int, default=512)
     parser.add_argument("--num-steps", type=int, default=32)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--forces", type=float, nargs="+", default=[0.0, 0.5], help="tip forces (N, world y)")
+    parser.add_argument("--float32", action="store_true", help="single precision (the solver's float32 "
+                                                               "tolerances; the accuracy check stays 0.01 mm)")
     args = parser.parse_args()
     robot = three_tube_robot() if args.robot == "three_tube" else ctr.load_robot(args.robot)
     solver = ctr.ShootingSolver(num_steps=args.num_steps)
-    print(f"robot {args.robot}, {args.count} targets per load, float64, {jax.devices()[0].platform}")
-    for force in (0.0, 0.5):
+    precision = "float32" if args.float32 else "float64"
+    print(f"robot {args.robot}, {args.count} targets per load, {precision}, {jax.devices()[0].platform}")
+    for force in args.forces:
         run(robot, args.count, force, args.table_size, solver, args.seed)
 
 
