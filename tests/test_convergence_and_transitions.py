@@ -10,9 +10,14 @@ from scipy_reference import TubeSpec, solve_equilibrium
 
 
 def observed_orders(robot, joints, loads, steps):
-    finest = ctr.solve(robot, joints, loads, solver=solver(steps[-1] * 8)).tip_position
-    tips = [ctr.solve(robot, joints, loads, solver=solver(m)).tip_position for m in steps]
-    errors = [np.linalg.norm(np.asarray(tip - finest)) for tip in tips]
+    """Tip errors against 8x the finest grid, and the orders between successive grids. The order is
+    the integrator's on one root, so the solves test that root (stability "check", asserted stable)
+    instead of the default "ensure", whose energy descent a stable root never runs but every one of
+    these step counts would compile."""
+    solves = [ctr.solve(robot, joints, loads, solver=solver(m, stability="check")) for m in [*steps, steps[-1] * 8]]
+    assert all(bool(eq.converged) and bool(eq.stable) for eq in solves)
+    finest = solves[-1].tip_position
+    errors = [np.linalg.norm(np.asarray(eq.tip_position - finest)) for eq in solves[:-1]]
     return errors, np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
 
 
