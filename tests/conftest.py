@@ -17,7 +17,7 @@ import pytest  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 # JAX's persistent compilation cache, shared by the test modules and the pytest-xdist workers: the
-# same solver programs are compiled by many modules (and again after each module's cache release
+# same solver programs are compiled by many modules (and again after a module's cache release
 # below), and compilation dominates the suite's time. Programs with host callbacks (traced checks)
 # are not cached, so those still compile. CTR_JAX_TEST_CACHE=off turns it off.
 _TEST_CACHE = os.environ.get("CTR_JAX_TEST_CACHE", str(pathlib.Path(__file__).parent.parent / ".pytest_cache" / "jax"))
@@ -27,9 +27,26 @@ if _TEST_CACHE.strip().lower() not in ("off", "0", "none", ""):
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
+# a worker keeps its traced and compiled programs from module to module (later modules reuse the same
+# solver programs without tracing them again) until its resident memory passes this
+_RELEASE_ABOVE_GIB = 4.0
+
+
+def _resident_gib() -> float:
+    """This process's resident memory (GiB); +inf where /proc is not there (then every module releases)."""
+    try:
+        with open("/proc/self/statm") as statm:
+            pages = int(statm.read().split()[1])
+    except (OSError, ValueError, IndexError):
+        return float("inf")
+    return pages * os.sysconf("SC_PAGE_SIZE") / 2**30
+
+
 @pytest.fixture(autouse=True, scope="module")
 def _release_compiled_programs():
-    """Drop JAX's compiled programs after every test module: a worker runs many modules, and the
-    programs of the earlier ones (the stabilising solves are large) would otherwise pile up in memory."""
+    """Drop JAX's compiled programs after a test module when the worker's memory has grown past
+    `_RELEASE_ABOVE_GIB`: a worker runs many modules, and their programs (the stabilising solves are
+    large) would otherwise pile up in memory."""
     yield
-    jax.clear_caches()
+    if _resident_gib() > _RELEASE_ABOVE_GIB:
+        jax.clear_caches()
