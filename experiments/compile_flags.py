@@ -1,5 +1,5 @@
 """What XLA's CPU flags do to the solver's compile time and run time (the test suite's cost is mostly
-compilation; tests/conftest.py sets the flag measured here).
+compilation; tests/conftest.py sets two of the flags measured here).
 
 Programs: a 3-tube robot (`--tubes 2`: the paper's Table 1 robot) under a 1 N tip force, `jax.jit`
 of `ctr.solve(..., samples="tip")` with `stability="check"` (one solve), `stability="ensure"` (one

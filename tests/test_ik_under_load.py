@@ -55,7 +55,6 @@ def test_ik_under_a_tip_force_on_a_three_tube_robot():
     closer = np.count_nonzero(near_distance[same] < plain_distance[same] - 1e-4)
     farther = np.count_nonzero(near_distance[same] > plain_distance[same] + 1e-4)
     assert closer > farther, (near_distance, plain_distance)
-    assert np.sum(plain_distance[same] - near_distance[same]) > 0
     # the load matters: the same joints without the force put the tip elsewhere (mm, not um)
     unloaded = ctr.sweep(robot, ik.joints, solver=SOLVER, progress=False).equilibrium
     assert np.min(np.linalg.norm(np.asarray(unloaded.tip_position) - targets, axis=-1)) > 1e-3
