@@ -13,6 +13,7 @@ The problem (unknowns, residual) is defined in `_problem.py`. A solve has three 
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Literal
 
 import diffrax
@@ -76,7 +77,17 @@ class ShootingSolver(eqx.Module):
     - `method`: "newton" (exact forward-mode Jacobian every iteration, quadratic convergence) or
       "broyden" (exact Jacobian once, then Broyden's rank-one updates: one integration per
       iteration, several times cheaper per iteration, superlinear; along a sweep's continuation
-      axis the neighbour's Jacobian is reused, so no exact Jacobian is formed at all).
+      axis the neighbour's Jacobian is reused, so no exact Jacobian is formed at all). It applies
+      to searches from a guess (`guess=`, a sweep's continuation axis, inverse kinematics, control
+      loops); a search from the default guess iterates with `cold_method`.
+    - `cold_method`: the iteration of a search from the default guess (`ctr.solve` without `guess`,
+      and every element of a `ctr.sweep` that is not continued from its neighbour, retries and
+      stabilising polish included). "newton" (default) makes the equilibrium found independent of
+      `method`: where a configuration has several stable equilibria, the iterations' paths from the
+      default guess can end on different ones (0.6% of the benchmark's 3-tube configurations for
+      Broyden against Newton: `experiments/broyden_vs_newton.py`; none with "newton"). "broyden" is
+      faster from cold (1.2x / 1.5x the equilibria per second of the benchmark's 2-tube / 3-tube cold
+      sweeps) without that guarantee.
     - `load_steps`: K > 1 ramps the loads: solve at 1/K, 2/K, ... of every load, each solve starting
       from the previous one (for large loads that do not converge from the default guess).
     - `stability`: what is done about the elastic stability of the root found.
@@ -100,17 +111,26 @@ class ShootingSolver(eqx.Module):
     max_step: float = eqx.field(static=True, default=1.0)
     load_steps: int = eqx.field(static=True, default=1)
     method: Literal["newton", "broyden"] = eqx.field(static=True, default="newton")
+    cold_method: Literal["newton", "broyden"] = eqx.field(static=True, default="newton")
     stability: Literal["ensure", "check", "off"] = eqx.field(static=True, default="ensure")
     descent_nodes: int = eqx.field(static=True, default=17)
 
     def __check_init__(self):
         if self.method not in ("newton", "broyden"):
             raise ValueError(f"ShootingSolver.method: expected 'newton' or 'broyden', got {self.method!r}")
+        if self.cold_method not in ("newton", "broyden"):
+            raise ValueError("ShootingSolver.cold_method: expected 'newton' or 'broyden', got "
+                             f"{self.cold_method!r}")
         if self.stability not in ("ensure", "check", "off"):
             raise ValueError("ShootingSolver.stability: expected 'ensure', 'check' or 'off', got "
                              f"{self.stability!r}")
         if not isinstance(self.descent_nodes, int) or self.descent_nodes < 3:
             raise ValueError(f"ShootingSolver.descent_nodes: expected an int >= 3, got {self.descent_nodes!r}")
+
+    def for_cold_search(self) -> ShootingSolver:
+        """These settings for a search from the default guess: `method` becomes `cold_method` (with the
+        default `cold_method`, the settings of a Newton solver: the same compiled programs)."""
+        return self if self.method == self.cold_method else dataclasses.replace(self, method=self.cold_method)
 
     def root_finder(self, dtype) -> optx.AbstractRootFinder:
         rtol, atol = self.tolerances(dtype)
@@ -241,7 +261,8 @@ def solve(
     - `throw`: raise if the solve did not converge, or (with `stability="ensure"`) if no stable
       equilibrium was found (else see `converged` and `stable`).
 
-    **Which equilibrium:** the root reached by the root finder from the guess, if it is stable;
+    **Which equilibrium:** the root reached by the root finder from the guess (from the default
+    guess with `solver.cold_method`, Newton's iteration unless set otherwise), if it is stable;
     else (default `stability="ensure"`) the local minimum of the potential energy reached by
     descending from that root (from the torsionally rigid shape if the root finder failed), polished
     by shooting. Where several stable equilibria exist, this is the one "downhill" of the root
@@ -266,6 +287,8 @@ def solve(
     check_shapes(robot, joints, loads)
     if isinstance(guess, Equilibrium):
         guess = guess.shooting_unknowns
+    if guess is None:  # here, so that Broyden and Newton settings share the compiled cold solve
+        solver = solver.for_cold_search()
     ensure = solver.stability == "ensure"
     if is_concrete(robot, joints, loads, guess):
         # checked now: the compiled solve carries no run-time checks (no host callbacks, so that JAX's
@@ -321,7 +344,8 @@ def _solve(robot, joints, loads, solver, guess, samples, throw, stabilise, check
 def solve_traced(robot, joints, loads, solver, guess, samples, throw, *, stabilise, jacobian=None, step_cap=None,
                  known_root=False, checked=False):
     """`solve` without its eager checks (traced checks only), plus the final Jacobian approximation
-    of the scaled shooting map (`method="broyden"`; None for Newton).
+    of the scaled shooting map (`method="broyden"`; None for Newton). Without `guess` and `jacobian`
+    the search iterates with `solver.cold_method` (`ShootingSolver.for_cold_search`).
 
     `stabilise`: run the energy descent where the root is unstable (see `ShootingSolver.stability`).
     `jacobian` starts Broyden from it (where it is finite; else from the exact one); `step_cap`
@@ -331,6 +355,9 @@ def solve_traced(robot, joints, loads, solver, guess, samples, throw, *, stabili
     `checked=True`: the caller has checked the joints and loads already (no run-time checks)."""
     if not checked:
         joints = apply_checks(configuration_checks(robot, joints, loads), joints)
+    requested_method = solver.method
+    if guess is None and jacobian is None and not known_root:
+        solver = solver.for_cold_search()
     problem = shooting_problem(robot, joints, loads, solver.num_steps)
     fixed = jax.lax.stop_gradient(problem)  # the search sees no derivatives; stage 3 attaches them
     dtype = problem.grid.start.dtype
@@ -351,6 +378,10 @@ def solve_traced(robot, joints, loads, solver, guess, samples, throw, *, stabili
         search = _search(fixed, solver, unknowns0, _root_options(jacobian, step_cap))
         found, result, num_steps = search.value, search.result, search.stats["num_steps"]
         final_jacobian = getattr(search.state, "jacobian", None)
+        if final_jacobian is None and requested_method == "broyden":
+            # a cold Newton search for Broyden settings: the exact Jacobian at its root lets Broyden
+            # continue from it (along a continuation line; removed from programs that do not use it)
+            final_jacobian = jax.jacfwd(lambda u: shooting_residual(u, (fixed, solver.integrator)))(found)
     converged = _converged(found, result, fixed, solver)
     root = _Root(unknowns=found, converged=converged, result=result, num_steps=num_steps,
                  margin=_margin(found, converged, fixed, solver), stabilised=jnp.array(False))

@@ -271,7 +271,8 @@ def sweep(
     - `samples`: "tip" (default; light) or "backbone".
     - `steps_per_call`: cold sweeps run at most this many Newton (Broyden) iterations per compiled
       call; an element that needs more keeps its slot and continues from its iterate in the next
-      call while the finished slots take new elements (default 8 for Newton, 12 for Broyden). A
+      call while the finished slots take new elements (default 8 for Newton, 12 for Broyden, as
+      `solver.cold_method` says). A
       vmapped loop runs as long as its slowest element, so this keeps a few hard elements from
       holding up the whole chunk; the iterates, hence the results, are those of single solves (to
       round-off: the unknowns pass through N m between calls).
@@ -296,18 +297,23 @@ def sweep(
     sharding, num_devices = _sharding(devices)
     chunk = _multiple_of(batch_size(total, chunk_size or _default_chunk_size(devices)), num_devices)
 
+    # everything but the continuation lines searches as from the default guess (the retries' fixed
+    # starts and the stabilising polish included): with `cold_method`, so that these elements do not
+    # depend on `solver.method`
+    cold = solver.for_cold_search()
+
     def solve_batch(j, lo):
-        return _solve_batch(robot, j, lo, solver, samples)
+        return _solve_batch(robot, j, lo, cold, samples)
 
     bar, task = progress_bar(progress, total)
     with bar:
         if continuation_axis is None:
-            per_call = steps_per_call or _STEPS_PER_CALL[solver.method]
+            per_call = steps_per_call or _STEPS_PER_CALL[cold.method]
             if per_call >= solver.max_newton_steps:
                 eq = chunked(solve_batch, (flat_joints, flat_loads), total, chunk, sharding,
                               lambda n: bar.advance(task, n))
             else:
-                eq = _refilling(robot, solver, samples, flat_joints, flat_loads, total, chunk, sharding, per_call,
+                eq = _refilling(robot, cold, samples, flat_joints, flat_loads, total, chunk, sharding, per_call,
                                 lambda n: bar.advance(task, n))
             start = np.full(total, COLD)
         else:
@@ -315,13 +321,13 @@ def sweep(
                                       continuation_axis, chunk, sharding, num_devices,
                                       lambda n: bar.advance(task, n))
         if retry_with_load_steps > 1:
-            eq, start = _retry_ramped(robot, eq, start, flat_joints, flat_loads, solver, retry_with_load_steps,
+            eq, start = _retry_ramped(robot, eq, start, flat_joints, flat_loads, cold, retry_with_load_steps,
                                       samples, chunk, sharding)
         if retry_from_zero_guess:
-            eq, start = _retry_zero_guess(robot, eq, start, flat_joints, flat_loads, solver, samples, chunk,
+            eq, start = _retry_zero_guess(robot, eq, start, flat_joints, flat_loads, cold, samples, chunk,
                                           sharding)
         if solver.stability == "ensure":
-            eq, start = _stabilise(robot, eq, start, flat_joints, flat_loads, solver, samples, chunk, sharding)
+            eq, start = _stabilise(robot, eq, start, flat_joints, flat_loads, cold, samples, chunk, sharding)
     if not valid.all():
         eq = blank_invalid(eq, ~valid)
     eq = jax.tree_util.tree_map(lambda x: jnp.asarray(x).reshape(batch_shape + x.shape[1:]), eq)
@@ -406,7 +412,8 @@ def _follow_lines(robot, joints, loads, solver, samples):
 
     With `solver.method == "broyden"` each solve also starts from the Jacobian approximation its
     predecessor ended with (the last converged one's after a failure), so that along a line no exact
-    Jacobian is formed after the first element: a warm solve costs a few integrations."""
+    Jacobian is formed after the first element (a cold search with `solver.cold_method`, which hands
+    on its final Jacobian, exact after a Newton search): a warm solve costs a few integrations."""
     broyden = solver.method == "broyden"
 
     def solve_one(j, lo, guess=None, jacobian=None):

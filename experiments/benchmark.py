@@ -1,13 +1,14 @@
 """Throughput, compile time and memory of batched equilibria (the figures of the README).
 
-Workload (issue 7): the paper's Table 1 robot, random base rotations with relative angle within
-+/-120 deg, random tip forces up to 2 N, cold starts; the same with continuation along a grid axis;
-a 3-tube robot with staggered transitions (and whether Broyden and Newton end on the same stable
-equilibrium there), and inverse kinematics there under a 0.5 N tip force next to the forward sweep of
-the same joints; one solve; the SciPy implementation of the same model
-(`tests/scipy_reference.py`) as the baseline, measured in the same run. Compile time and steady
-state are timed separately, outputs blocked with `jax.block_until_ready`; the 2-tube steady-state
-figures are the fastest of `--repeats` (5) identical calls, the 3-tube and IK ones a single call each.
+Workload (issue 7): the paper's Table 1 robot, random base rotations with relative angle within +/-120
+deg, random tip forces up to 2 N, cold starts; the same with continuation along a grid axis; a 3-tube
+robot with staggered transitions (and whether Broyden and Newton end on the same stable equilibrium
+there, with the default `cold_method` and with Broyden's iteration from cold too), and inverse
+kinematics there under a 0.5 N tip force next to the forward sweep of the same joints; one solve; the
+SciPy implementation of the same model (`tests/scipy_reference.py`) as the baseline, measured in the
+same run. Compile time and steady state are timed separately, outputs blocked with
+`jax.block_until_ready`; the 2-tube steady-state figures are the fastest of `--repeats` (5) identical
+calls, the 3-tube and IK ones a single call each.
 
 Every row names its `ShootingSolver(stability=...)` setting (the default is "ensure"). The cost of
 the stability verdict (issue 15): the Table 1 cold batch with stability "off", "check" and "ensure",
@@ -182,12 +183,17 @@ def main() -> None:
           f"{error:.2e} mm ({reference_count} samples); iterations mean "
           f"{float(np.mean(second.equilibrium.num_newton_steps)):.2f}")
     cold_rate = args.batch / second.seconds
-    other = run_sweep(dataclasses.replace(fast, method=other_method))[1]
-    error = np.max(np.linalg.norm(np.asarray(other.equilibrium.tip_position[:500] - reference.tip_position),
-                                  axis=1)) * 1e3
-    print(f"  same with {other_method} (stability={fast.stability}): {args.batch / other.seconds:,.0f} "
-          f"equilibria/s; converged {float(np.mean(other.converged)):.2%}; max tip error {error:.2e} mm; "
-          f"iterations mean {float(np.mean(other.equilibrium.num_newton_steps)):.2f}")
+    # the other method, and Broyden's iteration from the default guess too (cold_method="broyden": faster
+    # from cold, but the equilibrium found may then depend on the method)
+    for label, variant in ((other_method, dataclasses.replace(fast, method=other_method)),
+                           ("broyden, cold_method=broyden", dataclasses.replace(fast, method="broyden",
+                                                                                cold_method="broyden"))):
+        other = run_sweep(variant)[1]
+        error = np.max(np.linalg.norm(np.asarray(other.equilibrium.tip_position[:500] - reference.tip_position),
+                                      axis=1)) * 1e3
+        print(f"  same with {label} (stability={fast.stability}): {args.batch / other.seconds:,.0f} "
+              f"equilibria/s; converged {float(np.mean(other.converged)):.2%}; max tip error {error:.2e} mm; "
+              f"iterations mean {float(np.mean(other.equilibrium.num_newton_steps)):.2f}")
     if per_equilibrium is not None:
         # a sweep's chunks run the search and the test only ("check"); the descent is a later pass
         searched, unchecked = (memory_per_equilibrium(dataclasses.replace(fast, stability=mode))
@@ -258,15 +264,18 @@ def main() -> None:
                                                            solver=three_fine, samples="tip")))(
         translation[:count3], rotation3[:count3], forces[:count3])
     results3 = {}
-    for solver3 in (three_fast, dataclasses.replace(three_fast, method=other_method)):
+    variants3 = {three_fast.method: three_fast, other_method: dataclasses.replace(three_fast, method=other_method),
+                 "broyden, cold_method=broyden": dataclasses.replace(three_fast, method="broyden",
+                                                                     cold_method="broyden")}
+    for label, solver3 in variants3.items():
         first_seconds = ctr.sweep(three, joints3, loads3, solver=solver3, chunk_size=chunk, progress=False,
                                   devices=devices).seconds
-        result = results3[solver3.method] = ctr.sweep(three, joints3, loads3, solver=solver3, chunk_size=chunk,
-                                                      progress=False, devices=devices)
+        result = results3[label] = ctr.sweep(three, joints3, loads3, solver=solver3, chunk_size=chunk,
+                                             progress=False, devices=devices)
         both = np.asarray(reference3.converged) & np.asarray(result.converged[:count3])
         distance = np.linalg.norm(np.asarray(result.equilibrium.tip_position[:count3] - reference3.tip_position),
                                   axis=1)[both] * 1e3
-        print(f"3 tubes, staggered ({3 * args.num_steps} steps over 7 segments), {solver3.method}, stability="
+        print(f"3 tubes, staggered ({3 * args.num_steps} steps over 7 segments), {label}, stability="
               f"{solver3.stability}: first call "
               f"{first_seconds:.2f} s, steady state {result.seconds:.2f} s = {args.batch / result.seconds:,.0f} "
               f"equilibria/s; converged {float(np.mean(result.converged)):.2%} "
@@ -277,19 +286,22 @@ def main() -> None:
               f"Newton solve ({count3} samples, {np.mean(reference3.converged):.1%} of them converged): the same "
               f"equilibrium (<= 1e-3 mm) for {np.mean(distance <= 1e-3):.2%}, median error "
               f"{np.median(distance):.1e} mm")
-    # do Broyden and Newton end on the same (stable) equilibrium? Both sweeps above, default retries
-    broyden3, newton3 = results3["broyden"], results3["newton"]
-    both3 = np.asarray(broyden3.converged) & np.asarray(newton3.converged)
-    apart = np.linalg.norm(np.asarray(broyden3.equilibrium.tip_position - newton3.equilibrium.tip_position), axis=1)
-    same3 = both3 & (apart <= 1e-6)
-    stable3 = np.asarray(broyden3.stable) & np.asarray(newton3.stable)
-    differ3 = both3 & ~same3
-    print(f"  Broyden vs Newton, 3 tubes, stability={three_fast.stability}: both converged for "
-          f"{np.mean(both3):.2%}; of those, the same equilibrium (tips within 1e-6 m) for "
-          f"{np.sum(same3) / max(1, np.sum(both3)):.2%}, and the same and both stable for "
-          f"{np.sum(same3 & stable3) / max(1, np.sum(both3)):.2%} ({np.mean(same3 & stable3):.2%} of all); "
-          f"{int(np.sum(differ3))} on different equilibria ({int(np.sum(differ3 & stable3))} of them both stable; "
-          f"tips apart median {np.median(apart[differ3]) * 1e3 if differ3.any() else 0.0:.2f} mm)")
+    # do Broyden and Newton end on the same (stable) equilibrium? The sweeps above, default retries
+    newton3 = results3["newton"]
+    for label in ("broyden", "broyden, cold_method=broyden"):
+        broyden3 = results3[label]
+        both3 = np.asarray(broyden3.converged) & np.asarray(newton3.converged)
+        apart = np.linalg.norm(np.asarray(broyden3.equilibrium.tip_position - newton3.equilibrium.tip_position),
+                               axis=1)
+        same3 = both3 & (apart <= 1e-6)
+        stable3 = np.asarray(broyden3.stable) & np.asarray(newton3.stable)
+        differ3 = both3 & ~same3
+        print(f"  {label} vs newton, 3 tubes, stability={three_fast.stability}: both converged for "
+              f"{np.mean(both3):.2%}; of those, the same equilibrium (tips within 1e-6 m) for "
+              f"{np.sum(same3) / max(1, np.sum(both3)):.2%}, and the same and both stable for "
+              f"{np.sum(same3 & stable3) / max(1, np.sum(both3)):.2%} ({np.mean(same3 & stable3):.2%} of all); "
+              f"{int(np.sum(differ3))} on different equilibria ({int(np.sum(differ3 & stable3))} of them both "
+              f"stable; tips apart median {np.median(apart[differ3]) * 1e3 if differ3.any() else 0.0:.2f} mm)")
 
     # inverse kinematics (issue 13) on the same robot, against the forward sweep of the same joints
     ik_solver = dataclasses.replace(three_fast, method="newton")

@@ -1,5 +1,7 @@
-"""Do Broyden and Newton end on the same equilibrium? The benchmark's 3-tube workload, and what it
-would take to make them agree.
+"""Do Broyden's and Newton's iterations from the default guess end on the same equilibrium? The
+benchmark's 3-tube workload, and what it would take to make them agree. (They need not: by default
+`ShootingSolver(cold_method="newton")` searches from the default guess with Newton's iteration whatever
+`method` says; this script measures Broyden's own iteration from cold, `cold_method="broyden"`.)
 
 1. `ctr.sweep` of the benchmark's 3-tube workload (`experiments/benchmark.py`: same seed, 24 RK4
    steps, step tolerance 1e-6, max_step 0.3, default retries, stability="ensure") with
@@ -86,8 +88,8 @@ def main() -> None:
     fast = ctr.ShootingSolver(num_steps=NUM_STEPS, rtol=TOL, atol=TOL, max_step=MAX_STEP, stability="ensure")
     results = {}
     for method in ("broyden", "newton"):
-        results[method] = ctr.sweep(robot, joints, loads, solver=dataclasses.replace(fast, method=method),
-                                    progress=False)
+        results[method] = ctr.sweep(robot, joints, loads, progress=False,
+                                    solver=dataclasses.replace(fast, method=method, cold_method=method))
         r = results[method]
         print(f"sweep, {method}: {r.seconds:.1f} s (compile included), converged {np.mean(r.converged):.2%}, "
               f"stable {np.mean(r.stable):.2%}", flush=True)

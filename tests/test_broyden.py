@@ -1,4 +1,9 @@
-"""ShootingSolver(method="broyden"): the same equilibria and derivatives as Newton's method."""
+"""ShootingSolver(method="broyden"): the same equilibria and derivatives as Newton's method.
+
+`BROYDEN` iterates with Broyden's method from the default guess too (`cold_method="broyden"`), so that
+these tests test its iteration; by default a search from the default guess is Newton's (tested last)."""
+
+import dataclasses
 
 import jax.numpy as jnp
 import numpy as np
@@ -8,12 +13,14 @@ import ctr_jax as ctr
 from helpers import REFERENCE, joints_deg, reference_robot, three_tube_robot
 
 NEWTON = ctr.ShootingSolver(num_steps=32)
-BROYDEN = ctr.ShootingSolver(num_steps=32, method="broyden")
+BROYDEN = ctr.ShootingSolver(num_steps=32, method="broyden", cold_method="broyden")
 
 
 def test_method_is_validated():
     with pytest.raises(ValueError, match=r"ShootingSolver\.method"):
         ctr.ShootingSolver(method="secant")
+    with pytest.raises(ValueError, match=r"ShootingSolver\.cold_method"):
+        ctr.ShootingSolver(method="broyden", cold_method="chord")
 
 
 def test_reference_table_with_broyden():
@@ -55,17 +62,24 @@ def test_broyden_continuation_reuses_the_neighbours_jacobian_and_agrees():
     broyden, newton = (ctr.ShootingSolver(num_steps=32, method=m, stability="check") for m in ("broyden", "newton"))
     warm = ctr.sweep(robot, joints, loads, solver=broyden, continuation_axis=0, **no_retry)
     cold = ctr.sweep(robot, joints, loads, solver=newton, **no_retry)
-    cold_broyden = ctr.sweep(robot, joints, loads, solver=broyden, **no_retry)
     assert bool(np.all(warm.converged)) and np.all(warm.start[1:] == ctr.NEIGHBOUR)
     np.testing.assert_allclose(warm.equilibrium.tip_position, cold.equilibrium.tip_position, rtol=0, atol=1e-10)
+    # without a continuation axis every search starts from the default guess: with the default
+    # cold_method they are Newton's, the same equilibria and iterations as with method="newton"
+    cold_default = ctr.sweep(robot, joints, loads, solver=broyden, **no_retry)
+    np.testing.assert_array_equal(cold_default.equilibrium.tip_position, cold.equilibrium.tip_position)
+    np.testing.assert_array_equal(cold_default.equilibrium.num_newton_steps, cold.equilibrium.num_newton_steps)
     # the neighbour's solution and Jacobian save iterations over a cold Broyden start (4.7 against 6.0
     # measured), besides the exact Jacobian that the cold start forms first
+    cold_broyden = ctr.sweep(robot, joints, loads, solver=dataclasses.replace(broyden, cold_method="broyden"),
+                             **no_retry)
     warm_steps = np.mean(warm.equilibrium.num_newton_steps[1:])
     assert warm_steps < np.mean(cold_broyden.equilibrium.num_newton_steps[1:]) - 0.75, warm_steps
 
 
 def test_broyden_and_newton_end_on_the_same_stable_equilibrium_with_stability_ensure():
-    """16 random staggered 3-tube configurations (the benchmark's 3-tube workload: staggered
+    """Broyden's own iteration from the default guess: 16 random staggered 3-tube configurations (the
+    benchmark's 3-tube workload: staggered
     translations, outer rotation random and the others within +/-120 deg of it, tip forces up to
     2 N), default stability="ensure": wherever both methods converge they end on the same
     equilibrium (tips within 1e-9 m) and both call it stable. Measured on this batch (float64): all 16
@@ -96,3 +110,36 @@ def test_broyden_and_newton_end_on_the_same_stable_equilibrium_with_stability_en
         distance = float(np.linalg.norm(np.asarray(broyden.tip_position - newton.tip_position)))
         assert distance <= 1e-9, (i, distance)
     assert both >= 15, both  # 16 measured
+
+
+def test_a_search_from_the_default_guess_does_not_depend_on_the_method():
+    """Configurations of the benchmark's 3-tube workload (`experiments/broyden_vs_newton.py`, elements 5,
+    262 and 612 of its 4,000) with several stable equilibria: Broyden's iteration from the default guess
+    (`cold_method="broyden"`) and Newton's end on different stable ones (measured: tips 32, 18 and 43 mm
+    apart); with the default `cold_method` a Broyden solver's search from the default guess is Newton's,
+    so both settings return the same equilibrium (the same compiled program), stable."""
+    robot = three_tube_robot()
+    cases = [  # translations (m), rotations (rad), tip force (N)
+        ([-0.00145967268540102, -0.01943921931200328, -0.05358117374948206],
+         [-2.8133589157406003, -4.032444942493693, -0.757450721243492],
+         [-0.5141736020922484, -0.6776025151857604, -0.28700543378604576]),
+        ([-0.00613672173874719, -0.04577294800203184, -0.08372030063660685],
+         [-1.4854194039887951, 0.3267310274937345, -3.459415601448362],
+         [0.5599459535662825, -0.5857673985096873, 0.44336104014251515]),
+        ([-0.00919357382943756, -0.01419460161443395, -0.04420091273198915],
+         [1.2291240909297763, -0.4660618192291961, 2.687335109465705],
+         [-0.25386008907852803, 0.2860087735247766, -0.0144419681402967]),
+    ]
+    default_broyden = ctr.ShootingSolver(num_steps=32, method="broyden")
+    apart = []
+    for translation, rotation, force in cases:
+        joints = ctr.Joints(jnp.asarray(translation), jnp.asarray(rotation))
+        loads = ctr.Loads(tip_force=jnp.asarray(force))
+        newton = ctr.solve(robot, joints, loads, solver=NEWTON, samples="tip")
+        broyden = ctr.solve(robot, joints, loads, solver=default_broyden, samples="tip")
+        raw = ctr.solve(robot, joints, loads, solver=BROYDEN, samples="tip")
+        assert bool(newton.converged) and bool(newton.stable) and bool(raw.converged) and bool(raw.stable)
+        np.testing.assert_array_equal(broyden.tip_position, newton.tip_position)
+        assert bool(broyden.stable) and int(broyden.num_newton_steps) == int(newton.num_newton_steps)
+        apart.append(float(np.linalg.norm(np.asarray(raw.tip_position - newton.tip_position))))
+    assert max(apart) > 1e-3, apart  # the cases are multistable: the rule matters

@@ -247,7 +247,8 @@ def test_refilling_slots_change_nothing_but_speed():
     joints = ctr.Joints(jnp.asarray(translation), jnp.asarray(rng.uniform(-2.0, 2.0, (24, 3))))
     loads = ctr.Loads(tip_force=jnp.asarray(rng.normal(size=(24, 3))))
     for method in ("newton", "broyden"):
-        solver = ctr.ShootingSolver(num_steps=24, method=method, stability="check")  # the search is tested here
+        # the search is tested here; cold_method too, so that Broyden's Jacobian goes from call to call
+        solver = ctr.ShootingSolver(num_steps=24, method=method, cold_method=method, stability="check")
         whole = ctr.sweep(robot, joints, loads, solver=solver, chunk_size=24, steps_per_call=100,
                           retry_with_load_steps=0, retry_from_zero_guess=False, progress=False)
         pieces = ctr.sweep(robot, joints, loads, solver=solver, chunk_size=8, steps_per_call=2,
