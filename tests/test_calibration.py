@@ -17,6 +17,7 @@ import pytest
 import ctr_jax as ctr
 from ctr_jax._calibration import _parse_fit, calibrate, predict_tip_positions, rigid_registration
 from ctr_jax.datasets import comet_joints, load_comet_dataset, load_comet_session
+from helpers import reference_robot
 
 DATA = Path(__file__).parent / "data" / "comet_synthetic"
 TRUTH = json.loads((DATA / "truth.json").read_text())
@@ -336,3 +337,48 @@ def test_residual_jacobian_of_the_fit_matches_finite_differences():
     scale = np.max(np.abs(numeric), axis=0, keepdims=True)
     assert np.all(scale > 0)  # every parameter moves some residual
     assert np.max(np.abs(exact - numeric) / scale) < 1e-5
+
+
+def test_the_covariance_matches_the_scatter_of_fits_to_data_the_model_did_not_generate():
+    """Tips from the independent SciPy solver (`tests/scipy_reference.py`: another formulation,
+    adaptive DOP853 at rtol 1e-12) of the Table 1 robot at 16 random rotations, plus 0.1 mm noise,
+    12 noise draws; curvatures fitted from 10% off with a 16-step model. A wrong residual Jacobian
+    would still fit noise-free data from the model itself; here the reported covariance must describe
+    the actual scatter: the squared Mahalanobis errors of the 12 fits, a chi-square with 2 x 12 degrees
+    of freedom if the covariance is right, fall within its 0.1% and 99.9% quantiles, and the estimates
+    are unbiased to within their standard error."""
+    from scipy import stats
+
+    from scipy_reference import TubeSpec, solve_equilibrium
+
+    truth = reference_robot()
+    rng = np.random.default_rng(11)
+    m, draws, noise = 16, 12, 1e-4
+    outer = rng.uniform(-np.pi, np.pi, m)
+    rotation = np.stack([outer, outer + rng.uniform(-np.pi / 2, np.pi / 2, m)], 1)
+    specs = [TubeSpec(length=float(t.length), bending_stiffness=float(t.bending_stiffness),
+                      torsional_stiffness=float(t.torsional_stiffness),
+                      section_starts=tuple(np.asarray(t.section_starts).tolist()),
+                      section_curvatures=tuple(map(tuple, np.asarray(t.section_curvatures).tolist())))
+              for t in truth.tubes]
+    tips = np.stack([solve_equilibrium(specs, (0.0, 0.0), r).tip_position for r in rotation])
+    true_curvature = np.array([float(np.linalg.norm(t.section_curvatures[-1])) for t in truth.tubes])
+    start = ctr.Robot(tubes=tuple(
+        ctr.Tube(length=float(t.length), curved_length=float(t.length), curvature=k,
+                 bending_stiffness=float(t.bending_stiffness), torsional_stiffness=float(t.torsional_stiffness))
+        for t, k in zip(truth.tubes, true_curvature * np.array([1.1, 0.9]))))
+    joints = ctr.Joints(jnp.zeros((m, 2)), jnp.asarray(rotation))
+    mahalanobis, errors = [], []
+    for _ in range(draws):
+        measured = tips + rng.normal(0.0, noise, tips.shape)
+        cal = calibrate(start, joints, jnp.asarray(measured), fit=("curvature",), solver=SEARCH_ONLY)
+        assert bool(cal.converged) and bool(np.all(cal.used))
+        error = np.log(np.asarray(cal.parameters["curvature"]) / true_curvature)  # the fit's log entries
+        covariance = np.asarray(cal.covariance)
+        assert covariance.shape == (2, 2) and np.all(np.linalg.eigvalsh(covariance) > 0)
+        mahalanobis.append(float(error @ np.linalg.solve(covariance, error)))
+        errors.append(error / np.sqrt(np.diag(covariance)))
+    total = sum(mahalanobis)
+    assert stats.chi2.ppf(0.001, 2 * draws) < total < stats.chi2.ppf(0.999, 2 * draws), mahalanobis
+    # the mean of 12 standardised errors has standard deviation 1/sqrt(12): no bias beyond 4 of those
+    assert np.all(np.abs(np.mean(errors, axis=0)) < 4 / np.sqrt(draws)), np.mean(errors, axis=0)
