@@ -3,7 +3,9 @@
 `sweep` solves one equilibrium per element of the broadcast batch shape of `joints` and `loads`.
 It processes the flattened batch in chunks of a fixed size (one compilation, bounded memory),
 optionally sharded over several devices along the batch axis with `jax.sharding` (SPMD: the same
-code runs on one CPU, several GPUs, or several hosts after `jax.distributed.initialize()`).
+code runs on one CPU, several GPUs, or several processes or hosts after `jax.distributed.initialize()`,
+where every process passes the same inputs, keeps the shards of its own devices, and the results of
+every chunk are gathered on all processes).
 
 Every element reports how it was started (`Sweep.start`): from the default guess (`COLD`), from
 its neighbour's solution along the continuation axis (`NEIGHBOUR`), by load ramping (`RAMPED`) or
@@ -189,10 +191,35 @@ def take_elements(tree, index):
 
 
 def _sharding(devices):
+    """The batch sharding over `devices`; None: this process's default device, or, in a job of several
+    processes (`jax.distributed.initialize()`), every device of every process."""
     if devices is None:
-        return None, 1
+        if jax.process_count() == 1:
+            return None, 1
+        devices = jax.devices()
     mesh = devices if isinstance(devices, Mesh) else Mesh(np.asarray(list(devices)), ("batch",))
     return NamedSharding(mesh, PartitionSpec(mesh.axis_names[0])), mesh.devices.size
+
+
+def put_on(args, sharding):
+    """A chunk's inputs placed on the devices of `sharding` (None: unchanged). In a job of several
+    processes every process holds the same inputs (it called the sweep with the same arguments) and
+    JAX keeps on each only the shards of its own devices."""
+    if sharding is None:
+        return args
+    if not sharding.is_fully_addressable:
+        args = jax.tree_util.tree_map(np.asarray, args)
+    return jax.device_put(args, sharding)
+
+
+def to_host(x) -> np.ndarray:
+    """`x` as a numpy array on this process; an array sharded over the devices of several processes is
+    gathered from all of them (so every process gets the whole chunk's results)."""
+    if isinstance(x, jax.Array) and not x.is_fully_addressable:
+        from jax.experimental import multihost_utils
+
+        return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+    return np.asarray(x)
 
 
 def batch_size(total: int, limit: int) -> int:
@@ -258,7 +285,10 @@ def sweep(
       inside the call).
     - `progress`: show a progress bar with equilibria/s (rich; harmless when not on a terminal).
     - `devices`: a sequence of devices or a `jax.sharding.Mesh`: each chunk is sharded over them
-      along the batch axis (with continuation: along the lines).
+      along the batch axis (with continuation: along the lines). None: the default device, or, in a
+      job of several processes (every process called `jax.distributed.initialize()` and calls `sweep`
+      with the same arguments), the devices of all processes: each process solves the shards of its
+      own devices, and every process returns the whole result; only process 0 shows progress.
     - `continuation_axis`: an axis of S along which each solve starts from its neighbour's solution
       (the first element of each line starts cold).
     - `retry_with_load_steps`: elements that did not converge are solved again with this many load
@@ -305,7 +335,7 @@ def sweep(
     def solve_batch(j, lo):
         return _solve_batch(robot, j, lo, cold, samples)
 
-    bar, task = progress_bar(progress, total)
+    bar, task = progress_bar(progress and jax.process_index() == 0, total)  # one bar per job
     with bar:
         if continuation_axis is None:
             per_call = steps_per_call or _STEPS_PER_CALL[cold.method]
@@ -352,12 +382,10 @@ def chunked(fn, inputs, total, chunk, sharding, advance):
     pieces = []
     for begin in range(0, total, chunk):
         index = np.minimum(np.arange(begin, begin + chunk), total - 1)  # pad with the last element
-        args = take_elements(inputs, index)
-        if sharding is not None:
-            args = jax.device_put(args, sharding)
+        args = put_on(take_elements(inputs, index), sharding)
         out = jax.block_until_ready(fn(*args))
         count = min(chunk, total - begin)
-        pieces.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:count], out))
+        pieces.append(jax.tree_util.tree_map(lambda x: to_host(x)[:count], out))
         advance(count)
     return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *pieces)
 
@@ -384,11 +412,9 @@ def _refilling(robot, solver, samples, joints, loads, total, chunk, sharding, pe
         if not active.any():
             break
         cap = np.where(active, np.minimum(per_call, solver.max_newton_steps - used), 0).astype(np.int32)
-        args = (*take_elements((joints, loads), np.maximum(slot_element, 0)), guess, jacobian, cap)
-        if sharding is not None:
-            args = jax.device_put(args, sharding)
+        args = put_on((*take_elements((joints, loads), np.maximum(slot_element, 0)), guess, jacobian, cap), sharding)
         eq, final = jax.block_until_ready(_solve_slots(robot, args[0], args[1], solver, samples, *args[2:]))
-        eq, final = jax.tree_util.tree_map(np.asarray, (eq, final))
+        eq, final = jax.tree_util.tree_map(to_host, (eq, final))
         if results is None:
             results = jax.tree_util.tree_map(lambda x: np.empty((total,) + x.shape[1:], x.dtype), eq)
         steps = eq.num_newton_steps
@@ -467,10 +493,10 @@ def _continuation(robot, solver, samples, joints, loads, batch_shape, axis, chun
             line_joints, line_loads = take_elements((joints, loads), line_order[:, index])
             if sharding is not None:  # arrays (length, lines, ...): shard the lines
                 line_sharding = NamedSharding(sharding.mesh, PartitionSpec(None, *sharding.spec))
-                line_joints, line_loads = jax.device_put((line_joints, line_loads), line_sharding)
+                line_joints, line_loads = put_on((line_joints, line_loads), line_sharding)
             out = jax.block_until_ready(_follow_lines(robot, line_joints, line_loads, line_solver, samples))
             count = min(per_chunk, line_order.shape[1] - begin)
-            pieces.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:, :count], out))
+            pieces.append(jax.tree_util.tree_map(lambda x: to_host(x)[:, :count], out))
             progress(count * length)
         return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=1), *pieces)
 

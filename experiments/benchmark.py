@@ -18,6 +18,7 @@ within the COMET dataset's range as in `experiments/stability_cost.py`), unloade
 
     python experiments/benchmark.py                   # float64, CPU, all figures
     python experiments/benchmark.py --devices 2       # shard batches over 2 host devices (cores)
+    python experiments/benchmark.py --processes 2     # only: the cold sweep on 1 and 2 processes (jax.distributed)
     python experiments/benchmark.py --batch 1000000 --chunk 262144   # on a GPU
     python experiments/benchmark.py --batch 256 --soft 32 --scipy-count 1 --ik 32 --ik-table 64   # smoke run
 """
@@ -60,7 +61,18 @@ def main() -> None:
     parser.add_argument("--ik-table", type=int, default=256, help="IK seed table entries")
     parser.add_argument("--repeats", type=int, default=5,
                         help="timed calls per 2-tube steady-state figure (the fastest is reported)")
+    parser.add_argument("--processes", type=int, default=None,
+                        help="only the multi-process figures: the cold sweep on 1 and on K processes of this "
+                        "machine (jax.distributed; experiments/distributed_sweep.py)")
     args = parser.parse_args()
+    if args.processes:
+        import subprocess
+        import sys
+
+        script = pathlib.Path(__file__).with_name("distributed_sweep.py")
+        counts = ["1"] if args.processes == 1 else ["1", str(args.processes)]
+        subprocess.run([sys.executable, str(script), "--processes", *counts, "--batch", str(args.batch)], check=True)
+        return
     if args.devices > 1:
         os.environ["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={args.devices}"
 
