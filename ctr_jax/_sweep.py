@@ -204,12 +204,18 @@ def _sharding(devices):
 def put_on(args, sharding):
     """A chunk's inputs placed on the devices of `sharding` (None: unchanged). In a job of several
     processes every process holds the same inputs (it called the sweep with the same arguments) and
-    JAX keeps on each only the shards of its own devices."""
+    builds only the shards of its own devices from them (`jax.make_array_from_callback`: no
+    communication; `jax.device_put` would first compare the whole chunk across processes)."""
     if sharding is None:
         return args
-    if not sharding.is_fully_addressable:
-        args = jax.tree_util.tree_map(np.asarray, args)
-    return jax.device_put(args, sharding)
+    if sharding.is_fully_addressable:
+        return jax.device_put(args, sharding)
+
+    def place(x):
+        x = np.asarray(x)
+        return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
+
+    return jax.tree_util.tree_map(place, args)
 
 
 def to_host(x) -> np.ndarray:

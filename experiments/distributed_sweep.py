@@ -106,7 +106,7 @@ def main() -> None:
     print(f"cold sweep of {args.batch} equilibria (Table 1 robot, fast setting, stability=ensure), float64, "
           f"{os.cpu_count()} CPU cores")
     rates = {k: run_job(k, args.batch, args.repeats) for k in args.processes}
-    if 1 in rates:
+    if 1 in rates and len(rates) > 1:
         print("scaling against 1 process: " + ", ".join(f"{k} processes {rate / rates[1]:.2f}x"
                                                         for k, rate in rates.items() if k != 1))
 

@@ -38,7 +38,9 @@ WORKER = textwrap.dedent("""
     loads = ctr.Loads(tip_force=jnp.asarray(forces))
     solver = ctr.ShootingSolver(num_steps=16, max_newton_steps=8, stability="check")
     runs = {}
-    for label, options in (("cold", {}), ("continuation", {"continuation_axis": 1})):
+    # cold: the refilling slots (3 iterations per call; their NaN guesses mark fresh slots), then the
+    # retries in chunks; continuation: lines sharded
+    for label, options in (("cold", {"steps_per_call": 3}), ("continuation", {"continuation_axis": 1})):
         spread = ctr.sweep(robot, joints, loads, solver=solver, progress=False, chunk_size=8, **options)
         local = ctr.sweep(robot, joints, loads, solver=solver, progress=False, chunk_size=8,
                           devices=jax.local_devices(), **options)
