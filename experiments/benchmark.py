@@ -100,7 +100,9 @@ def main() -> None:
     fast = ctr.ShootingSolver(num_steps=args.num_steps, rtol=args.tol, atol=args.tol, method=args.method,
                               stability="ensure")
     other_method = "newton" if args.method == "broyden" else "broyden"
-    fine = ctr.ShootingSolver(num_steps=256, rtol=1e-12, atol=1e-12, stability="ensure")
+    # the fine reference solves: tolerance 1e-12 in float64; float32 cannot reach it (its default, 1e-4)
+    fine_tol = None if args.float32 else 1e-12
+    fine = ctr.ShootingSolver(num_steps=256, rtol=fine_tol, atol=fine_tol, stability="ensure")
     print(f"machine: {platform.machine()} {os.cpu_count()} cores, {jax.devices()[0].device_kind} x "
           f"{len(devices or jax.devices()[:1])}, jax {jax.__version__}, ctr_jax {ctr.__version__}, "
           f"{jnp.dtype(dtype).name}; fast setting: {args.num_steps} RK4 steps, {args.method}, step tol {args.tol:g}, "
@@ -269,7 +271,7 @@ def main() -> None:
     # 3 RK4 steps per segment of the 2-tube setting's 8; Newton steps limited to 0.3 (1 + |y|): from the
     # default guess, larger steps run away for some of these configurations
     three_fast = dataclasses.replace(fast, num_steps=3 * args.num_steps, max_step=0.3)
-    three_fine = ctr.ShootingSolver(num_steps=384, rtol=1e-12, atol=1e-12, max_step=0.3, max_newton_steps=100,
+    three_fine = ctr.ShootingSolver(num_steps=384, rtol=fine_tol, atol=fine_tol, max_step=0.3, max_newton_steps=100,
                                     stability="ensure")
     count3 = min(500, args.batch)
     reference3 = jax.jit(jax.vmap(lambda t, r, f: ctr.solve(three, ctr.Joints(t, r), ctr.Loads(tip_force=f),

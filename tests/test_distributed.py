@@ -1,7 +1,7 @@
 """`ctr.sweep` in a job of several processes (`jax.distributed.initialize()`, JAX's multi-controller
-runtime): processes started here on localhost, CPU devices, Gloo collectives. Every process calls the
-sweep with the same arguments; each solves the shards of its own devices and gets the whole result.
-Compared element by element with the single-process sweep of the same inputs."""
+runtime): processes started here on localhost, one CPU device each, Gloo collectives. Every process
+calls the sweep with the same arguments; each solves the shards of its own devices and gets the whole
+result. Compared element by element with the single-process sweep of the same inputs, run here."""
 
 import os
 import socket
@@ -10,9 +10,45 @@ import sys
 import textwrap
 import time
 
-WORKER = textwrap.dedent("""
+import numpy as np
+import pytest
+
+import ctr_jax as ctr
+
+WORKLOAD = textwrap.dedent("""
+    import jax.numpy as jnp
+    import numpy as np
+    import ctr_jax as ctr
+
+    def sweeps(**sweep_options):
+        # a straight cantilever under tip forces up to 60 EI / L^2: larger ones fail from the default guess
+        # and are retried with load ramping (RAMPED), some fail even then (few Newton steps: 3 of 42)
+        ei, length = 0.02, 0.1
+        robot = ctr.Robot(tubes=(ctr.Tube(length=length, curved_length=0.0, curvature=0.0, bending_stiffness=ei,
+                                          torsional_stiffness=0.015),))
+        magnitude = np.linspace(0.0, 60.0, 14) * ei / length**2
+        angle = np.linspace(0.0, np.pi, 3)
+        forces = np.stack([np.cos(angle)[:, None] * magnitude, np.sin(angle)[:, None] * magnitude,
+                           np.zeros((3, 14))], -1)  # (3 directions, 14 magnitudes, 3)
+        joints = ctr.Joints(jnp.zeros(1), jnp.zeros(1))
+        loads = ctr.Loads(tip_force=jnp.asarray(forces))
+        solver = ctr.ShootingSolver(num_steps=16, max_newton_steps=8, stability="check")
+        # cold: the refilling slots (3 iterations per call; NaN guesses mark fresh slots), then the retries
+        # in chunks; continuation: the lines sharded
+        out = {}
+        for label, options in (("cold", {"steps_per_call": 3}), ("continuation", {"continuation_axis": 1})):
+            result = ctr.sweep(robot, joints, loads, solver=solver, progress=False, chunk_size=8, **options,
+                               **sweep_options)
+            out.update({f"{label}_start": np.asarray(result.start), f"{label}_converged": np.asarray(result.converged),
+                        f"{label}_steps": np.asarray(result.equilibrium.num_newton_steps),
+                        f"{label}_tip": np.asarray(result.equilibrium.tip_position)})
+        return out
+""")
+
+WORKER = WORKLOAD + textwrap.dedent("""
     import sys
-    process_id, num_processes, port, fail = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3], sys.argv[4] == "1"
+    process_id, num_processes, port, fail, path = (int(sys.argv[1]), int(sys.argv[2]), sys.argv[3],
+                                                   sys.argv[4] == "1", sys.argv[5])
     import jax
     jax.config.update("jax_enable_x64", True)
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
@@ -21,40 +57,10 @@ WORKER = textwrap.dedent("""
                                shutdown_timeout_seconds=10)
     if fail and process_id == num_processes - 1:
         raise SystemExit("this process fails on purpose")
-    import jax.numpy as jnp
-    import numpy as np
-    import ctr_jax as ctr
     assert jax.process_count() == num_processes and len(jax.local_devices()) == 1
-    # a straight cantilever under tip forces up to 60 EI / L^2: larger ones fail from the default guess
-    # and are retried with load ramping (RAMPED), some fail even then (few Newton steps: 3 of 42 measured)
-    ei, length = 0.02, 0.1
-    robot = ctr.Robot(tubes=(ctr.Tube(length=length, curved_length=0.0, curvature=0.0, bending_stiffness=ei,
-                                      torsional_stiffness=0.015),))
-    magnitude = np.linspace(0.0, 60.0, 14) * ei / length**2
-    angle = np.linspace(0.0, np.pi, 3)
-    forces = np.stack([np.cos(angle)[:, None] * magnitude, np.sin(angle)[:, None] * magnitude,
-                       np.zeros((3, 14))], -1)  # (3 directions, 14 magnitudes, 3)
-    joints = ctr.Joints(jnp.zeros(1), jnp.zeros(1))
-    loads = ctr.Loads(tip_force=jnp.asarray(forces))
-    solver = ctr.ShootingSolver(num_steps=16, max_newton_steps=8, stability="check")
-    runs = {}
-    # cold: the refilling slots (3 iterations per call; their NaN guesses mark fresh slots), then the
-    # retries in chunks; continuation: lines sharded
-    for label, options in (("cold", {"steps_per_call": 3}), ("continuation", {"continuation_axis": 1})):
-        spread = ctr.sweep(robot, joints, loads, solver=solver, progress=False, chunk_size=8, **options)
-        local = ctr.sweep(robot, joints, loads, solver=solver, progress=False, chunk_size=8,
-                          devices=jax.local_devices(), **options)
-        assert spread.shape == (3, 14)
-        np.testing.assert_array_equal(spread.start, local.start)
-        np.testing.assert_array_equal(spread.converged, local.converged)
-        np.testing.assert_array_equal(spread.equilibrium.num_newton_steps, local.equilibrium.num_newton_steps)
-        ok = np.asarray(local.converged)
-        np.testing.assert_allclose(np.asarray(spread.equilibrium.tip_position)[ok],
-                                   np.asarray(local.equilibrium.tip_position)[ok], rtol=0, atol=1e-12)
-        runs[label] = local
-    cold = runs["cold"]
-    print("starts", sorted(set(np.asarray(cold.start).ravel().tolist())), "failed",
-          int(np.sum(~np.asarray(cold.converged))), flush=True)
+    assert len(jax.devices()) == num_processes
+    out = sweeps()
+    np.savez(f"{path}-{process_id}.npz", **out)  # every process holds the whole result
     print("ok", process_id, flush=True)
 """)
 
@@ -65,15 +71,15 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _run_job(num_processes: int, fail: bool = False, timeout: float = 420.0):
+def _run_job(num_processes: int, path="", fail: bool = False, timeout: float = 420.0):
     port = _free_port()
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     # one device per process (the test suite's XLA_FLAGS stay, without a forced device count)
     env["XLA_FLAGS"] = " ".join(f for f in env.get("XLA_FLAGS", "").split()
                                 if not f.startswith("--xla_force_host_platform_device_count"))
     processes = [subprocess.Popen([sys.executable, "-c", WORKER, str(i), str(num_processes), str(port),
-                                   "1" if fail else "0"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                  text=True) for i in range(num_processes)]
+                                   "1" if fail else "0", str(path)], env=env, stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, text=True) for i in range(num_processes)]
     outputs = []
     try:
         for process in processes:
@@ -85,14 +91,30 @@ def _run_job(num_processes: int, fail: bool = False, timeout: float = 420.0):
     return outputs
 
 
-def test_a_sweep_over_two_processes_equals_the_single_process_sweep():
-    outputs = _run_job(2)
+@pytest.fixture(scope="module")
+def single_process():
+    namespace = {}
+    exec(compile(WORKLOAD, "WORKLOAD", "exec"), namespace)
+    return namespace["sweeps"]()
+
+
+@pytest.mark.parametrize("num_processes", [2, 4])
+def test_a_sweep_over_several_processes_equals_the_single_process_sweep(num_processes, single_process, tmp_path):
+    outputs = _run_job(num_processes, tmp_path / "result")
     for i, (code, out, err) in enumerate(outputs):
         assert code == 0, err[-3000:]
         assert f"ok {i}" in out, out
-    # the workload has retried (RAMPED = 2) and failed elements, so those paths are compared too
-    line = next(line for line in outputs[0][1].splitlines() if line.startswith("starts"))
-    assert "2" in line.split("failed")[0] and int(line.split("failed")[1]) > 0, line
+    expected = single_process
+    # the workload has retried and failed elements, so those paths are compared too
+    assert np.any(expected["cold_start"] == ctr.RAMPED) and not np.all(expected["cold_converged"])
+    for i in range(num_processes):
+        with np.load(tmp_path / f"result-{i}.npz") as got:
+            for label in ("cold", "continuation"):
+                np.testing.assert_array_equal(got[f"{label}_start"], expected[f"{label}_start"])
+                np.testing.assert_array_equal(got[f"{label}_converged"], expected[f"{label}_converged"])
+                np.testing.assert_array_equal(got[f"{label}_steps"], expected[f"{label}_steps"])
+                ok = expected[f"{label}_converged"]
+                np.testing.assert_allclose(got[f"{label}_tip"][ok], expected[f"{label}_tip"][ok], rtol=0, atol=1e-12)
 
 
 def test_a_failing_process_stops_the_job_with_an_error_instead_of_hanging():
