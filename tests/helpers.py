@@ -48,6 +48,17 @@ def three_tube_robot() -> ctr.Robot:
     ))
 
 
+def tube_specs(robot: ctr.Robot):
+    """The robot's tubes as `scipy_reference.TubeSpec`s (the independent SciPy solver's input)."""
+    from scipy_reference import TubeSpec
+
+    return [TubeSpec(length=float(t.length), bending_stiffness=float(t.bending_stiffness),
+                     torsional_stiffness=float(t.torsional_stiffness),
+                     section_starts=tuple(np.asarray(t.section_starts).tolist()),
+                     section_curvatures=tuple(map(tuple, np.asarray(t.section_curvatures).tolist())))
+            for t in robot.tubes]
+
+
 def joints_deg(translation, rotation_deg) -> ctr.Joints:
     return ctr.Joints(translation=jnp.asarray(translation, float),
                       rotation=jnp.deg2rad(jnp.asarray(rotation_deg, float)))

@@ -17,7 +17,7 @@ import pytest
 import ctr_jax as ctr
 from ctr_jax._calibration import _parse_fit, calibrate, predict_tip_positions, rigid_registration
 from ctr_jax.datasets import comet_joints, load_comet_dataset, load_comet_session
-from helpers import reference_robot
+from helpers import reference_robot, tube_specs
 
 DATA = Path(__file__).parent / "data" / "comet_synthetic"
 TRUTH = json.loads((DATA / "truth.json").read_text())
@@ -349,19 +349,14 @@ def test_the_covariance_matches_the_scatter_of_fits_to_data_the_model_did_not_ge
     are unbiased to within their standard error."""
     from scipy import stats
 
-    from scipy_reference import TubeSpec, solve_equilibrium
+    from scipy_reference import solve_equilibrium
 
     truth = reference_robot()
     rng = np.random.default_rng(11)
     m, draws, noise = 16, 12, 1e-4
     outer = rng.uniform(-np.pi, np.pi, m)
     rotation = np.stack([outer, outer + rng.uniform(-np.pi / 2, np.pi / 2, m)], 1)
-    specs = [TubeSpec(length=float(t.length), bending_stiffness=float(t.bending_stiffness),
-                      torsional_stiffness=float(t.torsional_stiffness),
-                      section_starts=tuple(np.asarray(t.section_starts).tolist()),
-                      section_curvatures=tuple(map(tuple, np.asarray(t.section_curvatures).tolist())))
-              for t in truth.tubes]
-    tips = np.stack([solve_equilibrium(specs, (0.0, 0.0), r).tip_position for r in rotation])
+    tips = np.stack([solve_equilibrium(tube_specs(truth), (0.0, 0.0), r).tip_position for r in rotation])
     true_curvature = np.array([float(np.linalg.norm(t.section_curvatures[-1])) for t in truth.tubes])
     start = ctr.Robot(tubes=tuple(
         ctr.Tube(length=float(t.length), curved_length=float(t.length), curvature=k,

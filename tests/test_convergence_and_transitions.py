@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 import ctr_jax as ctr
-from helpers import joints_deg, reference_robot, solver, three_tube_robot
-from scipy_reference import TubeSpec, solve_equilibrium
+from helpers import joints_deg, reference_robot, solver, three_tube_robot, tube_specs
+from scipy_reference import solve_equilibrium
 
 
 def observed_orders(robot, joints, loads, steps):
@@ -37,14 +37,6 @@ def test_fourth_order_holds_with_transitions():
     # steps are rounded per segment, so single ratios scatter: fit the slope over the whole range
     slope = -np.polyfit(np.log(steps), np.log(errors), 1)[0]
     assert abs(slope - 4.0) < 0.3, (errors, orders, slope)
-
-
-def tube_specs(robot):
-    return [TubeSpec(length=float(t.length), bending_stiffness=float(t.bending_stiffness),
-                     torsional_stiffness=float(t.torsional_stiffness),
-                     section_starts=tuple(np.asarray(t.section_starts).tolist()),
-                     section_curvatures=tuple(map(tuple, np.asarray(t.section_curvatures).tolist())))
-            for t in robot.tubes]
 
 
 THREE_TUBE_CASES = [
