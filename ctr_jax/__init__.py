@@ -19,6 +19,7 @@ from ._equilibrium import Equilibrium as Equilibrium
 from ._force_estimation import ForceEstimate as ForceEstimate
 from ._force_estimation import estimate_tip_force as estimate_tip_force
 from ._grid import sweep_grid as sweep_grid
+from ._grid_files import open_sweep as open_sweep
 from ._integrate import RK4 as RK4
 from ._inverse_kinematics import IKStep as IKStep
 from ._inverse_kinematics import InverseKinematics as InverseKinematics

@@ -67,6 +67,8 @@ def sweep_grid(
     *,
     joints: Joints | None = None,
     loads: Loads | None = None,
+    output=None,
+    block_size: int | None = None,
     **sweep_options,
 ):
     """Sweep a full grid of joint and tip-load values and return a labelled `xarray.Dataset`.
@@ -77,10 +79,20 @@ def sweep_grid(
       `translation[i]` (m), `rotation[i]` (rad), `rotation_deg[i]` (deg) with i a tube index (outermost
       0) or a tube name; `tip_force[k]` (N), `tip_moment[k]` (N m) with k a world axis (0-2 or x, y, z).
     - `joints`, `loads`: the values of everything not swept (defaults: zero joints, no loads).
+    - `output`: a folder, for grids too large for memory: the grid is solved in blocks of at most
+      `block_size` elements (default 262,144; tiles of single indices along the leading axes and a run
+      along one axis, the later axes whole), each block saved as `block-NNNNNNN.nc` in the folder as
+      soon as it is solved, and the folder is returned (`ctr.open_sweep(folder)` opens it as the one
+      Dataset this function would return). In a job of several processes (`jax.distributed`) every
+      process solves every block with the others and block k is written by process k mod P: no process
+      holds more than one block; the folder must be on a filesystem they all see. A
+      `continuation_axis` must not be cut by the blocks (put it last in `axes`). The folder must not
+      hold block files already.
     - `sweep_options`: passed to `ctr.sweep` (solver, chunk_size, progress, devices,
       continuation_axis, samples, ...).
 
-    **Returns:** `Sweep.to_xarray` of the sweep, in the library's one layout (`ctr_jax._dataset`): one
+    **Returns:** (with `output`: the folder, a `pathlib.Path`) `Sweep.to_xarray` of the sweep, in the
+    library's one layout (`ctr_jax._dataset`): one
     dimension per axis (named `rotation_deg_1`, `tip_force_y`, ...; coordinates: the swept values with
     `units` and `long_name`), then `sample`, `xyz`, `row`/`col`, `tube` (the robot's tube names). Among
     the variables: `tip_position` (..., xyz) m, `tip_rotation` (..., row, col), `tube_twist` (..., tube)
@@ -91,6 +103,21 @@ def sweep_grid(
     """
 
     loads = Loads() if loads is None else loads
+    if output is not None:
+        from ._grid_files import sweep_grid_to_files
+
+        for name in axes:
+            if np.size(axes[name]) == 0:
+                raise ValueError(f"sweep_grid: axes: {name!r} has no values")
+        grid_fields(robot, {name: np.asarray(axes[name]).reshape(-1)[:1] for name in axes}, joints, loads)  # checks
+        progress = sweep_options.pop("progress", True)
+        return sweep_grid_to_files(
+            robot, axes, output, joints=joints, loads=loads, block_size=block_size, progress=progress,
+            continuation_axis=sweep_options.get("continuation_axis"),
+            solve_grid=lambda sub_axes: sweep_grid(robot, sub_axes, joints=joints, loads=loads, progress=False,
+                                                   **sweep_options))
+    if block_size is not None:
+        raise ValueError("sweep_grid: block_size applies only with output=FOLDER")
     dims, coords, fields = grid_fields(robot, axes, joints, loads)
     grid_joints = Joints(jnp.asarray(fields["translation"]), jnp.asarray(fields["rotation"]))
     grid_loads = eqx.tree_at(lambda x: (x.tip_force, x.tip_moment), loads,

@@ -1,7 +1,8 @@
 """`ctr.sweep` in a job of several processes (`jax.distributed.initialize()`, JAX's multi-controller
 runtime): processes started here on localhost, one CPU device each, Gloo collectives. Every process
 calls the sweep with the same arguments; each solves the shards of its own devices and gets the whole
-result. Compared element by element with the single-process sweep of the same inputs, run here."""
+result. Compared element by element with the single-process sweep of the same inputs, run here; a grid
+written in blocks by the processes (`sweep_grid(output=...)`) is compared with the in-memory grid."""
 
 import os
 import socket
@@ -12,6 +13,7 @@ import time
 
 import numpy as np
 import pytest
+import xarray as xr
 
 import ctr_jax as ctr
 
@@ -20,7 +22,7 @@ WORKLOAD = textwrap.dedent("""
     import numpy as np
     import ctr_jax as ctr
 
-    def sweeps(**sweep_options):
+    def sweeps(labels=("cold", "continuation"), **sweep_options):
         # a straight cantilever under tip forces up to 60 EI / L^2: larger ones fail from the default guess
         # and are retried with load ramping (RAMPED), some fail even then (few Newton steps: 3 of 42)
         ei, length = 0.02, 0.1
@@ -37,18 +39,30 @@ WORKLOAD = textwrap.dedent("""
         # in chunks; continuation: the lines sharded
         out = {}
         for label, options in (("cold", {"steps_per_call": 3}), ("continuation", {"continuation_axis": 1})):
+            if label not in labels:
+                continue
             result = ctr.sweep(robot, joints, loads, solver=solver, progress=False, chunk_size=8, **options,
                                **sweep_options)
             out.update({f"{label}_start": np.asarray(result.start), f"{label}_converged": np.asarray(result.converged),
                         f"{label}_steps": np.asarray(result.equilibrium.num_newton_steps),
                         f"{label}_tip": np.asarray(result.equilibrium.tip_position)})
         return out
+
+    def grid(**grid_options):
+        # the same robot, solver and chunks on a grid of tip forces (x: 6 magnitudes, y: 2), for the blocks
+        ei, length = 0.02, 0.1
+        robot = ctr.Robot(tubes=(ctr.Tube(length=length, curved_length=0.0, curvature=0.0, bending_stiffness=ei,
+                                          torsional_stiffness=0.015),))
+        axes = {"tip_force[x]": np.linspace(0.0, 60.0, 6) * ei / length**2, "tip_force[y]": [0.0, 0.5]}
+        solver = ctr.ShootingSolver(num_steps=16, max_newton_steps=8, stability="check")
+        return ctr.sweep_grid(robot, axes, solver=solver, progress=False, chunk_size=8, steps_per_call=3,
+                              **grid_options)
 """)
 
 WORKER = WORKLOAD + textwrap.dedent("""
     import sys
-    process_id, num_processes, port, fail, path = (int(sys.argv[1]), int(sys.argv[2]), sys.argv[3],
-                                                   sys.argv[4] == "1", sys.argv[5])
+    process_id, num_processes, port, fail, path, labels = (int(sys.argv[1]), int(sys.argv[2]), sys.argv[3],
+                                                           sys.argv[4] == "1", sys.argv[5], sys.argv[6].split(","))
     import jax
     jax.config.update("jax_enable_x64", True)
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
@@ -59,8 +73,9 @@ WORKER = WORKLOAD + textwrap.dedent("""
         raise SystemExit("this process fails on purpose")
     assert jax.process_count() == num_processes and len(jax.local_devices()) == 1
     assert len(jax.devices()) == num_processes
-    out = sweeps()
+    out = sweeps(labels)
     np.savez(f"{path}-{process_id}.npz", **out)  # every process holds the whole result
+    grid(output=f"{path}-grid", block_size=4)  # 3 blocks of 2 x 2, block k written by process k mod P
     print("ok", process_id, flush=True)
 """)
 
@@ -71,14 +86,14 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _run_job(num_processes: int, path="", fail: bool = False, timeout: float = 420.0):
+def _run_job(num_processes: int, path="", fail: bool = False, timeout: float = 420.0, labels=("cold",)):
     port = _free_port()
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     # one device per process (the test suite's XLA_FLAGS stay, without a forced device count)
     env["XLA_FLAGS"] = " ".join(f for f in env.get("XLA_FLAGS", "").split()
                                 if not f.startswith("--xla_force_host_platform_device_count"))
     processes = [subprocess.Popen([sys.executable, "-c", WORKER, str(i), str(num_processes), str(port),
-                                   "1" if fail else "0", str(path)], env=env, stdout=subprocess.PIPE,
+                                   "1" if fail else "0", str(path), ",".join(labels)], env=env, stdout=subprocess.PIPE,
                                   stderr=subprocess.PIPE, text=True) for i in range(num_processes)]
     outputs = []
     try:
@@ -95,26 +110,44 @@ def _run_job(num_processes: int, path="", fail: bool = False, timeout: float = 4
 def single_process():
     namespace = {}
     exec(compile(WORKLOAD, "WORKLOAD", "exec"), namespace)
-    return namespace["sweeps"]()
+    return namespace["sweeps"](), namespace["grid"]()
 
 
-@pytest.mark.parametrize("num_processes", [2, 4])
-def test_a_sweep_over_several_processes_equals_the_single_process_sweep(num_processes, single_process, tmp_path):
-    outputs = _run_job(num_processes, tmp_path / "result")
+# 4 processes: the cold sweep and the grid (the continuation lines' programs compile once, with 2)
+@pytest.mark.parametrize(("num_processes", "labels"), [(2, ("cold", "continuation")), (4, ("cold",))],
+                         ids=["2-processes", "4-processes"])
+def test_a_sweep_over_several_processes_equals_the_single_process_sweep(num_processes, labels, single_process,
+                                                                        tmp_path):
+    outputs = _run_job(num_processes, tmp_path / "result", labels=labels)
     for i, (code, out, err) in enumerate(outputs):
         assert code == 0, err[-3000:]
         assert f"ok {i}" in out, out
-    expected = single_process
+    expected, expected_grid = single_process
     # the workload has retried and failed elements, so those paths are compared too
     assert np.any(expected["cold_start"] == ctr.RAMPED) and not np.all(expected["cold_converged"])
     for i in range(num_processes):
         with np.load(tmp_path / f"result-{i}.npz") as got:
-            for label in ("cold", "continuation"):
+            for label in labels:
                 np.testing.assert_array_equal(got[f"{label}_start"], expected[f"{label}_start"])
                 np.testing.assert_array_equal(got[f"{label}_converged"], expected[f"{label}_converged"])
                 np.testing.assert_array_equal(got[f"{label}_steps"], expected[f"{label}_steps"])
                 ok = expected[f"{label}_converged"]
                 np.testing.assert_allclose(got[f"{label}_tip"][ok], expected[f"{label}_tip"][ok], rtol=0, atol=1e-12)
+    # the grid written in blocks: each block by one process, together the single-process grid
+    blocks = sorted((tmp_path / "result-grid").glob("block-*.nc"))
+    assert len(blocks) == 3
+    for k, block in enumerate(blocks):
+        with xr.open_dataset(block) as data:
+            assert data.attrs["block_index"] == k and data.attrs["written_by_process"] == k % num_processes
+    got_grid = ctr.open_sweep(tmp_path / "result-grid")
+    assert got_grid.sizes == expected_grid.sizes
+    ok = expected_grid["converged"].values
+    for name, value in expected_grid.data_vars.items():
+        got, want = got_grid[name].values, value.values
+        if want.dtype.kind == "f":  # the converged elements, to round-off (other programs than the single process's)
+            np.testing.assert_allclose(got[ok], want[ok], rtol=1e-9, atol=1e-12, err_msg=name)
+        else:
+            np.testing.assert_array_equal(got, want, err_msg=name)
 
 
 def test_a_failing_process_stops_the_job_with_an_error_instead_of_hanging():

@@ -168,6 +168,51 @@ def test_sweep_grid_dataset_round_trips_through_netcdf(tmp_path):
         xr.testing.assert_allclose(loaded.load(), data)
 
 
+def test_sweep_grid_written_in_blocks_opens_as_the_whole_grid(tmp_path):
+    """`output=FOLDER`: the grid solved and saved block by block (here 5 blocks of one rotation each),
+    `ctr.open_sweep` gives the Dataset of the in-memory sweep; a folder holding blocks is refused, a
+    missing block is named."""
+    robot = reference_robot()
+    axes = {"rotation_deg[1]": np.linspace(-90.0, 90.0, 5), "tip_force[1]": [0.0, 1.0]}
+    whole = ctr.sweep_grid(robot, axes, solver=SOLVER, chunk_size=8, progress=False)
+    folder = ctr.sweep_grid(robot, axes, output=tmp_path / "grid", block_size=3, solver=SOLVER, chunk_size=8,
+                            progress=False)
+    files = sorted(folder.glob("block-*.nc"))
+    assert len(files) == 5
+    with xr.open_dataset(files[3]) as block:
+        assert block.sizes["rotation_deg_1"] == 1 and block.sizes["tip_force_y"] == 2
+        assert list(block.attrs["block_start"]) == [3, 0] and block.attrs["written_by_process"] == 0
+    back = ctr.open_sweep(folder)
+    xr.testing.assert_equal(back, whole)
+    assert back["tip_force_y"].attrs == whole["tip_force_y"].attrs and "block_index" not in back.attrs
+    with pytest.raises(FileExistsError, match="already holds block files"):
+        ctr.sweep_grid(robot, axes, output=folder, solver=SOLVER, progress=False)
+    files[2].unlink()
+    with pytest.raises(FileNotFoundError, match="lacks 1 of 5 blocks .*block-0000002.nc"):
+        ctr.open_sweep(folder)
+    with pytest.raises(ValueError, match="block_size applies only with output"):
+        ctr.sweep_grid(robot, axes, block_size=3, solver=SOLVER, progress=False)
+
+
+def test_grid_blocks_tile_the_grid_and_keep_continuation_lines_whole():
+    from ctr_jax._grid_files import grid_blocks
+
+    shape = (3, 4, 5)
+    for block_size in (1, 4, 5, 12, 20, 45, 60, 1000):
+        tiles = grid_blocks(shape, block_size)
+        covered = np.zeros(shape, int)
+        for tile in tiles:
+            covered[tuple(slice(*r) for r in tile)] += 1
+            assert np.prod([stop - start for start, stop in tile]) <= block_size
+        np.testing.assert_array_equal(covered, 1)  # every element exactly once
+    assert len(grid_blocks(shape, 1000)) == 1 and len(grid_blocks(shape, 12)) == 6  # runs of 2 of axis 1
+    grid_blocks(shape, 20, keep_whole=2)  # lines along the last axis stay whole
+    with pytest.raises(ValueError, match="would cut the lines along axis 1; put that axis last"):
+        grid_blocks(shape, 12, keep_whole=1)
+    with pytest.raises(ValueError, match="block_size: expected a positive"):
+        grid_blocks(shape, 0)
+
+
 def test_grid_axes_by_tube_name_or_component_letter_and_their_errors():
     from ctr_jax._grid import grid_fields, parse_axis
 
