@@ -34,6 +34,7 @@ from ._robot import Robot
 from ._rotation import skew_vee
 from ._shooting import ShootingSolver, solve_traced
 from ._sweep import (
+    batch_sharding,
     batch_size,
     blank_invalid,
     chunked,
@@ -41,6 +42,7 @@ from ._sweep import (
     flatten_loads,
     joint_batch_shape,
     load_batch_shape,
+    multiple_of,
     sweep,
 )
 from ._validation import as_float_array, require_rotations
@@ -308,6 +310,7 @@ def estimate_tip_force(
     max_steps: int = 64,
     chunk_size: int | None = None,
     progress: bool = False,
+    devices=None,
 ) -> ForceEstimate:
     """Estimate the tip wrench acting on `robot` at `joints` from a measured tip pose.
 
@@ -326,7 +329,9 @@ def estimate_tip_force(
     - `solver`: the shooting solver; the starting equilibria use its stability setting (default
       "ensure": stable), the fit's trial solves skip the test, the final one is tested.
     - `optimizer`, `max_steps`: the least-squares solver and its iteration limit.
-    - `chunk_size`, `progress`: as in `ctr.sweep`.
+    - `chunk_size`, `progress`, `devices`: as in `ctr.sweep` (in a job of several processes, every
+      process calls this with the same arguments, each solves the shards of its own devices and
+      returns the whole result).
 
     **Returns:** a `ForceEstimate` (`force`, `moment`, `covariance`, `observable`, `converged`, ...).
     """
@@ -364,7 +369,7 @@ def estimate_tip_force(
     flat_loads = flatten_loads(loads, batch_shape)
     # the starting equilibria: stable shapes under the known loads (and the prior mean wrench)
     base = sweep(robot, flat_joints, jax.vmap(_with_tip_wrench, in_axes=(0, None))(flat_loads, prior_mean),
-                 solver=solver, chunk_size=chunk_size, progress=progress, samples="tip")
+                 solver=solver, chunk_size=chunk_size, progress=progress, samples="tip", devices=devices)
     valid = np.asarray(base.valid)
     stand_in = np.where(valid, np.arange(total), np.flatnonzero(valid)[0])
     flat_joints, flat_loads = jax.tree_util.tree_map(lambda x: x[stand_in], (flat_joints, flat_loads))
@@ -382,9 +387,10 @@ def estimate_tip_force(
                    search_solver=dataclasses.replace(solver, stability="off"),
                    check_solver=dataclasses.replace(solver, stability="check"),
                    optimizer=optimizer, max_steps=max_steps)
-    chunk = batch_size(total, chunk_size or 1024)
+    sharding, num_devices = batch_sharding(devices)
+    chunk = multiple_of(batch_size(total, chunk_size or 1024), num_devices)
     out = chunked(lambda j, lo, m: _estimate_batch(robot, j, lo, m, model), (flat_joints, flat_loads, measurement),
-                  total, chunk, None, lambda n: None)
+                  total, chunk, sharding, lambda n: None)
     out = blank_invalid(out, ~valid)
     out = jax.tree_util.tree_map(lambda x: jnp.asarray(x).reshape(batch_shape + x.shape[1:]), out)
     wrench = out.pop("wrench")

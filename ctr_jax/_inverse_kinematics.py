@@ -42,7 +42,19 @@ from ._robot import Robot
 from ._rotation import skew_vee
 from ._shooting import ShootingSolver, solve_traced
 from ._small_linalg import solve as small_solve
-from ._sweep import batch_size, blank_invalid, chunked, flatten_loads, load_batch_shape, sweep, take_elements
+from ._sweep import (
+    batch_sharding,
+    batch_size,
+    blank_invalid,
+    chunked,
+    flatten_loads,
+    load_batch_shape,
+    multiple_of,
+    put_on,
+    sweep,
+    take_elements,
+    to_host,
+)
 from ._validation import as_float_array, require_rotations
 
 # the penalty on an active constraint's row, relative to the largest curvature of the step's problem
@@ -325,7 +337,7 @@ def _blank_states(slots: int, num_joints: int, num_unknowns: int, num_residuals:
                   fresh=np.zeros(slots, bool))
 
 
-def _levenberg_marquardt(robot, loads, target: _Target, count: int, settings: _Settings, slots: int):
+def _levenberg_marquardt(robot, loads, target: _Target, count: int, settings: _Settings, slots: int, sharding):
     """Levenberg-Marquardt for `count` elements through `slots` slots: each call iterates every slot
     at most `_ITERATIONS_PER_CALL` times, and the slots whose element finished take the next ones
     (a batch does not wait for its slowest element). Returns the results of `_finish_one`, numpy."""
@@ -345,9 +357,9 @@ def _levenberg_marquardt(robot, loads, target: _Target, count: int, settings: _S
         active = slot_element >= 0
         if not active.any():
             break
-        inputs = take_elements((loads, target), np.maximum(slot_element, 0))
-        state = jax.tree_util.tree_map(np.array, _advance_batch(robot, *inputs, state, settings,
-                                                                _ITERATIONS_PER_CALL))
+        inputs = put_on((*take_elements((loads, target), np.maximum(slot_element, 0)), state), sharding)
+        state = jax.tree_util.tree_map(lambda x: np.array(to_host(x)), _advance_batch(robot, *inputs, settings,
+                                                                                      _ITERATIONS_PER_CALL))
         finished = active & (state.done | (state.num_steps >= settings.max_steps))
         element = slot_element[finished]
         q[element], unknowns[element], num_steps[element] = (state.q[finished], state.unknowns[finished],
@@ -355,7 +367,7 @@ def _levenberg_marquardt(robot, loads, target: _Target, count: int, settings: _S
         slot_element[finished] = -1
         state.done[finished] = True
     return chunked(lambda lo, t, qi, u, k: _finish_batch(robot, lo, t, qi, u, k, settings),
-                   (loads, target, q, unknowns, num_steps), count, slots, None, lambda _: None)
+                   (loads, target, q, unknowns, num_steps), count, slots, sharding, lambda _: None)
 
 
 class SeedTable(eqx.Module):
@@ -376,9 +388,10 @@ class SeedTable(eqx.Module):
 
 def ik_seed_table(robot: Robot, loads: Loads | None = None, *, limits: JointLimits | None = None, count: int = 512,
                   solver: ShootingSolver = ShootingSolver(), seed: int = 0, chunk_size: int | None = None,
-                  progress: bool = False) -> SeedTable:
+                  progress: bool = False, devices=None) -> SeedTable:
     """Sweep `count` random feasible joint values (within `limits`; rotations uniform in [-pi, pi]
-    where unbounded) under `loads` (unbatched) and keep the stable equilibria as IK starts."""
+    where unbounded) under `loads` (unbatched) and keep the stable equilibria as IK starts
+    (`chunk_size`, `progress`, `devices`: as `ctr.sweep`)."""
     loads = Loads() if loads is None else loads
     if load_batch_shape(loads) != ():
         raise ValueError("ik_seed_table: loads must be unbatched (one load case per table)")
@@ -389,7 +402,7 @@ def ik_seed_table(robot: Robot, loads: Loads | None = None, *, limits: JointLimi
     unit = np.random.default_rng(seed).uniform(size=(count, 2 * n))
     q = feasible.from_unit_box(jnp.asarray(unit, jnp.result_type(float)))
     result = sweep(robot, Joints(q[:, :n], q[:, n:]), loads, solver=solver, samples="tip", chunk_size=chunk_size,
-                   progress=progress)
+                   progress=progress, devices=devices)
     keep = np.flatnonzero(np.asarray(result.stable) & np.asarray(result.valid))
     if keep.size == 0:
         raise ValueError("ik_seed_table: no stable equilibrium among the sampled joints (more count, other loads?)")
@@ -476,6 +489,7 @@ def inverse_kinematics(
     samples: Literal["tip", "backbone"] = "tip",
     chunk_size: int | None = None,
     progress: bool = False,
+    devices=None,
 ) -> InverseKinematics:
     """Joint values that put the tip of `robot` on `target_position` under `loads`, on a stable equilibrium.
 
@@ -498,7 +512,9 @@ def inverse_kinematics(
       the iterations skip the test; the answer is tested).
     - `table`: a `ctr.ik_seed_table` to reuse (else one of `table_size` entries is swept here, under
       `loads` when they are unbatched, else unloaded). `max_attempts`: starts tried per target.
-    - `max_steps`: Levenberg-Marquardt iterations per attempt. `chunk_size`, `progress`: as `ctr.sweep`.
+    - `max_steps`: Levenberg-Marquardt iterations per attempt. `chunk_size`, `progress`, `devices`: as
+      `ctr.sweep` (in a job of several processes, every process calls this with the same arguments,
+      each solves the shards of its own devices and returns the whole result).
 
     **Returns:** an `InverseKinematics` (`joints`, `equilibrium`, `position_error`, `converged`, ...).
     Unreachable targets come back with `converged=False` and the closest point found.
@@ -541,7 +557,7 @@ def inverse_kinematics(
         if table is None:
             table_loads = loads if load_batch_shape(loads) == () else Loads()
             table = ik_seed_table(robot, table_loads, limits=limits, count=table_size, solver=solver,
-                                  chunk_size=chunk_size)
+                                  chunk_size=chunk_size, devices=devices)
         inside = np.flatnonzero(np.asarray(feasible.contains(table.joints)))
         if inside.size == 0:
             raise ValueError("table: no entry of the seed table lies within the joint limits (build it with "
@@ -555,6 +571,7 @@ def inverse_kinematics(
             q = table.joints[nearest[:, k]]
             starts.append((q, table.unknowns[nearest[:, k]] if same_loads else None))
 
+    sharding, num_devices = batch_sharding(devices)
     best = None
     for attempt, (q0, unknowns0) in enumerate(starts):
         todo = np.arange(total) if best is None else np.flatnonzero(~np.asarray(best["converged"]))
@@ -564,7 +581,7 @@ def inverse_kinematics(
         q0 = jnp.asarray(q0)[todo]
         if unknowns0 is None:  # the stable equilibrium at the start joints under the target's loads
             base = sweep(robot, Joints(q0[:, :n], q0[:, n:]), sub_loads, solver=solver, samples="tip",
-                         chunk_size=chunk_size, progress=False)
+                         chunk_size=chunk_size, progress=False, devices=devices)
             unknowns0 = jnp.where(jnp.asarray(base.stable)[:, None], jnp.asarray(base.equilibrium.shooting_unknowns),
                                   jnp.nan)
         else:
@@ -577,8 +594,8 @@ def inverse_kinematics(
             continue
         stand_in = np.where(usable, np.arange(todo.size), np.flatnonzero(usable)[0])
         target, sub_loads = jax.tree_util.tree_map(lambda x: x[stand_in], (target, sub_loads))
-        slots = batch_size(total, chunk_size or _SLOTS)  # one shape for every attempt: one compilation
-        out = _levenberg_marquardt(robot, sub_loads, target, todo.size, settings, slots)
+        slots = multiple_of(batch_size(total, chunk_size or _SLOTS), num_devices)  # one shape for every attempt
+        out = _levenberg_marquardt(robot, sub_loads, target, todo.size, settings, slots, sharding)
         out = blank_invalid(out, ~usable)
         out["attempt"] = np.full(todo.size, attempt)
         best = _merge(best, out, todo, total)

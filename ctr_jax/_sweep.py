@@ -190,7 +190,7 @@ def take_elements(tree, index):
     return jax.tree_util.tree_map(lambda x: x[index], tree)
 
 
-def _sharding(devices):
+def batch_sharding(devices):
     """The batch sharding over `devices`; None: this process's default device, or, in a job of several
     processes (`jax.distributed.initialize()`), every device of every process."""
     if devices is None:
@@ -236,7 +236,7 @@ def batch_size(total: int, limit: int) -> int:
     return min(limit, max(8, 1 << (max(total, 1) - 1).bit_length()))
 
 
-def _multiple_of(size: int, num_devices: int) -> int:
+def multiple_of(size: int, num_devices: int) -> int:
     """`size` rounded up so that a batch of it shards evenly over `num_devices`."""
     return num_devices * math.ceil(size / num_devices)
 
@@ -330,8 +330,8 @@ def sweep(
     if not valid.all():  # solve a valid stand-in in their place, then blank them out
         stand_in = np.where(valid, np.arange(total), np.flatnonzero(valid)[0])
         flat_joints, flat_loads = take_elements((flat_joints, flat_loads), stand_in)
-    sharding, num_devices = _sharding(devices)
-    chunk = _multiple_of(batch_size(total, chunk_size or _default_chunk_size(devices)), num_devices)
+    sharding, num_devices = batch_sharding(devices)
+    chunk = multiple_of(batch_size(total, chunk_size or _default_chunk_size(devices)), num_devices)
 
     # everything but the continuation lines searches as from the default guess (the retries' fixed
     # starts and the stabilising polish included): with `cold_method`, so that these elements do not
@@ -492,7 +492,7 @@ def _continuation(robot, solver, samples, joints, loads, batch_shape, axis, chun
 
     def follow(line_order, line_solver, progress):
         # lines solved side by side: the width of the vmap, bounds the memory; sharded over the lines
-        per_chunk = _multiple_of(batch_size(line_order.shape[1], chunk), num_devices)
+        per_chunk = multiple_of(batch_size(line_order.shape[1], chunk), num_devices)
         pieces = []
         for begin in range(0, line_order.shape[1], per_chunk):
             index = np.minimum(np.arange(begin, begin + per_chunk), line_order.shape[1] - 1)
@@ -546,7 +546,7 @@ def _retry(eq, start, joints, loads, fn, code, chunk, sharding, failed=None, ext
         return eq, start
     size = batch_size(failed.size, chunk)
     if sharding is not None:
-        size = _multiple_of(size, sharding.mesh.devices.size)
+        size = multiple_of(size, sharding.mesh.devices.size)
     inputs = take_elements((joints, loads), failed) + (() if extra is None else (extra[failed],))
     again = chunked(fn, inputs, failed.size, size, sharding, lambda n: None)
     improved = np.asarray(again.converged)

@@ -57,6 +57,23 @@ WORKLOAD = textwrap.dedent("""
         solver = ctr.ShootingSolver(num_steps=16, max_newton_steps=8, stability="check")
         return ctr.sweep_grid(robot, axes, solver=solver, progress=False, chunk_size=8, steps_per_call=3,
                               **grid_options)
+
+    def inverse():
+        # the same robot and solver: tip forces estimated from tip positions, and the IK that puts the tip back
+        # there under the force (4 elements, batches of 8)
+        ei, length = 0.02, 0.1
+        robot = ctr.Robot(tubes=(ctr.Tube(length=length, curved_length=0.0, curvature=0.0, bending_stiffness=ei,
+                                          torsional_stiffness=0.015),))
+        solver = ctr.ShootingSolver(num_steps=16, max_newton_steps=8, stability="check")
+        force = np.array([[0.5, 0.0, 0.0], [0.0, 0.8, 0.0], [0.3, -0.3, 0.0], [1.0, 0.0, 0.0]]) * ei / length**2
+        joints = ctr.Joints(jnp.asarray([[-0.01], [-0.02], [-0.03], [0.0]]), jnp.zeros((4, 1)))
+        loads = ctr.Loads(tip_force=jnp.asarray(force))
+        tips = ctr.sweep(robot, joints, loads, solver=solver, chunk_size=8, progress=False).equilibrium.tip_position
+        est = ctr.estimate_tip_force(robot, joints, tips, solver=solver, chunk_size=8)
+        ik = ctr.inverse_kinematics(robot, tips, loads, solver=solver, table_size=16, chunk_size=8, max_attempts=2)
+        return {"force": np.asarray(est.force), "force_converged": np.asarray(est.converged),
+                "covariance": np.asarray(est.covariance), "ik_joints": np.asarray(ik.joints.translation),
+                "ik_converged": np.asarray(ik.converged), "ik_error": np.asarray(ik.position_error)}
 """)
 
 WORKER = WORKLOAD + textwrap.dedent("""
@@ -73,7 +90,9 @@ WORKER = WORKLOAD + textwrap.dedent("""
         raise SystemExit("this process fails on purpose")
     assert jax.process_count() == num_processes and len(jax.local_devices()) == 1
     assert len(jax.devices()) == num_processes
-    out = sweeps(labels)
+    out = sweeps([label for label in labels if label != "inverse"])
+    if "inverse" in labels:
+        out.update(inverse())
     np.savez(f"{path}-{process_id}.npz", **out)  # every process holds the whole result
     grid(output=f"{path}-grid", block_size=4)  # 3 blocks of 2 x 2, block k written by process k mod P
     print("ok", process_id, flush=True)
@@ -113,8 +132,9 @@ def single_process():
     return namespace["sweeps"](), namespace["grid"]()
 
 
-# 4 processes: the cold sweep and the grid (the continuation lines' programs compile once, with 2)
-@pytest.mark.parametrize(("num_processes", "labels"), [(2, ("cold", "continuation")), (4, ("cold",))],
+# 4 processes: the cold sweep and the grid (the continuation lines' and the inverse problems' programs
+# compile once, with 2)
+@pytest.mark.parametrize(("num_processes", "labels"), [(2, ("cold", "continuation", "inverse")), (4, ("cold",))],
                          ids=["2-processes", "4-processes"])
 def test_a_sweep_over_several_processes_equals_the_single_process_sweep(num_processes, labels, single_process,
                                                                         tmp_path):
@@ -127,12 +147,20 @@ def test_a_sweep_over_several_processes_equals_the_single_process_sweep(num_proc
     assert np.any(expected["cold_start"] == ctr.RAMPED) and not np.all(expected["cold_converged"])
     for i in range(num_processes):
         with np.load(tmp_path / f"result-{i}.npz") as got:
-            for label in labels:
+            for label in set(labels) - {"inverse"}:
                 np.testing.assert_array_equal(got[f"{label}_start"], expected[f"{label}_start"])
                 np.testing.assert_array_equal(got[f"{label}_converged"], expected[f"{label}_converged"])
                 np.testing.assert_array_equal(got[f"{label}_steps"], expected[f"{label}_steps"])
                 ok = expected[f"{label}_converged"]
                 np.testing.assert_allclose(got[f"{label}_tip"][ok], expected[f"{label}_tip"][ok], rtol=0, atol=1e-12)
+            if "inverse" in labels:
+                # force estimation and IK over the processes' devices: the hidden truth, on every process
+                force = np.array([[0.5, 0.0, 0.0], [0.0, 0.8, 0.0], [0.3, -0.3, 0.0], [1.0, 0.0, 0.0]]) * 2.0
+                assert np.all(got["force_converged"]) and np.all(got["ik_converged"])
+                np.testing.assert_allclose(got["force"], force, rtol=0, atol=1e-9)
+                assert np.all(np.isfinite(got["covariance"][:, :2, :2]))
+                assert np.all(got["ik_error"] < 1e-6)
+                np.testing.assert_allclose(got["ik_joints"][:, 0], [-0.01, -0.02, -0.03, 0.0], rtol=0, atol=1e-4)
     # the grid written in blocks: each block by one process, together the single-process grid
     blocks = sorted((tmp_path / "result-grid").glob("block-*.nc"))
     assert len(blocks) == 3
