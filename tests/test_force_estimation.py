@@ -122,11 +122,15 @@ def test_force_and_moment_from_a_measured_pose_on_three_tubes():
     assert np.all(np.asarray(est.converged)) and np.all(np.asarray(est.observable))
     np.testing.assert_allclose(est.force, forces, atol=1e-5)
     np.testing.assert_allclose(est.moment, moments, atol=1e-6)
-    # known loads are not estimated again: half of the force given as known, the other half found
-    half = ctr.Loads(tip_force=jnp.asarray(forces[:2] / 2), tip_moment=jnp.asarray(moments[:2]))
+    # known loads are not estimated again: half of the wrench given as known, the other half found (the
+    # same measurement and batch width as above: the same compiled program)
+    half = ctr.Loads(tip_force=jnp.asarray(forces[:2] / 2), tip_moment=jnp.asarray(moments[:2] / 2))
     rest = ctr.estimate_tip_force(robot, ctr.Joints(joints.translation[:2], joints.rotation[:2]),
-                                  eq.tip_position[:2], loads=half, position_std=NOISE, solver=SOLVER)
+                                  eq.tip_position[:2], measured_tip_rotation=eq.tip_rotation[:2], loads=half,
+                                  position_std=NOISE, rotation_std=1e-3, solver=SOLVER)
+    assert np.all(np.asarray(rest.converged))
     np.testing.assert_allclose(rest.force, forces[:2] / 2, atol=1e-5)
+    np.testing.assert_allclose(rest.moment, moments[:2] / 2, atol=1e-6)
 
 
 def test_estimation_rejects_bad_input():
