@@ -168,10 +168,12 @@ def test_sweep_grid_dataset_round_trips_through_netcdf(tmp_path):
         xr.testing.assert_allclose(loaded.load(), data)
 
 
-def test_sweep_grid_written_in_blocks_opens_as_the_whole_grid(tmp_path):
+def test_sweep_grid_written_in_blocks_opens_as_the_whole_grid(tmp_path, monkeypatch):
     """`output=FOLDER`: the grid solved and saved block by block (here 5 blocks of one rotation each),
-    `ctr.open_sweep` gives the Dataset of the in-memory sweep; a folder holding blocks is refused, a
-    missing block is named."""
+    `ctr.open_sweep` gives the Dataset of the in-memory sweep (lazily with dask, in memory without);
+    a folder holding blocks is refused, a missing block is named."""
+    import dask.array
+
     robot = reference_robot()
     axes = {"rotation_deg[1]": np.linspace(-90.0, 90.0, 5), "tip_force[1]": [0.0, 1.0]}
     whole = ctr.sweep_grid(robot, axes, solver=SOLVER, chunk_size=8, progress=False)
@@ -183,8 +185,14 @@ def test_sweep_grid_written_in_blocks_opens_as_the_whole_grid(tmp_path):
         assert block.sizes["rotation_deg_1"] == 1 and block.sizes["tip_force_y"] == 2
         assert list(block.attrs["block_start"]) == [3, 0] and block.attrs["written_by_process"] == 0
     back = ctr.open_sweep(folder)
-    xr.testing.assert_equal(back, whole)
+    assert isinstance(back["tip_position"].data, dask.array.Array)  # on disk until used
+    xr.testing.assert_equal(back.load(), whole)
     assert back["tip_force_y"].attrs == whole["tip_force_y"].attrs and "block_index" not in back.attrs
+    with monkeypatch.context() as without_dask:
+        without_dask.setitem(sys.modules, "dask", None)  # `import dask` raises ImportError
+        in_memory = ctr.open_sweep(folder)
+    assert isinstance(in_memory["tip_position"].data, np.ndarray)
+    xr.testing.assert_equal(in_memory, whole)
     with pytest.raises(FileExistsError, match="already holds block files"):
         ctr.sweep_grid(robot, axes, output=folder, solver=SOLVER, progress=False)
     files[2].unlink()
