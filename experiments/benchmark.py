@@ -123,7 +123,8 @@ def main() -> None:
         start = time.perf_counter()
         jax.block_until_ready(single(r0, f0))
         times.append(time.perf_counter() - start)
-    print(f"one solve (default: 32 steps, tol 1e-8, stability=ensure): first call {compile_single:.2f} s, "
+    default_tol = "1e-4" if args.float32 else "1e-8"
+    print(f"one solve (default: 32 steps, tol {default_tol}, stability=ensure): first call {compile_single:.2f} s, "
           f"steady state {min(times) * 1e3:.3f} ms")
 
     # cost of the compliance (6 implicit tangents) against one solve, batched, default settings
