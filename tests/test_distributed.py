@@ -22,19 +22,25 @@ WORKLOAD = textwrap.dedent("""
     import numpy as np
     import ctr_jax as ctr
 
-    def sweeps(labels=("cold", "continuation"), **sweep_options):
-        # a straight cantilever under tip forces up to 60 EI / L^2: larger ones fail from the default guess
-        # and are retried with load ramping (RAMPED), some fail even then (few Newton steps: 3 of 42)
-        ei, length = 0.02, 0.1
+    ei, length = 0.02, 0.1
+
+    def cantilever():
+        # every part of the workload: a straight tube (EI 0.02 N m^2, 0.1 m), 16 RK4 steps, few Newton steps
+        # (built when called: a worker creates no JAX array before jax.distributed.initialize and x64)
         robot = ctr.Robot(tubes=(ctr.Tube(length=length, curved_length=0.0, curvature=0.0, bending_stiffness=ei,
                                           torsional_stiffness=0.015),))
+        return robot, ctr.ShootingSolver(num_steps=16, max_newton_steps=8, stability="check")
+
+    def sweeps(labels=("cold", "continuation"), **sweep_options):
+        robot, solver = cantilever()
+        # the cantilever under tip forces up to 60 EI / L^2: larger ones fail from the default guess
+        # and are retried with load ramping (RAMPED), some fail even then (few Newton steps: 3 of 42)
         magnitude = np.linspace(0.0, 60.0, 14) * ei / length**2
         angle = np.linspace(0.0, np.pi, 3)
         forces = np.stack([np.cos(angle)[:, None] * magnitude, np.sin(angle)[:, None] * magnitude,
                            np.zeros((3, 14))], -1)  # (3 directions, 14 magnitudes, 3)
         joints = ctr.Joints(jnp.zeros(1), jnp.zeros(1))
         loads = ctr.Loads(tip_force=jnp.asarray(forces))
-        solver = ctr.ShootingSolver(num_steps=16, max_newton_steps=8, stability="check")
         # cold: the refilling slots (3 iterations per call; NaN guesses mark fresh slots), then the retries
         # in chunks; continuation: the lines sharded
         out = {}
@@ -49,22 +55,16 @@ WORKLOAD = textwrap.dedent("""
         return out
 
     def grid(**grid_options):
-        # the same robot, solver and chunks on a grid of tip forces (x: 6 magnitudes, y: 2), for the blocks
-        ei, length = 0.02, 0.1
-        robot = ctr.Robot(tubes=(ctr.Tube(length=length, curved_length=0.0, curvature=0.0, bending_stiffness=ei,
-                                          torsional_stiffness=0.015),))
+        robot, solver = cantilever()
+        # the same chunks on a grid of tip forces (x: 6 magnitudes, y: 2), for the blocks
         axes = {"tip_force[x]": np.linspace(0.0, 60.0, 6) * ei / length**2, "tip_force[y]": [0.0, 0.5]}
-        solver = ctr.ShootingSolver(num_steps=16, max_newton_steps=8, stability="check")
         return ctr.sweep_grid(robot, axes, solver=solver, progress=False, chunk_size=8, steps_per_call=3,
                               **grid_options)
 
     def inverse():
-        # the same robot and solver: tip forces estimated from tip positions, and the IK that puts the tip back
+        robot, solver = cantilever()
+        # tip forces estimated from tip positions, and the IK that puts the tip back
         # there under the force (4 elements, batches of 8)
-        ei, length = 0.02, 0.1
-        robot = ctr.Robot(tubes=(ctr.Tube(length=length, curved_length=0.0, curvature=0.0, bending_stiffness=ei,
-                                          torsional_stiffness=0.015),))
-        solver = ctr.ShootingSolver(num_steps=16, max_newton_steps=8, stability="check")
         force = np.array([[0.5, 0.0, 0.0], [0.0, 0.8, 0.0], [0.3, -0.3, 0.0], [1.0, 0.0, 0.0]]) * ei / length**2
         joints = ctr.Joints(jnp.asarray([[-0.01], [-0.02], [-0.03], [0.0]]), jnp.zeros((4, 1)))
         loads = ctr.Loads(tip_force=jnp.asarray(force))
