@@ -112,7 +112,7 @@ def sweep_grid(
         grid_fields(robot, {name: np.asarray(axes[name]).reshape(-1)[:1] for name in axes}, joints, loads)  # checks
         progress = sweep_options.pop("progress", True)
         return sweep_grid_to_files(
-            robot, axes, output, joints=joints, loads=loads, block_size=block_size, progress=progress,
+            axes, output, block_size=block_size, progress=progress,
             continuation_axis=sweep_options.get("continuation_axis"),
             solve_grid=lambda sub_axes: sweep_grid(robot, sub_axes, joints=joints, loads=loads, progress=False,
                                                    **sweep_options))

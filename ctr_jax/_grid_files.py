@@ -48,8 +48,8 @@ def grid_blocks(shape: tuple[int, ...], block_size: int, keep_whole: int | None 
     return tiles
 
 
-def sweep_grid_to_files(robot, axes: Mapping[str, np.ndarray], folder, *, joints, loads, block_size, progress,
-                        continuation_axis, solve_grid) -> pathlib.Path:
+def sweep_grid_to_files(axes: Mapping[str, np.ndarray], folder, *, block_size, progress, continuation_axis,
+                        solve_grid) -> pathlib.Path:
     """`ctr.sweep_grid(..., output=folder)`: see there. `solve_grid(sub_axes)` sweeps the grid of
     `sub_axes` (one block's values of every axis, without a progress bar) and returns its Dataset."""
     folder = pathlib.Path(folder)
