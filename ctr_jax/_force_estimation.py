@@ -32,7 +32,7 @@ from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
 from ._rotation import skew_vee
-from ._shooting import ShootingSolver, solve_traced
+from ._shooting import ShootingSolver, solve_traced, with_stability_test
 from ._sweep import (
     batch_sharding,
     batch_size,
@@ -112,8 +112,7 @@ class _Model(eqx.Module):
     # that a fit with and one without a prior are one compiled program)
     prior_sqrt_information: Array
     scale: Array  # (K,) N, N m: the size of a unit step of the fitted unknowns
-    search_solver: ShootingSolver  # stability off: the fit's trial solves
-    check_solver: ShootingSolver  # stability check: the final equilibrium
+    search_solver: ShootingSolver  # stability off: every solve (the final equilibrium is tested once)
     optimizer: optx.AbstractLeastSquaresSolver
     max_steps: int = eqx.field(static=True)
 
@@ -129,19 +128,15 @@ def _rotation_error(model_rotation, measured_rotation):
     return skew_vee(model_rotation @ measured_rotation.T)
 
 
-def _equilibrium_at(robot, joints, loads, wrench, base_wrench, guess, solver) -> tuple[Equilibrium, Array, Array]:
-    """Equilibrium under loads + tip `wrench`, searched from `guess` (the equilibrium under loads +
-    `base_wrench`), no derivatives. Returns it, whether the search converged, and the wrench it
-    belongs to: where the search failed, `guess` under `base_wrench` (a true root, so that implicit
-    derivatives taken there stay finite; the caller masks them)."""
+def _search_root(robot, joints, loads, wrench, base_wrench, guess, solver) -> tuple[Equilibrium, Array, Array, Array]:
+    """The equilibrium under loads + tip `wrench`, searched from `guess` (the root under loads +
+    `base_wrench`), no derivatives. Returns it, whether the search converged, and a root (N m) with
+    the wrench it belongs to for implicit derivatives: where the search failed, `guess` under
+    `base_wrench` (a true root, so that the derivatives stay finite; the caller masks them)."""
     found = solve_traced(robot, joints, _with_tip_wrench(loads, wrench), solver, guess, "tip", False,
                          stabilise=False, checked=True)[0]
     ok = found.converged & jnp.all(jnp.isfinite(found.shooting_unknowns))
-    root = jnp.where(ok, found.shooting_unknowns, guess)
-    used = jnp.where(ok, wrench, base_wrench)
-    eq = solve_traced(robot, joints, _with_tip_wrench(loads, used), solver, root, "tip", False, stabilise=False,
-                      known_root=True, checked=True)[0]
-    return eq, ok, used
+    return found, ok, jnp.where(ok, found.shooting_unknowns, guess), jnp.where(ok, wrench, base_wrench)
 
 
 def _pose_jacobian(robot, joints, loads, root, wrench, solver):
@@ -170,7 +165,7 @@ class _Trial(eqx.Module):
 @eqx.filter_custom_jvp
 def _trial_pose(wrench, trial: _Trial):
     """Tip position and rotation under loads + `wrench` (NaN where the solve failed)."""
-    eq, ok, _ = _equilibrium_at(trial.robot, trial.joints, trial.loads, wrench, trial.base_wrench, trial.guess,
+    eq, ok, _, _ = _search_root(trial.robot, trial.joints, trial.loads, wrench, trial.base_wrench, trial.guess,
                                 trial.solver)
     return jnp.where(ok, eq.tip_position, jnp.nan), jnp.where(ok, eq.tip_rotation, jnp.nan)
 
@@ -182,10 +177,9 @@ def _trial_pose_jvp(primals, tangents):
     # matrix product
     wrench, trial = primals
     dw = tangents[0]
-    eq, ok, used = _equilibrium_at(trial.robot, trial.joints, trial.loads, wrench, trial.base_wrench, trial.guess,
-                                   trial.solver)
-    eq, d_position, d_rotation, _ = _pose_jacobian(trial.robot, trial.joints, trial.loads, eq.shooting_unknowns,
-                                                   used, trial.solver)
+    _, ok, root, used = _search_root(trial.robot, trial.joints, trial.loads, wrench, trial.base_wrench, trial.guess,
+                                     trial.solver)
+    eq, d_position, d_rotation, _ = _pose_jacobian(trial.robot, trial.joints, trial.loads, root, used, trial.solver)
     primal = jnp.where(ok, eq.tip_position, jnp.nan), jnp.where(ok, eq.tip_rotation, jnp.nan)
     if dw is None:
         return primal, jax.tree_util.tree_map(jnp.zeros_like, primal)
@@ -225,9 +219,9 @@ def _estimate_one(robot: Robot, joints: Joints, loads: Loads, measurement: _Meas
     estimate = jnp.where(plausible(solution.value), wrench(solution.value), model.prior_mean)
 
     # the equilibrium at the estimate, its stability, and d(tip pose) / d(wrench) there
-    found, ok, used = _equilibrium_at(robot, joints, loads, estimate, model.prior_mean, guess, model.check_solver)
-    eq, d_position, _, d_phi = _pose_jacobian(robot, joints, loads, found.shooting_unknowns, used,
-                                              model.check_solver)
+    _, ok, root, used = _search_root(robot, joints, loads, estimate, model.prior_mean, guess, model.search_solver)
+    eq, d_position, _, d_phi = _pose_jacobian(robot, joints, loads, root, used, model.search_solver)
+    eq = with_stability_test(eq, robot, joints, _with_tip_wrench(loads, used), model.search_solver)
     rows = [model.position_weight[:, None] * d_position]
     if measurement.rotation is not None:
         rows.append(model.rotation_weight[:, None] * d_phi)
@@ -385,7 +379,6 @@ def estimate_tip_force(
     model = _Model(position_weight=position_weight, rotation_weight=rotation_weight,
                    prior_mean=prior_mean, prior_sqrt_information=prior_root, scale=scale,
                    search_solver=dataclasses.replace(solver, stability="off"),
-                   check_solver=dataclasses.replace(solver, stability="check"),
                    optimizer=optimizer, max_steps=max_steps)
     sharding, num_devices = batch_sharding(devices)
     chunk = multiple_of(batch_size(total, chunk_size or 1024), num_devices)

@@ -182,7 +182,11 @@ def _margin(unknowns, converged, problem, solver) -> jax.Array:
 
 
 def _is_stable(root: _Root) -> jax.Array:
-    return root.converged & jnp.isfinite(root.margin) & (root.margin > 0)
+    return _stable(root.converged, root.margin)
+
+
+def _stable(converged, margin) -> jax.Array:
+    return converged & jnp.isfinite(margin) & (margin > 0)
 
 
 def _search(problem, solver, unknowns0, options):
@@ -401,6 +405,15 @@ def solve_traced(robot, joints, loads, solver, guess, samples, throw, *, stabili
     if throw:
         equilibrium = _raise_if_failed(equilibrium, solver)
     return equilibrium, final_jacobian
+
+
+def with_stability_test(eq: Equilibrium, robot, joints, loads, solver: ShootingSolver) -> Equilibrium:
+    """`eq`, an equilibrium of this problem found without the stability test, with `stable` and
+    `margin` from the conjugate-point test (on `solver`'s steps, whatever its `stability` says)."""
+    problem = jax.lax.stop_gradient(shooting_problem(robot, joints, loads, solver.num_steps))
+    margin = _margin(eq.shooting_unknowns / problem.moment_scale, eq.converged, problem,
+                     dataclasses.replace(solver, stability="check"))
+    return eqx.tree_at(lambda e: (e.stable, e.margin), eq, (_stable(eq.converged, margin), margin))
 
 
 def _root_options(jacobian, step_cap) -> dict | None:
