@@ -36,7 +36,8 @@ def test_hidden_forces_are_recovered_and_the_covariance_is_calibrated():
     forces = random_forces(rng, count, 1.0)
     tips, _ = true_tips(robot, joints, forces)
 
-    exact = ctr.estimate_tip_force(robot, joints, tips, position_std=NOISE, solver=SOLVER)
+    # batches of 8, as the cantilever's below: one compiled estimation program for both tests
+    exact = ctr.estimate_tip_force(robot, joints, tips, position_std=NOISE, solver=SOLVER, chunk_size=8)
     assert exact.force.shape == (count, 3) and exact.covariance.shape == (count, 3, 3)
     assert np.all(np.asarray(exact.converged)) and np.all(np.asarray(exact.observable))
     np.testing.assert_allclose(exact.force, forces, atol=1e-6)  # noise-free: the truth, N
@@ -44,7 +45,7 @@ def test_hidden_forces_are_recovered_and_the_covariance_is_calibrated():
     assert np.all(np.asarray(exact.chi_squared) < 1e-6) and np.all(np.asarray(exact.degrees_of_freedom) == 0)
 
     noisy = tips + rng.normal(scale=NOISE, size=tips.shape)
-    est = ctr.estimate_tip_force(robot, joints, noisy, position_std=NOISE, solver=SOLVER)
+    est = ctr.estimate_tip_force(robot, joints, noisy, position_std=NOISE, solver=SOLVER, chunk_size=8)
     assert np.all(np.asarray(est.converged)) and np.all(np.asarray(est.stable))
     error = np.asarray(est.force) - forces
     d2 = np.einsum("ki,kij,kj->k", error, np.linalg.inv(np.asarray(est.covariance)), error)
@@ -59,19 +60,23 @@ def test_hidden_forces_are_recovered_and_the_covariance_is_calibrated():
     np.testing.assert_allclose(est.covariance, expected, rtol=1e-6)
 
 
-def straight_tube() -> ctr.Robot:
-    return ctr.Robot([ctr.Tube(length=REFERENCE_LENGTH, curved_length=0.0, curvature=0.0,
-                               bending_stiffness=REFERENCE_EI, torsional_stiffness=REFERENCE_GJ)])
+def straight_pair() -> ctr.Robot:
+    """Two identical straight tubes, flush: one straight rod of bending stiffness REFERENCE_EI, built
+    like the paper's robot (two tubes, one curved section each of zero curvature), so that the
+    estimation compiles to the program of the test above."""
+    tube = ctr.Tube(length=REFERENCE_LENGTH, curved_length=REFERENCE_LENGTH, curvature=0.0,
+                    bending_stiffness=REFERENCE_EI / 2, torsional_stiffness=REFERENCE_GJ / 2)
+    return ctr.Robot((tube, tube))
 
 
 def test_small_deflection_cantilever_and_the_unobservable_axial_force():
-    # a straight tube: a sideways tip force F deflects the tip by delta = F L^3 / (3 EI); at the
+    # a straight rod: a sideways tip force F deflects the tip by delta = F L^3 / (3 EI); at the
     # straight shape the axial force moves nothing (inextensible rod): reported unobservable
-    robot = straight_tube()
+    robot = straight_pair()
     length, ei = REFERENCE_LENGTH, REFERENCE_EI
     force = np.array([0.01, -0.02, 0.0])  # N: deflections of 0.1 and 0.2 mm
-    joints = ctr.Joints(jnp.zeros((2, 1)), jnp.zeros((2, 1)))
-    pushed = ctr.solve(robot, ctr.Joints(jnp.zeros(1), jnp.zeros(1)), ctr.Loads(tip_force=jnp.asarray(force)),
+    joints = ctr.Joints(jnp.zeros((2, 2)), jnp.zeros((2, 2)))
+    pushed = ctr.solve(robot, ctr.Joints(jnp.zeros(2), jnp.zeros(2)), ctr.Loads(tip_force=jnp.asarray(force)),
                        solver=SOLVER).tip_position
     measured = np.stack([[0.0, 0.0, length], np.asarray(pushed)])
     est = ctr.estimate_tip_force(robot, joints, measured, position_std=NOISE, solver=SOLVER)
