@@ -1,5 +1,5 @@
 """`ctr.sweep` in a job of several processes (`jax.distributed.initialize()`, JAX's multi-controller
-runtime): processes started here on localhost, one CPU device each, Gloo collectives. Every process
+runtime): processes started here on localhost, with one or two CPU devices each, Gloo collectives. Every process
 calls the sweep with the same arguments; each solves the shards of its own devices and gets the whole
 result. Compared element by element with the single-process sweep of the same inputs, run here; a grid
 written in blocks by the processes (`sweep_grid(output=...)`) is compared with the in-memory grid."""
@@ -78,8 +78,9 @@ WORKLOAD = textwrap.dedent("""
 
 WORKER = WORKLOAD + textwrap.dedent("""
     import sys
-    process_id, num_processes, port, fail, path, labels = (int(sys.argv[1]), int(sys.argv[2]), sys.argv[3],
-                                                           sys.argv[4] == "1", sys.argv[5], sys.argv[6].split(","))
+    process_id, num_processes, port, fail, path, labels, local = (int(sys.argv[1]), int(sys.argv[2]), sys.argv[3],
+                                                                  sys.argv[4] == "1", sys.argv[5],
+                                                                  sys.argv[6].split(","), int(sys.argv[7]))
     import jax
     jax.config.update("jax_enable_x64", True)
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
@@ -88,8 +89,8 @@ WORKER = WORKLOAD + textwrap.dedent("""
                                shutdown_timeout_seconds=10)
     if fail and process_id == num_processes - 1:
         raise SystemExit("this process fails on purpose")
-    assert jax.process_count() == num_processes and len(jax.local_devices()) == 1
-    assert len(jax.devices()) == num_processes
+    assert jax.process_count() == num_processes and len(jax.local_devices()) == local
+    assert len(jax.devices()) == num_processes * local
     out = sweeps([label for label in labels if label != "inverse"])
     if "inverse" in labels:
         out.update(inverse())
@@ -105,14 +106,17 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _run_job(num_processes: int, path="", fail: bool = False, timeout: float = 420.0, labels=("cold",)):
+def _run_job(num_processes: int, path="", fail: bool = False, timeout: float = 420.0, labels=("cold",),
+             local_devices: int = 1):
     port = _free_port()
     env = dict(os.environ, JAX_PLATFORMS="cpu")
-    # one device per process (the test suite's XLA_FLAGS stay, without a forced device count)
-    env["XLA_FLAGS"] = " ".join(f for f in env.get("XLA_FLAGS", "").split()
-                                if not f.startswith("--xla_force_host_platform_device_count"))
+    # `local_devices` CPU devices per process (the test suite's XLA_FLAGS stay, with that device count)
+    env["XLA_FLAGS"] = " ".join([f for f in env.get("XLA_FLAGS", "").split()
+                                 if not f.startswith("--xla_force_host_platform_device_count")]
+                                + [f"--xla_force_host_platform_device_count={local_devices}"] * (local_devices > 1))
     processes = [subprocess.Popen([sys.executable, "-c", WORKER, str(i), str(num_processes), str(port),
-                                   "1" if fail else "0", str(path), ",".join(labels)], env=env, stdout=subprocess.PIPE,
+                                   "1" if fail else "0", str(path), ",".join(labels),
+                                   str(local_devices)], env=env, stdout=subprocess.PIPE,
                                   stderr=subprocess.PIPE, text=True) for i in range(num_processes)]
     outputs = []
     try:
@@ -132,13 +136,15 @@ def single_process():
     return namespace["sweeps"](), namespace["grid"]()
 
 
-# 4 processes: the cold sweep and the grid (the continuation lines' and the inverse problems' programs
-# compile once, with 2)
-@pytest.mark.parametrize(("num_processes", "labels"), [(2, ("cold", "continuation", "inverse")), (4, ("cold",))],
-                         ids=["2-processes", "4-processes"])
-def test_a_sweep_over_several_processes_equals_the_single_process_sweep(num_processes, labels, single_process,
-                                                                        tmp_path):
-    outputs = _run_job(num_processes, tmp_path / "result", labels=labels)
+# 4 devices, 2 in each of 2 processes: the cold sweep and the grid (the continuation lines' and the inverse
+# problems' programs compile once, with one device per process). Two processes rather than four: every
+# process of a job compiles every program, and this machine has two cores
+@pytest.mark.parametrize(("num_processes", "local_devices", "labels"),
+                         [(2, 1, ("cold", "continuation", "inverse")), (2, 2, ("cold",))],
+                         ids=["2-processes", "2-processes-of-2-devices"])
+def test_a_sweep_over_several_processes_equals_the_single_process_sweep(num_processes, local_devices, labels,
+                                                                        single_process, tmp_path):
+    outputs = _run_job(num_processes, tmp_path / "result", labels=labels, local_devices=local_devices)
     for i, (code, out, err) in enumerate(outputs):
         assert code == 0, err[-3000:]
         assert f"ok {i}" in out, out
