@@ -12,7 +12,8 @@ import numpy as np
 from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
-from ._sweep import sweep
+from ._shooting import ShootingSolver
+from ._sweep import NoValidElementError, blank_sweep, sweep
 
 _AXIS = re.compile(r"^\s*(translation|rotation|rotation_deg|tip_force|tip_moment)\s*\[\s*([\w-]+)\s*\]\s*$")
 _UNITS = {"translation": "m", "rotation": "rad", "rotation_deg": "deg", "tip_force": "N", "tip_moment": "N m"}
@@ -87,7 +88,8 @@ def sweep_grid(
       process solves every block with the others and block k is written by process k mod P: no process
       holds more than one block; the folder must be on a filesystem they all see. A
       `continuation_axis` must not be cut by the blocks (put it last in `axes`). The folder must not
-      hold block files already.
+      hold block files already. Points whose joints break the nesting rules are not solved (`valid`
+      False) in blocks as in memory, also where a whole block holds only such points.
     - `sweep_options`: passed to `ctr.sweep` (solver, chunk_size, progress, devices,
       continuation_axis, samples, ...).
 
@@ -114,15 +116,28 @@ def sweep_grid(
         return sweep_grid_to_files(
             axes, output, block_size=block_size, progress=progress,
             continuation_axis=sweep_options.get("continuation_axis"),
-            solve_grid=lambda sub_axes: sweep_grid(robot, sub_axes, joints=joints, loads=loads, progress=False,
-                                                   **sweep_options))
+            solve_grid=lambda sub_axes: _grid_dataset(robot, sub_axes, joints, loads,
+                                                      dict(sweep_options, progress=False), blank_if_none_valid=True))
     if block_size is not None:
         raise ValueError("sweep_grid: block_size applies only with output=FOLDER")
+    return _grid_dataset(robot, axes, joints, loads, sweep_options, blank_if_none_valid=False)
+
+
+def _grid_dataset(robot, axes, joints, loads, sweep_options, *, blank_if_none_valid: bool):
+    """`sweep_grid` in memory. `blank_if_none_valid`: a grid none of whose points passes the checks
+    gives a Dataset of points not solved (`valid` False) instead of `sweep`'s error (a block of a
+    larger grid)."""
     dims, coords, fields = grid_fields(robot, axes, joints, loads)
     grid_joints = Joints(jnp.asarray(fields["translation"]), jnp.asarray(fields["rotation"]))
     grid_loads = eqx.tree_at(lambda x: (x.tip_force, x.tip_moment), loads,
                              (jnp.asarray(fields["tip_force"]), jnp.asarray(fields["tip_moment"])))
-    result = sweep(robot, grid_joints, grid_loads, **sweep_options)
+    try:
+        result = sweep(robot, grid_joints, grid_loads, **sweep_options)
+    except NoValidElementError:
+        if not blank_if_none_valid:
+            raise
+        result = blank_sweep(robot, grid_joints, grid_loads, sweep_options.get("solver", ShootingSolver()),
+                             sweep_options.get("samples", "tip"))
     data = result.to_xarray(dims, {**coords, "tube": ("tube", list(robot.tube_names))})
     data["translation"] = (dims + ["tube"], fields["translation"], {"units": "m", "long_name":
                            "base translation beta_i of each tube"})

@@ -325,8 +325,8 @@ def sweep(
     flat_loads = flatten_loads(loads, batch_shape)
     valid = np.asarray(_valid_batch(robot, flat_joints, flat_loads))
     if not valid.any():
-        raise ValueError("sweep: no element of the batch passes ctr.solve's checks (call ctr.solve on one "
-                         "element for the reason)")
+        raise NoValidElementError("sweep: no element of the batch passes ctr.solve's checks (call ctr.solve on "
+                                  "one element for the reason)")
     if not valid.all():  # solve a valid stand-in in their place, then blank them out
         stand_in = np.where(valid, np.arange(total), np.flatnonzero(valid)[0])
         flat_joints, flat_loads = take_elements((flat_joints, flat_loads), stand_in)
@@ -369,6 +369,25 @@ def sweep(
     eq = jax.tree_util.tree_map(lambda x: jnp.asarray(x).reshape(batch_shape + x.shape[1:]), eq)
     return Sweep(equilibrium=eq, start=start.reshape(batch_shape), valid=valid.reshape(batch_shape),
                  seconds=time.perf_counter() - start_time)
+
+
+class NoValidElementError(ValueError):
+    """`sweep` of a batch none of whose elements passes `ctr.solve`'s checks."""
+
+
+def blank_sweep(robot: Robot, joints: Joints, loads: Loads, solver: ShootingSolver, samples: str) -> Sweep:
+    """What `sweep` would report for a batch none of whose elements passes the checks, had it solved
+    it: every element invalid (NaN outputs, flags False, counts 0, start `COLD`). Nothing is solved
+    (the shapes come from tracing one solve): a block of a grid written in blocks can lie wholly
+    outside the valid joints while the grid does not."""
+    batch_shape = tuple(np.broadcast_shapes(joint_batch_shape(joints), load_batch_shape(loads)))
+    one = take_elements((flatten_joints(joints, batch_shape), flatten_loads(loads, batch_shape)), np.zeros(1, int))
+    shapes = eqx.filter_eval_shape(_solve_batch, robot, *one, solver.for_cold_search(), samples)
+    total = math.prod(batch_shape)
+    eq = jax.tree_util.tree_map(lambda x: np.zeros((total,) + x.shape[1:], x.dtype), shapes)
+    eq = jax.tree_util.tree_map(lambda x: jnp.asarray(x).reshape(batch_shape + x.shape[1:]),
+                                blank_invalid(eq, np.ones(total, bool)))
+    return Sweep(equilibrium=eq, start=np.full(batch_shape, COLD), valid=np.zeros(batch_shape, bool), seconds=0.0)
 
 
 def blank_invalid(eq, invalid: np.ndarray):

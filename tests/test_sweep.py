@@ -202,6 +202,30 @@ def test_sweep_grid_written_in_blocks_opens_as_the_whole_grid(tmp_path, monkeypa
         ctr.sweep_grid(robot, axes, block_size=3, solver=SOLVER, progress=False)
 
 
+def test_a_block_without_valid_joints_is_written_as_points_not_solved(tmp_path):
+    """The paper's tubes are equally long, so an inner tube translated back ends behind the outer one
+    (the nesting rules): in memory those grid points are not solved (`valid` False, the rest is). In
+    blocks of one translation each, the first block holds only such points; it is written as points
+    not solved (no error, nothing solved there), and the grid opens equal to the in-memory one."""
+    robot = reference_robot()
+    axes = {"translation[1]": [-0.01, 0.0], "rotation_deg[1]": [0.0, 90.0]}
+    whole = ctr.sweep_grid(robot, axes, solver=SOLVER, chunk_size=8, progress=False)
+    assert not whole["valid"].values[0].any() and whole["valid"].values[1].all()
+    folder = ctr.sweep_grid(robot, axes, output=tmp_path / "grid", block_size=2, solver=SOLVER, chunk_size=8,
+                            progress=False)
+    assert len(list(folder.glob("block-*.nc"))) == 2
+    back = ctr.open_sweep(folder).load()
+    assert back.sizes == whole.sizes and not np.asarray(back["converged"].values[0]).any()
+    for name, value in whole.data_vars.items():
+        assert back[name].dtype == value.dtype, name
+        if value.dtype.kind in "fb":  # NaN and False where not solved
+            np.testing.assert_array_equal(back[name].values, value.values, err_msg=name)
+        else:  # counts and codes of the solved points (an unsolved point in memory carries its stand-in's)
+            np.testing.assert_array_equal(back[name].values[1], value.values[1], err_msg=name)
+    with pytest.raises(ValueError, match="no element of the batch passes"):  # in memory: nothing valid at all
+        ctr.sweep_grid(robot, {"translation[1]": [-0.01]}, solver=SOLVER, chunk_size=8, progress=False)
+
+
 def test_grid_blocks_tile_the_grid_and_keep_continuation_lines_whole():
     from ctr_jax._grid_files import grid_blocks
 
