@@ -627,17 +627,20 @@ class GridAxis:
 
 
 def sweep_dataset(setup: _Setup, axes: Sequence[GridAxis], *, chunk_size: int = _DEFAULT_CHUNK,
-                  show_progress: bool = True):
+                  show_progress: bool = True, folder: Path | None = None, block_size: int | None = None):
     """`ctr.sweep_grid` of the grid axes around the setup's joints and loads (the library's dataset
     layout, see `ctr.sweep_grid`), with the robot (as TOML), the fixed joints, the loads and the solve
     time as attributes. Points whose joints break the nesting rules are not solved (`valid` False); the
-    attribute `invalid_points` names the first broken rule."""
+    attribute `invalid_points` names the first broken rule. With `folder`: solved and written in
+    blocks of at most `block_size` points (`sweep_grid(output=folder)`, each block file with the
+    attributes), returned as `ctr.open_sweep(folder)` opens them."""
     import equinox as eqx
     import jax.numpy as jnp
     import numpy as np
 
     from ctr_jax._configuration import first_broken_rule
     from ctr_jax._grid import grid_fields, sweep_grid
+    from ctr_jax._grid_files import open_sweep
     from ctr_jax._joints import Joints
     from ctr_jax._robot_file import robot_to_toml
 
@@ -652,20 +655,9 @@ def sweep_dataset(setup: _Setup, axes: Sequence[GridAxis], *, chunk_size: int = 
                             (point["tip_force"], point["tip_moment"]))
         return first_broken_rule(setup.robot, Joints(point["translation"], point["rotation"]), loads)
 
-    started = time.perf_counter()
-    try:
-        dataset = sweep_grid(setup.robot, named, joints=setup.joints, loads=setup.loads, solver=setup.solver,
-                             chunk_size=chunk_size, progress=show_progress)
-    except ValueError as error:
-        if "swept twice" in str(error):  # the same tube's rotation in rad and in deg
-            raise CLIError(f"--grid: {str(error).split(': ', 1)[1]}") from None
-        if "no element of the batch passes" not in str(error):
-            raise
-        raise CLIError(f"no grid point has valid joints: {rule_broken_at(0)}") from None
-    elapsed = time.perf_counter() - started
     from importlib.metadata import version
 
-    dataset.attrs.update({
+    attributes = {
         "title": f"ctr_jax sweep of {setup.file.name}",
         "robot_name": setup.file.name,
         "robot_source": setup.file.source,
@@ -678,9 +670,25 @@ def sweep_dataset(setup: _Setup, axes: Sequence[GridAxis], *, chunk_size: int = 
         "num_steps": setup.solver.num_steps,
         "ctr_jax_version": version("ctr_jax"),
         "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "solve_seconds": round(elapsed, 3),
         "conventions": "SI units; world frame at the base, z along the base tangent; tubes outermost first",
-    })
+    }
+    started = time.perf_counter()
+    try:
+        dataset = sweep_grid(setup.robot, named, joints=setup.joints, loads=setup.loads, solver=setup.solver,
+                             chunk_size=chunk_size, progress=show_progress, attrs=attributes, output=folder,
+                             block_size=block_size)
+    except ValueError as error:
+        if "swept twice" in str(error):  # the same tube's rotation in rad and in deg
+            raise CLIError(f"--grid: {str(error).split(': ', 1)[1]}") from None
+        if "no element of the batch passes" not in str(error):
+            raise
+        raise CLIError(f"no grid point has valid joints: {rule_broken_at(0)}") from None
+    except FileExistsError as error:
+        raise CLIError(f"--out: {str(error).split(': ', 1)[1]}") from None
+    elapsed = time.perf_counter() - started
+    if folder is not None:
+        dataset = open_sweep(folder)
+    dataset.attrs["solve_seconds"] = round(elapsed, 3)
     valid = dataset["valid"].values.reshape(-1)
     if not valid.all():
         dataset.attrs["invalid_points"] = (f"{int(np.sum(~valid))} not solved: "
@@ -709,6 +717,10 @@ def sweep(
     num_steps: StepsOpt = 32,
     chunk_size: Annotated[int, typer.Option("--chunk-size", help="Configurations per compiled batch.")
                           ] = _DEFAULT_CHUNK,
+    block_size: Annotated[int | None, typer.Option(
+        "--block-size", help="Solve and write the grid in blocks of at most this many points, each its own "
+        "netCDF file block-NNNNNNN.nc in the folder --out, as soon as it is solved (grids larger than memory; "
+        "ctr.open_sweep(FOLDER) or `ctr-jax plot FOLDER` reads them as one).", show_default=False)] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar on stderr.")
                         ] = True,
 ) -> None:
@@ -730,14 +742,23 @@ def sweep(
     setup = _Setup(robot, joints, translation, rotation_deg, loads, tip_force, tip_moment, gravity, num_steps,
                    check_joints=False)
     axes = [GridAxis(spec, setup.file.tube_names) for spec in grid]
-    if out.suffix.lower() not in (".nc", ".nc4", ".netcdf"):
+    netcdf_name = out.suffix.lower() in (".nc", ".nc4", ".netcdf")
+    if block_size is None and not netcdf_name:
         raise CLIError(f"--out: expected a netCDF file name ending in .nc, got {str(out)!r}")
-    dataset = sweep_dataset(setup, axes, chunk_size=chunk_size, show_progress=progress)
-    _write_netcdf(dataset, out)
+    if block_size is not None:
+        if block_size < 1:
+            raise CLIError(f"--block-size: must be >= 1, got {block_size}")
+        if netcdf_name:
+            raise CLIError(f"--out: with --block-size, a folder for the block files, got the file name {str(out)!r}")
+    dataset = sweep_dataset(setup, axes, chunk_size=chunk_size, show_progress=progress,
+                            folder=None if block_size is None else out, block_size=block_size)
+    if block_size is None:
+        _write_netcdf(dataset, out)
     converged = int(np.sum(dataset["converged"].values))
     total = int(dataset["converged"].size)
     stable = int(np.sum(dataset["stable"].values))
-    typer.echo(f"wrote {out}: {total} points ({' x '.join(str(a.values.size) for a in axes)}), "
+    files = "" if block_size is None else f" ({len(list(out.glob('block-*.nc')))} block files)"
+    typer.echo(f"wrote {out}{files}: {total} points ({' x '.join(str(a.values.size) for a in axes)}), "
                f"{converged} converged, {stable} stable, {dataset.attrs['solve_seconds']:.1f} s")
     if "invalid_points" in dataset.attrs:
         typer.echo(f"warning: {dataset.attrs['invalid_points']}", err=True)
@@ -820,8 +841,8 @@ def _write_netcdf(dataset, path: Path) -> None:
 @app.command("plot")
 @_cli_errors
 def plot_command(
-    results: Annotated[Path, typer.Argument(help="netCDF file written by `ctr-jax sweep`.",
-                                            show_default=False)],
+    results: Annotated[Path, typer.Argument(help="netCDF file written by `ctr-jax sweep` (or the folder of "
+                                            "its block files, with --block-size).", show_default=False)],
     color: Annotated[str | None, typer.Option(
         "--color", "-c", help="Variable to colour by: a swept coordinate (e.g. rotation_deg_1) or a "
         "variable, with [i] to pick an entry (tube_twist[1], tip_position[z]) and _deg for degrees "
@@ -840,13 +861,21 @@ def plot_command(
 
     from ctr_jax._plot import plot_sweep, save_figure
 
-    if not results.is_file():
+    if results.is_dir():
+        from ctr_jax._grid_files import open_sweep
+
+        try:
+            dataset = open_sweep(results).load()
+        except (OSError, ValueError) as error:
+            raise CLIError(f"{results}: cannot read as the block files of a sweep ({_one_line(error)})") from None
+    elif not results.is_file():
         raise CLIError(f"{results}: no such file")
-    try:
-        with xr.open_dataset(results) as opened:
-            dataset = opened.load()
-    except (OSError, ValueError) as error:
-        raise CLIError(f"{results}: cannot read as netCDF ({_one_line(error)})") from None
+    else:
+        try:
+            with xr.open_dataset(results) as opened:
+                dataset = opened.load()
+        except (OSError, ValueError) as error:
+            raise CLIError(f"{results}: cannot read as netCDF ({_one_line(error)})") from None
     out = results.with_suffix(".png") if out is None else out
     save_figure(plot_sweep(dataset, color, title=title, marker=marker), out)
     typer.echo(f"wrote {out}")

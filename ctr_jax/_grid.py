@@ -70,6 +70,7 @@ def sweep_grid(
     loads: Loads | None = None,
     output=None,
     block_size: int | None = None,
+    attrs: Mapping | None = None,
     **sweep_options,
 ):
     """Sweep a full grid of joint and tip-load values and return a labelled `xarray.Dataset`.
@@ -90,6 +91,8 @@ def sweep_grid(
       `continuation_axis` must not be cut by the blocks (put it last in `axes`). The folder must not
       hold block files already. Points whose joints break the nesting rules are not solved (`valid`
       False) in blocks as in memory, also where a whole block holds only such points.
+    - `attrs`: attributes to add to the Dataset (with `output`: to every block file), e.g. where the
+      robot came from.
     - `sweep_options`: passed to `ctr.sweep` (solver, chunk_size, progress, devices,
       continuation_axis, samples, ...).
 
@@ -117,13 +120,14 @@ def sweep_grid(
             axes, output, block_size=block_size, progress=progress,
             continuation_axis=sweep_options.get("continuation_axis"),
             solve_grid=lambda sub_axes: _grid_dataset(robot, sub_axes, joints, loads,
-                                                      dict(sweep_options, progress=False), blank_if_none_valid=True))
+                                                      dict(sweep_options, progress=False), attrs,
+                                                      blank_if_none_valid=True))
     if block_size is not None:
         raise ValueError("sweep_grid: block_size applies only with output=FOLDER")
-    return _grid_dataset(robot, axes, joints, loads, sweep_options, blank_if_none_valid=False)
+    return _grid_dataset(robot, axes, joints, loads, sweep_options, attrs, blank_if_none_valid=False)
 
 
-def _grid_dataset(robot, axes, joints, loads, sweep_options, *, blank_if_none_valid: bool):
+def _grid_dataset(robot, axes, joints, loads, sweep_options, attrs, *, blank_if_none_valid: bool):
     """`sweep_grid` in memory. `blank_if_none_valid`: a grid none of whose points passes the checks
     gives a Dataset of points not solved (`valid` False) instead of `sweep`'s error (a block of a
     larger grid)."""
@@ -143,6 +147,7 @@ def _grid_dataset(robot, axes, joints, loads, sweep_options, *, blank_if_none_va
                            "base translation beta_i of each tube"})
     data["rotation"] = (dims + ["tube"], fields["rotation"], {"units": "rad", "long_name":
                         "base rotation alpha_i of each tube"})
+    data.attrs.update(attrs or {})
     return data
 
 

@@ -90,8 +90,9 @@ rotation_deg = [-30.0, 30.0]
 
 def test_sweep_writes_a_labelled_netcdf_and_plot_reads_it(tmp_path):
     out = tmp_path / "results.nc"
-    result = invoke("sweep", "huang2017", "--rotation-deg", "-30,0", "--grid",
-                    "rotation_deg[inner]=-90:150:9", "--grid", "tip_force[y]=0,2.5,5", "--out", out)
+    # chunks of 16, as the block test's below: the same compiled sweep
+    result = invoke("sweep", "huang2017", "--rotation-deg", "-30,0", "--grid", "rotation_deg[inner]=-90:150:9",
+                    "--grid", "tip_force[y]=0,2.5,5", "--chunk-size", "16", "--out", out)
     assert result.exit_code == 0, result.output
     assert "27 points (9 x 3), 27 converged, 27 stable" in result.stdout
     with xr.open_dataset(out) as opened:
@@ -201,6 +202,41 @@ def test_usage_errors_exit_2_without_traceback(args):
     result = invoke(*args)
     assert result.exit_code == 2 and "Traceback" not in result.output
     assert "Error" in result.stderr
+
+
+def test_sweep_in_blocks_writes_a_folder_that_opens_and_plots_as_the_one_file(tmp_path):
+    """--block-size: the grid of the test above in blocks of at most 12 points (4 rotations x 3 forces),
+    each a netCDF file with the sweep's attributes; opened together (`ctr.open_sweep`) they are the
+    single file's dataset, and `ctr-jax plot` takes the folder."""
+    import ctr_jax as ctr
+
+    args = ["sweep", "huang2017", "--rotation-deg", "-30,0", "--grid", "rotation_deg[inner]=-90:150:9", "--grid",
+            "tip_force[y]=0,2.5,5", "--chunk-size", "16"]
+    one_file, folder = tmp_path / "results.nc", tmp_path / "blocks"
+    assert invoke(*args, "--out", one_file).exit_code == 0
+    result = invoke(*args, "--out", folder, "--block-size", "12")
+    assert result.exit_code == 0, result.output
+    assert "(3 block files): 27 points (9 x 3), 27 converged, 27 stable" in result.stdout
+    blocks = sorted(folder.glob("block-*.nc"))
+    with xr.open_dataset(blocks[1]) as block:
+        assert block.sizes["rotation_deg_1"] == 4 and block.attrs["robot_name"] == "huang2017"
+        assert parse_robot_toml(block.attrs["robot_toml"]).robot.num_tubes == 2
+    with xr.open_dataset(one_file) as opened:
+        expected = opened.load()
+    back = ctr.open_sweep(folder).load()
+    xr.testing.assert_allclose(back, expected, rtol=0, atol=0)  # the same points, the same programs
+    assert back.attrs["robot_toml"] == expected.attrs["robot_toml"]
+    figure = tmp_path / "blocks.png"
+    result = invoke("plot", folder, "--out", figure)
+    assert result.exit_code == 0, result.output
+    assert figure.read_bytes().startswith(PNG_SIGNATURE)
+    # a folder that holds blocks already, a file name for the folder, a block size below 1
+    result = invoke(*args, "--out", folder, "--block-size", "12")
+    assert result.exit_code == 1 and re.match(r"Error: --out: .*already holds block files", result.stderr)
+    result = invoke(*args, "--out", one_file, "--block-size", "12")
+    assert result.exit_code == 1 and result.stderr.startswith("Error: --out: with --block-size, a folder")
+    result = invoke(*args, "--out", tmp_path / "other", "--block-size", "0")
+    assert result.exit_code == 1 and result.stderr.startswith("Error: --block-size: must be >= 1")
 
 
 def test_sweep_marks_invalid_joints_and_solves_the_rest(tmp_path):
