@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._validation import as_float_array, is_concrete, require, require_finite
+from ._validation import as_float_array, from_host, is_concrete, on_host, require, require_finite
 
 # |alpha| beyond this many radians (two full turns) is more likely degrees passed as radians than a
 # tube turned twice at its base
@@ -65,8 +65,9 @@ class Joints(eqx.Module):
                     f"Joints.translation shape {translation.shape} (both are (..., N), N = number of "
                     "tubes; batch dimensions broadcast with NumPy's rules)"
                 ) from None
-            translation = jnp.broadcast_to(translation, shape)
-            rotation = jnp.broadcast_to(rotation, shape)
+            xp = np if is_concrete(translation, rotation) else jnp
+            translation = from_host(xp.broadcast_to(on_host(translation), shape))
+            rotation = from_host(xp.broadcast_to(on_host(rotation), shape))
         self.translation = translation
         self.rotation = rotation
 
@@ -80,7 +81,7 @@ class Joints(eqx.Module):
             )
         require_finite(self.translation, "Joints.translation")
         require_finite(self.rotation, "Joints.rotation")
-        require(self.translation <= 0, "Joints.translation",
+        require(on_host(self.translation) <= 0, "Joints.translation",
                 "every beta_i must be <= 0 (a tube's base cannot pass the front of the actuation "
                 "unit at s = 0)", self.translation)
         _warn_large_rotation(self.rotation)

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import equinox as eqx
-import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from ._robot import Robot
-from ._validation import as_float_array, require, require_finite
+from ._validation import as_float_array, from_host, on_host, require, require_finite
 
 STANDARD_GRAVITY = 9.80665  # m/s^2
 
@@ -48,7 +48,7 @@ class Loads(eqx.Module):
         tube_distributed_force=None,
     ):
         def vector(value, name):
-            array = as_float_array(jnp.zeros(3) if value is None else value, f"Loads.{name}")
+            array = as_float_array(np.zeros(3) if value is None else value, f"Loads.{name}")
             if array.shape[-1:] != (3,):
                 raise ValueError(f"Loads.{name}: expected shape (..., 3), got {array.shape}")
             return array
@@ -60,8 +60,8 @@ class Loads(eqx.Module):
         if (point_force_positions is None) != (point_forces is None):
             raise ValueError("Loads.point_forces: give both point_force_positions and point_forces")
         if point_forces is None:
-            self.point_force_positions = jnp.zeros((0,), self.tip_force.dtype)
-            self.point_forces = jnp.zeros((0, 3), self.tip_force.dtype)
+            self.point_force_positions = from_host(np.zeros((0,), self.tip_force.dtype))
+            self.point_forces = from_host(np.zeros((0, 3), self.tip_force.dtype))
         else:
             self.point_force_positions = as_float_array(point_force_positions,
                                                         "Loads.point_force_positions")
@@ -88,7 +88,7 @@ class Loads(eqx.Module):
             require_finite(getattr(self, name), f"Loads.{name}")
         if self.tube_distributed_force is not None:
             require_finite(self.tube_distributed_force, "Loads.tube_distributed_force")
-        require(positions >= 0, "Loads.point_force_positions", "must be >= 0 m (on the exposed "
+        require(on_host(positions) >= 0, "Loads.point_force_positions", "must be >= 0 m (on the exposed "
                 "robot)", positions)
 
     @property

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._validation import as_float_array, is_concrete, require, require_finite
+from ._validation import as_float_array, from_host, is_concrete, on_host, require, require_finite
 
 
 class Tube(eqx.Module):
@@ -71,17 +71,19 @@ class Tube(eqx.Module):
         # check the length first: the curved-length checks below compare against it, and would
         # otherwise blame Tube.curved_length for a NaN or non-positive length
         require_finite(length, "Tube.length")
-        require(length > 0, "Tube.length", "must be > 0 m", length)
+        require(on_host(length) > 0, "Tube.length", "must be > 0 m", length)
         require_finite(curved_length, "Tube.curved_length")
         require_finite(curvature, "Tube.curvature")
-        require(curved_length >= 0, "Tube.curved_length", "must be >= 0", curved_length)
-        require(curved_length <= length, "Tube.curved_length",
+        require(on_host(curved_length) >= 0, "Tube.curved_length", "must be >= 0", curved_length)
+        require(on_host(curved_length) <= on_host(length), "Tube.curved_length",
                 "must not exceed Tube.length (the curved part is part of the tube)", curved_length)
         self.length = length
-        self.section_starts = jnp.stack([jnp.zeros_like(length), length - curved_length])
-        self.section_curvatures = jnp.stack(
-            [jnp.zeros(2, length.dtype), jnp.stack([curvature, jnp.zeros_like(curvature)])]
-        )
+        # the two sections: straight from 0, curved about x from L - L_c (built in NumPy when concrete)
+        xp = np if is_concrete(length, curved_length, curvature) else jnp
+        length_, curved_length_, curvature_ = (xp.asarray(v) for v in (length, curved_length, curvature))
+        zero = xp.zeros_like(length_)
+        self.section_starts = from_host(xp.stack([zero, length_ - curved_length_]))
+        self.section_curvatures = from_host(xp.stack([xp.stack([zero, zero]), xp.stack([curvature_, zero])]))
         self.bending_stiffness = as_float_array(bending_stiffness, "Tube.bending_stiffness", ())
         self.torsional_stiffness = as_float_array(torsional_stiffness, "Tube.torsional_stiffness", ())
         self.outer_diameter = as_float_array(outer_diameter, "Tube.outer_diameter", ())
@@ -92,14 +94,15 @@ class Tube(eqx.Module):
         for name in ("length", "bending_stiffness", "torsional_stiffness", "section_curvatures",
                      "section_starts", "linear_density"):
             require_finite(getattr(self, name), f"Tube.{name}")
-        require(self.length > 0, "Tube.length", "must be > 0 m", self.length)
-        require(self.bending_stiffness > 0, "Tube.bending_stiffness", "must be > 0 N m^2",
+        length = on_host(self.length)
+        require(length > 0, "Tube.length", "must be > 0 m", self.length)
+        require(on_host(self.bending_stiffness) > 0, "Tube.bending_stiffness", "must be > 0 N m^2",
                 self.bending_stiffness)
-        require(self.torsional_stiffness > 0, "Tube.torsional_stiffness", "must be > 0 N m^2",
+        require(on_host(self.torsional_stiffness) > 0, "Tube.torsional_stiffness", "must be > 0 N m^2",
                 self.torsional_stiffness)
-        require(self.linear_density >= 0, "Tube.linear_density", "must be >= 0 kg/m",
+        require(on_host(self.linear_density) >= 0, "Tube.linear_density", "must be >= 0 kg/m",
                 self.linear_density)
-        starts = self.section_starts
+        starts = on_host(self.section_starts)
         if starts.ndim != 1 or starts.shape[0] < 1:
             raise ValueError(f"Tube.section_starts: expected shape (S,) with S >= 1, got {starts.shape}")
         if self.section_curvatures.shape != (starts.shape[0], 2):
@@ -107,9 +110,10 @@ class Tube(eqx.Module):
                 f"Tube.section_curvatures: expected shape ({starts.shape[0]}, 2), "
                 f"got {self.section_curvatures.shape}"
             )
+        xp = np if is_concrete(starts) else jnp
         require(starts[0] == 0, "Tube.section_starts", "the first section must start at 0", starts)
-        require(jnp.all(jnp.diff(starts) >= 0), "Tube.section_starts", "must be ascending", starts)
-        require(starts[-1] <= self.length, "Tube.section_starts",
+        require(xp.all(xp.diff(starts) >= 0), "Tube.section_starts", "must be ascending", starts)
+        require(starts[-1] <= length, "Tube.section_starts",
                 "must lie within the tube (<= Tube.length)", starts)
         if is_concrete(self.outer_diameter, self.inner_diameter):
             od, id_ = np.asarray(self.outer_diameter), np.asarray(self.inner_diameter)
@@ -168,23 +172,24 @@ class Tube(eqx.Module):
             raise ValueError(
                 "Tube.from_geometry: give exactly one of shear_modulus and poisson_ratio"
             )
-        od = as_float_array(outer_diameter, "Tube.outer_diameter", ())
-        id_ = as_float_array(inner_diameter, "Tube.inner_diameter", ())
-        e = as_float_array(youngs_modulus, "Tube.youngs_modulus", ())
+        # concrete values: the arithmetic below in NumPy (see `_validation.on_host`)
+        od = on_host(as_float_array(outer_diameter, "Tube.outer_diameter", ()))
+        id_ = on_host(as_float_array(inner_diameter, "Tube.inner_diameter", ()))
+        e = on_host(as_float_array(youngs_modulus, "Tube.youngs_modulus", ()))
         require(e > 0, "Tube.youngs_modulus", "must be > 0 Pa", e)
         require(od > 0, "Tube.outer_diameter", "must be > 0 m", od)
         require((id_ >= 0) & (id_ < od), "Tube.inner_diameter",
                 "must satisfy 0 <= inner_diameter < outer_diameter", id_)
         if shear_modulus is not None:
-            g = as_float_array(shear_modulus, "Tube.shear_modulus", ())
+            g = on_host(as_float_array(shear_modulus, "Tube.shear_modulus", ()))
             require(g > 0, "Tube.shear_modulus", "must be > 0 Pa", g)
         else:
-            nu = as_float_array(poisson_ratio, "Tube.poisson_ratio", ())
+            nu = on_host(as_float_array(poisson_ratio, "Tube.poisson_ratio", ()))
             require((nu > -1) & (nu < 0.5), "Tube.poisson_ratio", "must lie in (-1, 0.5)", nu)
             g = e / (2 * (1 + nu))
         second_moment = math.pi * (od**4 - id_**4) / 64
         area = math.pi * (od**2 - id_**2) / 4
-        rho = as_float_array(density, "Tube.density", ())
+        rho = on_host(as_float_array(density, "Tube.density", ()))
         require(rho >= 0, "Tube.density", "must be >= 0 kg/m^3", rho)
         return cls(
             length,
@@ -270,7 +275,7 @@ class Robot(eqx.Module):
     def __check_init__(self):
         for i in range(len(self.tubes) - 1):
             outer, inner = self.tubes[i], self.tubes[i + 1]
-            require(inner.length >= outer.length, f"Robot.tubes[{i + 1}].length",
+            require(on_host(inner.length) >= on_host(outer.length), f"Robot.tubes[{i + 1}].length",
                     f"an inner tube must be at least as long as its outer tube tubes[{i}] "
                     f"({np.asarray(outer.length) if is_concrete(outer.length) else '?'} m)",
                     inner.length)
@@ -299,21 +304,26 @@ class Robot(eqx.Module):
         """The same summary as a `rich` table (used by `rich.print`, rich consoles and IPython with rich)."""
         return robot_table(self)
 
+    def _per_tube(self, field: str) -> Float[Array, " N"]:
+        """One scalar field of every tube, stacked (in NumPy, then transferred, when concrete)."""
+        values = [getattr(tube, field) for tube in self.tubes]
+        return from_host(np.stack(values)) if is_concrete(values) else jnp.stack(values)
+
     @property
     def lengths(self) -> Float[Array, " N"]:
-        return jnp.stack([t.length for t in self.tubes])
+        return self._per_tube("length")
 
     @property
     def bending_stiffness(self) -> Float[Array, " N"]:
-        return jnp.stack([t.bending_stiffness for t in self.tubes])
+        return self._per_tube("bending_stiffness")
 
     @property
     def torsional_stiffness(self) -> Float[Array, " N"]:
-        return jnp.stack([t.torsional_stiffness for t in self.tubes])
+        return self._per_tube("torsional_stiffness")
 
     @property
     def linear_density(self) -> Float[Array, " N"]:
-        return jnp.stack([t.linear_density for t in self.tubes])
+        return self._per_tube("linear_density")
 
 
 # --------------------------------------------------------------------------------------- summaries

@@ -56,9 +56,10 @@ class StepGrid(eqx.Module):
                 + self.force_rate[step] * (self.segment_end[step] - s)[..., None])
 
 
-def distal_ends(robot: Robot, joints: Joints) -> Float[Array, " N"]:
-    """Arc length of every tube's distal end, beta_i + L_i (m)."""
-    return joints.translation + robot.lengths
+def distal_ends(robot: Robot, joints: Joints, xp=jnp) -> Float[Array, " N"]:
+    """Arc length of every tube's distal end, beta_i + L_i (m); `xp=numpy` for concrete values
+    computes it in NumPy."""
+    return xp.asarray(joints.translation) + xp.asarray(robot.lengths)
 
 
 def num_breakpoints(robot: Robot, loads: Loads) -> int:

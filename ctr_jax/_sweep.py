@@ -35,6 +35,7 @@ from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
 from ._shooting import ShootingSolver, solve_traced
+from ._validation import from_host
 
 
 class Start(enum.IntEnum):
@@ -170,12 +171,16 @@ def load_batch_shape(loads: Loads) -> tuple[int, ...]:
 
 
 def _flatten(value, batch_shape, event_ndim):
+    """`value` broadcast to `batch_shape` + its event shape, batch flattened; concrete values as NumPy
+    arrays (the batch stays on the host and goes to the devices chunk by chunk)."""
+    xp = jnp if isinstance(value, jax.core.Tracer) else np
+    value = xp.asarray(value)
     event = value.shape[value.ndim - event_ndim:]
-    return jnp.broadcast_to(value, batch_shape + event).reshape((math.prod(batch_shape),) + event)
+    return xp.broadcast_to(value, batch_shape + event).reshape((math.prod(batch_shape),) + event)
 
 
 def flatten_joints(joints: Joints, batch_shape) -> Joints:
-    return Joints(_flatten(joints.translation, batch_shape, 1), _flatten(joints.rotation, batch_shape, 1))
+    return jax.tree_util.tree_map(lambda x: _flatten(x, batch_shape, 1), joints)
 
 
 def flatten_loads(loads: Loads, batch_shape) -> Loads:
@@ -366,7 +371,7 @@ def sweep(
             eq, start = _stabilise(robot, eq, start, flat_joints, flat_loads, cold, samples, chunk, sharding)
     if not valid.all():
         eq = blank_invalid(eq, ~valid)
-    eq = jax.tree_util.tree_map(lambda x: jnp.asarray(x).reshape(batch_shape + x.shape[1:]), eq)
+    eq = jax.tree_util.tree_map(lambda x: from_host(np.asarray(x).reshape(batch_shape + x.shape[1:])), eq)
     return Sweep(equilibrium=eq, start=start.reshape(batch_shape), valid=valid.reshape(batch_shape),
                  seconds=time.perf_counter() - start_time)
 
@@ -385,7 +390,7 @@ def blank_sweep(robot: Robot, joints: Joints, loads: Loads, solver: ShootingSolv
     shapes = eqx.filter_eval_shape(_solve_batch, robot, *one, solver.for_cold_search(), samples)
     total = math.prod(batch_shape)
     eq = jax.tree_util.tree_map(lambda x: np.zeros((total,) + x.shape[1:], x.dtype), shapes)
-    eq = jax.tree_util.tree_map(lambda x: jnp.asarray(x).reshape(batch_shape + x.shape[1:]),
+    eq = jax.tree_util.tree_map(lambda x: from_host(x.reshape(batch_shape + x.shape[1:])),
                                 blank_invalid(eq, np.ones(total, bool)))
     return Sweep(equilibrium=eq, start=np.full(batch_shape, COLD), valid=np.zeros(batch_shape, bool), seconds=0.0)
 

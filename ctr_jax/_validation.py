@@ -1,7 +1,9 @@
 """Input checks: eager where values are concrete, `eqx.error_if` where they are traced.
 
 Every message names the object, the field and the rule, so that a bad robot file or a bad joint
-vector is found without reading the solver.
+vector is found without reading the solver. Eager checks compute in NumPy (`on_host`): each JAX
+operation on a concrete array is a small program that JAX compiles on first use (some 20 ms each:
+building a robot and checking its joints took a second of a fresh process that way).
 """
 
 from __future__ import annotations
@@ -18,13 +20,28 @@ def is_concrete(*values) -> bool:
     return not any(isinstance(leaf, jax.core.Tracer) for leaf in leaves)
 
 
+def on_host(value):
+    """A concrete array as a NumPy array (so that checks on it run in NumPy); a traced value unchanged."""
+    return value if isinstance(value, jax.core.Tracer) else np.asarray(value)
+
+
+def from_host(value) -> jax.Array:
+    """A NumPy array as a JAX array (a transfer: `jnp.asarray` would compile a copy program per shape);
+    a traced value unchanged."""
+    return value if isinstance(value, jax.core.Tracer) else jax.device_put(np.asarray(value))
+
+
 def as_float_array(value, name: str, shape: tuple[int, ...] | None = None) -> jax.Array:
     """Convert `value` to a floating JAX array (JAX's default float dtype), checking its shape."""
     if isinstance(value, jax.Array) and jnp.issubdtype(value.dtype, jnp.floating):
         array = value
     else:
+        dtype = jnp.result_type(float)
         try:
-            array = jnp.asarray(value, dtype=jnp.result_type(float))
+            if value is None or not is_concrete(value):
+                array = jnp.asarray(value, dtype=dtype)
+            else:  # converted in NumPy and transferred: no JAX program to compile
+                array = from_host(np.asarray(value, dtype=dtype))
         except (TypeError, ValueError) as error:
             raise TypeError(f"{name}: expected an array of real numbers, got {value!r}") from error
     if shape is not None and array.shape != shape:
@@ -46,7 +63,7 @@ def require(condition, name: str, rule: str, value=None) -> None:
 
 
 def require_finite(value, name: str) -> None:
-    require(jnp.all(jnp.isfinite(value)) if is_concrete(value) else True, name,
+    require(np.all(np.isfinite(value)) if is_concrete(value) else True, name,
             "must be finite (no NaN or infinity)", value)
 
 
@@ -54,10 +71,11 @@ def require_rotations(rotation, name: str) -> None:
     """Raise unless concrete `rotation` (..., 3, 3) holds finite proper rotation matrices."""
     if rotation.shape[-2:] != (3, 3):
         raise ValueError(f"{name}: expected shape (..., 3, 3), got {rotation.shape}")
-    if not bool(jnp.all(jnp.isfinite(rotation))):
+    rotation = np.asarray(rotation)
+    if not bool(np.all(np.isfinite(rotation))):
         raise ValueError(f"{name}: must be finite (no NaN or infinity)")
-    orthogonality = jnp.max(jnp.abs(jnp.swapaxes(rotation, -1, -2) @ rotation - jnp.eye(3)))
-    if float(orthogonality) > 1e-6 or float(jnp.min(jnp.linalg.det(rotation.reshape(-1, 3, 3)))) < 0:
+    orthogonality = np.max(np.abs(np.swapaxes(rotation, -1, -2) @ rotation - np.eye(3)))
+    if float(orthogonality) > 1e-6 or float(np.min(np.linalg.det(rotation.reshape(-1, 3, 3)))) < 0:
         raise ValueError(f"{name}: must be rotation matrices (R^T R = I to 1e-6, det R = +1)")
 
 

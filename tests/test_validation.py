@@ -513,3 +513,49 @@ def test_converged_flag_is_per_batch_element(robot, joints):
     np.testing.assert_array_equal(np.asarray(eq.stable), [True, False])
     # the converged element is the usual unloaded reference solution (scipy_reference: mm)
     np.testing.assert_allclose(eq.tip_position[0] * 1e3, [0.0, -47.2835, 61.9023], atol=2e-3)
+
+
+_COUNT_COMPILED_PROGRAMS = """
+import sys
+import jax
+import numpy as np
+jax.config.update("jax_enable_x64", True)
+compiled = []
+COMPILE = "/jax/core/compile/backend_compile_duration"
+jax.monitoring.register_event_duration_secs_listener(
+    lambda event, seconds, **kw: compiled.append(kw.get("fun_name")) if event == COMPILE else None)
+import ctr_jax as ctr
+robot = ctr.load_robot("huang2017")
+ctr.Robot([ctr.Tube(0.1, 0.05, 10.0, 0.01, 0.008),
+           ctr.Tube.from_geometry(0.2, 0.1, 5.0, 1e-3, 0.8e-3, 50e9, poisson_ratio=0.3)])
+joints = ctr.Joints(translation=np.zeros((4, 1, 2)), rotation=np.ones((3, 2)))  # broadcast
+loads = ctr.Loads(tip_force=[0.0, 0.0, -0.1], point_force_positions=[0.01], point_forces=[[0.0, 0.1, 0.0]])
+try:
+    ctr.solve(robot, ctr.Joints(translation=[-0.01, 0.0], rotation=[0.0, 0.0]), loads)
+except ValueError as error:
+    assert "nesting order" in str(error), error
+else:
+    raise AssertionError("the broken nesting order was not refused")
+print("construction and checks:", compiled)
+compiled.clear()
+ctr.sweep(robot, joints, loads, solver=ctr.ShootingSolver(num_steps=16, stability="check"), progress=False)
+print("sweep:", compiled)
+"""
+
+
+def test_building_inputs_and_checking_them_compiles_no_jax_program(tmp_path):
+    """Robots, tubes, joints and loads are built and checked in NumPy where their values are concrete: a JAX
+    operation on them would be a small program compiled on first use (about 20 ms each; a second of a fresh
+    process went to building a robot that way). A sweep compiles its own solve programs only (names as
+    JAX logs them: jit(<function name>))."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _COUNT_COMPILED_PROGRAMS], capture_output=True, text=True,
+                         timeout=600, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    lines = dict(line.split(": ", 1) for line in out.stdout.splitlines() if ": " in line)
+    assert lines["construction and checks"] == "[]"
+    sweep_programs = eval(lines["sweep"])  # noqa: S307 (a list of names printed by the script above)
+    assert sweep_programs and set(sweep_programs) <= {f"jit({name})" for name in (
+        "_valid_batch", "_solve_slots", "_solve_batch", "_solve_batch_zero_guess")}, sweep_programs
