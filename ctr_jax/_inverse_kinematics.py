@@ -9,10 +9,12 @@ equilibria continuously.
 - Joint limits (`ctr.JointLimits` plus the nesting rules, `_joint_limits.py`): the step is solved with
   the active constraints it would violate held as equalities, and what remains is clamped into the
   feasible set; every iterate is feasible (no clipping of the answer after the fact).
-- Redundancy (more joints than target components): `secondary="start"` adds to every step the pull
-  towards the start joints projected onto the null space of J ((A + eps I)^-1 eps v, eps a tiny
-  fraction of the largest curvature), so the iteration moves along the solution set towards the start
-  without biasing the tip; `secondary="none"`: plain Levenberg-Marquardt from the start.
+- Redundancy (more joints than target components): with `secondary="start"` the attempt from the
+  guess goes on once the tip is within tolerance, each step adding the move towards the guess
+  projected onto the null space of J ((A + eps I)^-1 eps v, eps a tiny fraction of the largest
+  curvature), until that move vanishes: the answer is the solution nearest the guess (locally, in the
+  scaled joints, within the limits; `_iteration`). `secondary="none"`, and the attempts from seeds:
+  plain Levenberg-Marquardt, stopping within tolerance.
 - Batching: the targets run through a fixed number of slots, a few iterations per compiled call;
   slots whose target finished take the next one (`_levenberg_marquardt`).
 - Stability: the answer's equilibrium is tested (conjugate points) and must be stable with
@@ -65,6 +67,12 @@ _ACTIVE_SLACK = 1e-10
 # the null-space projection of the secondary objective damps directions with curvature above this
 # fraction of the largest
 _NULL_SPACE_DAMPING = 1e-8
+# secondary="start": the iteration goes on within tolerance until the move towards the start is below this
+# (scaled joints: rad, and translations in units of the longest tube length), or it was halved below
+# _SMALLEST_PULL; a step nearer the start may leave the tip within _SECONDARY_BAND times the tolerance
+_STATIONARY_MOVE = 1e-6
+_SMALLEST_PULL = 1e-3
+_SECONDARY_BAND = 100.0
 _INITIAL_DAMPING = 1e-3
 # iterations per compiled call of the refilling loop (then finished slots take new elements)
 _ITERATIONS_PER_CALL = 4
@@ -105,6 +113,7 @@ class _Target(eqx.Module):
     position: Array  # (3,) m
     rotation: Array | None  # (3, 3) or None
     start: Array  # (2N,) joints to start from
+    pull: Array  # 1: seek the solution nearest `start` (secondary="start", a start from the guess), else 0
     unknowns: Array  # (N + 2,) N m: the (stable) equilibrium there
 
 
@@ -116,7 +125,6 @@ class _Settings(eqx.Module):
     position_tolerance: float = eqx.field(static=True)
     orientation_tolerance: float = eqx.field(static=True)
     min_margin: float = eqx.field(static=True)
-    pull: Array  # 1: secondary="start", 0: "none" (an array: both share one compilation)
     search_solver: ShootingSolver = eqx.field(static=True)
     check_solver: ShootingSolver = eqx.field(static=True)
     samples: str = eqx.field(static=True)
@@ -165,6 +173,10 @@ class _State(eqx.Module):
     num_steps: Array
     done: Array
     fresh: Array  # not started: the next iteration evaluates the start instead of taking a step
+    # the iterate within tolerance nearest the start so far (distance inf: none yet), the answer
+    best_q: Array
+    best_unknowns: Array
+    best_distance: Array
 
 
 def _evaluate(robot, loads, q, unknowns, fallback_q, target, settings):
@@ -188,25 +200,26 @@ def _angle_between(rotation, other):
     return jnp.arccos(jnp.clip(cosine, -1.0, 1.0))
 
 
-def _within(position_error, orientation_error, settings: _Settings):
-    """Position error (m) and orientation error (rad, None without an orientation target) within tolerance."""
-    ok = position_error <= settings.position_tolerance
+def _within(position_error, orientation_error, settings: _Settings, factor=1.0):
+    """Position error (m) and orientation error (rad, None without an orientation target) within
+    `factor` times the tolerances."""
+    ok = position_error <= factor * settings.position_tolerance
     if orientation_error is None:
         return ok
-    return ok & (orientation_error <= settings.orientation_tolerance)
+    return ok & (orientation_error <= factor * settings.orientation_tolerance)
 
 
-def _within_tolerance(residual, target: _Target, settings: _Settings):
+def _within_tolerance(residual, target: _Target, settings: _Settings, factor=1.0):
     """`_within` for a scaled residual (the orientation part: the rotation vector's sine-of-angle
     length, equal to the angle to first order)."""
     orientation_error = None
     if target.rotation is not None:
         orientation_error = jnp.linalg.norm(residual[3:]) * settings.length / settings.orientation_weight
-    return _within(jnp.linalg.norm(residual[:3]) * settings.length, orientation_error, settings)
+    return _within(jnp.linalg.norm(residual[:3]) * settings.length, orientation_error, settings, factor)
 
 
 def constrained_step(jacobian, residual, damping, reference, q, feasible: FeasibleJoints, scale,
-                     hold_crossed: bool = False):
+                     hold_crossed: bool = False, parts: bool = False):
     """The step d on the scaled joints (dq = scale d) at joints q: the damped least-squares step
     argmin |r + J d|^2 + damping |d|^2, plus `reference` projected onto the null space of J (what
     moves along the solutions without changing the tip to first order). The constraints the step
@@ -214,7 +227,8 @@ def constrained_step(jacobian, residual, damping, reference, q, feasible: Feasib
     `hold_crossed=False` those already active (held where they are; the caller clamps what else
     the step crosses), with `hold_crossed=True` every constraint the step would cross (held on its
     boundary, so the other joints make up for it: a control loop does not alternate between a
-    clipped and a held step when it meets a limit)."""
+    clipped and a held step when it meets a limit). `parts=True`: the damped least-squares step and the
+    null-space move separately (their sum is the step)."""
     rows = feasible.rows * scale  # constraints on the scaled joints: rows @ d <= slack
     slack = jnp.maximum(feasible.bounds - feasible.rows @ q, 0.0)
     candidate = jnp.ones(slack.shape, bool) if hold_crossed else slack <= _ACTIVE_SLACK
@@ -232,48 +246,79 @@ def constrained_step(jacobian, residual, damping, reference, q, feasible: Feasib
         least_squares = small_solve(held_normal + damping * jnp.eye(size), right)
         # (A + eps)^-1 eps v: v's part in the null space of J (the row space is damped out)
         null = tiny * small_solve(held_normal + tiny * jnp.eye(size), reference)
-        return least_squares + null
+        return least_squares, null
 
     held = jnp.zeros(slack.shape, bool)
     for _ in range(3):
-        d = step(held)
+        d = sum(step(held))
         held = held | (candidate & (rows @ d > target + _ACTIVE_SLACK))
-    return step(held)
+    least_squares, null = step(held)
+    return (least_squares, null) if parts else least_squares + null
 
 
 def _iteration(robot, loads, target: _Target, settings: _Settings, s: _State) -> _State:
-    """One Levenberg-Marquardt iteration (a fresh slot: the evaluation of its start instead)."""
+    """One Levenberg-Marquardt iteration (a fresh slot: the evaluation of its start instead).
+
+    Where `target.pull` is 1 (secondary="start", from the guess) the iteration goes on after the tip is
+    within tolerance: from such a point the step also moves the joints along the solutions towards the start
+    (the null-space part of the step), and is taken when it brings the joints nearer the start with the
+    tip within `_SECONDARY_BAND` times the tolerance (the following steps correct the tip); the move is
+    halved after a step that is not taken. It stops when that move is below `_STATIONARY_MOVE`: the
+    answer is then the solution nearest the start (a local minimum of the scaled joint distance on the
+    solution set, within the limits). The answer is the nearest iterate within tolerance."""
     dtype = s.q.dtype
     q0 = settings.feasible.clamp(target.start)  # a start outside the limits: solved at the nearest point within
-    d = constrained_step(s.jacobian, s.residual, s.damping, s.pull * (q0 - s.q) / settings.scale, s.q,
-                         settings.feasible, settings.scale)
+    # the move towards the start is made from points within tolerance only; a step from elsewhere is a
+    # correction (Levenberg-Marquardt) back to the target. (Pulling from the first step on slowed the
+    # approach until some targets were not reached; pulling anywhere within the band let the tip drift
+    # to the band's edge and stay there.)
+    seeking = (target.pull > 0) & _within_tolerance(s.residual, target, settings)
+    least_squares, null = constrained_step(s.jacobian, s.residual, s.damping,
+                                           jnp.where(seeking, s.pull, 0.0) * (q0 - s.q) / settings.scale,
+                                           s.q, settings.feasible, settings.scale, parts=True)
+    d = least_squares + null
     d = jnp.where(jnp.all(jnp.isfinite(d)), d, 0.0)
     q_new = jnp.where(s.fresh, q0, settings.feasible.clamp(s.q + d * settings.scale))
     ok, root, r_new, j_new = _evaluate(robot, loads, q_new, jnp.where(s.fresh, target.unknowns, s.unknowns),
                                        jnp.where(s.fresh, q0, s.q), target, settings)
+    new_within = ok & _within_tolerance(r_new, target, settings)
     start_curvature = jnp.maximum(jnp.max(jnp.diag(j_new.T @ j_new)), jnp.finfo(dtype).tiny)
+    inf = jnp.asarray(jnp.inf, dtype)
     started = _State(q=q0, unknowns=root, residual=r_new, jacobian=j_new, damping=_INITIAL_DAMPING * start_curvature,
-                     pull=jnp.asarray(settings.pull, dtype), growth=jnp.asarray(2.0, dtype),
+                     pull=jnp.asarray(target.pull, dtype), growth=jnp.asarray(2.0, dtype),
                      curvature=start_curvature, num_steps=s.num_steps, fresh=jnp.array(False),
-                     done=jnp.logical_not(ok) | _within_tolerance(r_new, target, settings))
+                     done=jnp.logical_not(ok) | new_within, best_q=q0, best_unknowns=root,
+                     best_distance=jnp.where(new_within, 0.0, inf))
 
     taken = (q_new - s.q) / settings.scale
     cost = 0.5 * jnp.sum(s.residual**2)
     new_cost = 0.5 * jnp.sum(r_new**2)
     predicted = cost - 0.5 * jnp.sum((s.residual + s.jacobian @ taken) ** 2)
     ratio = (cost - new_cost) / jnp.maximum(predicted, jnp.finfo(dtype).tiny)
-    accept = ok & (new_cost < cost) & (ratio > 1e-4)
-    damping = jnp.where(accept, s.damping * jnp.maximum(1 / 3, 1 - (2 * ratio - 1) ** 3), s.damping * s.growth)
+    improved = ok & (new_cost < cost) & (ratio > 1e-4)  # the Levenberg-Marquardt test
+    new_distance = jnp.linalg.norm((q_new - q0) / settings.scale)
+    nearer = (seeking & ok & _within_tolerance(r_new, target, settings, _SECONDARY_BAND)
+              & (new_distance < jnp.linalg.norm((s.q - q0) / settings.scale)))
+    accept = improved | nearer
+    damping = jnp.where(improved, s.damping * jnp.maximum(1 / 3, 1 - (2 * ratio - 1) ** 3),
+                        jnp.where(accept, s.damping, s.damping * s.growth))
     damping = jnp.minimum(damping, 2 * _LARGEST_DAMPING * s.curvature)  # finite (the loop stops above the largest)
     growth = jnp.where(accept, 2.0, jnp.minimum(2.0 * s.growth, 1e3))
-    pull = jnp.where(accept, jnp.minimum(settings.pull, 2 * s.pull), 0.5 * s.pull)
+    pull = jnp.where(seeking, jnp.where(accept, jnp.minimum(target.pull, 2 * s.pull), 0.5 * s.pull), s.pull)
     pick = lambda a, b: jnp.where(accept, a, b)  # noqa: E731
     residual = pick(r_new, s.residual)
+    nearest = accept & new_within & (new_distance < s.best_distance)
+    # near the start where it can get: the move towards it (per unit pull) is tiny, or halved too often
+    settled = (target.pull == 0) | seeking & ((s.pull < _SMALLEST_PULL)
+                                                 | (jnp.max(jnp.abs(null)) <= _STATIONARY_MOVE * s.pull))
     stalled = (damping > _LARGEST_DAMPING * s.curvature) | (jnp.max(jnp.abs(taken)) < 1e-14) & ~accept
     stepped = _State(q=pick(q_new, s.q), unknowns=pick(root, s.unknowns), residual=residual,
                      jacobian=pick(j_new, s.jacobian), damping=damping, pull=pull, growth=growth,
                      curvature=s.curvature, num_steps=s.num_steps + 1, fresh=jnp.array(False),
-                     done=_within_tolerance(residual, target, settings) | stalled)
+                     done=(_within_tolerance(residual, target, settings) & settled) | stalled,
+                     best_q=jnp.where(nearest, q_new, s.best_q),
+                     best_unknowns=jnp.where(nearest, root, s.best_unknowns),
+                     best_distance=jnp.where(nearest, new_distance, s.best_distance))
     new = jax.tree_util.tree_map(lambda a, b: jnp.where(s.fresh, a, b), started, stepped)
     # under vmap the loop runs on for elements already done: keep them as they are
     return jax.tree_util.tree_map(lambda a, b: jnp.where(s.done, b, a), new, s)
@@ -334,7 +379,8 @@ def _blank_states(slots: int, num_joints: int, num_unknowns: int, num_residuals:
     return _State(q=zeros(num_joints), unknowns=zeros(num_unknowns), residual=zeros(num_residuals),
                   jacobian=zeros(num_residuals, num_joints), damping=zeros(), pull=zeros(), growth=zeros(),
                   curvature=np.ones(slots, dtype), num_steps=np.zeros(slots, np.int32), done=np.ones(slots, bool),
-                  fresh=np.zeros(slots, bool))
+                  fresh=np.zeros(slots, bool), best_q=zeros(num_joints), best_unknowns=zeros(num_unknowns),
+                  best_distance=np.full(slots, np.inf, dtype))
 
 
 def _levenberg_marquardt(robot, loads, target: _Target, count: int, settings: _Settings, slots: int, sharding):
@@ -362,8 +408,11 @@ def _levenberg_marquardt(robot, loads, target: _Target, count: int, settings: _S
                                                                                       _ITERATIONS_PER_CALL))
         finished = active & (state.done | (state.num_steps >= settings.max_steps))
         element = slot_element[finished]
-        q[element], unknowns[element], num_steps[element] = (state.q[finished], state.unknowns[finished],
-                                                             state.num_steps[finished])
+        # the iterate within tolerance nearest the start, where there is one; else the last (closest to the target)
+        found = np.isfinite(state.best_distance)[:, None]
+        q[element] = np.where(found, state.best_q, state.q)[finished]
+        unknowns[element] = np.where(found, state.best_unknowns, state.unknowns)[finished]
+        num_steps[element] = state.num_steps[finished]
         slot_element[finished] = -1
         state.done[finished] = True
     return chunked(lambda lo, t, qi, u, k: _finish_batch(robot, lo, t, qi, u, k, settings),
@@ -460,7 +509,7 @@ def _settings(robot, feasible, solver, orientation_weight, position_tolerance, o
     return _Settings(feasible=feasible, scale=jnp.asarray([length] * n + [1.0] * n, dtype),
                      length=jnp.asarray(length, dtype), orientation_weight=jnp.asarray(weight, dtype),
                      position_tolerance=float(position_tolerance), orientation_tolerance=float(orientation_tolerance),
-                     min_margin=float(min_margin), pull=jnp.asarray(1.0 if secondary == "start" else 0.0, dtype),
+                     min_margin=float(min_margin),
                      search_solver=dataclasses.replace(solver, stability="off",
                                                        max_newton_steps=min(solver.max_newton_steps,
                                                                             _TRIAL_NEWTON_STEPS)),
@@ -505,9 +554,12 @@ def inverse_kinematics(
       error counts against a position error.
     - `position_tolerance` (m), `orientation_tolerance` (rad): what counts as on target.
     - `min_margin`: the answer's stability margin (`Equilibrium.margin`) must exceed this.
-    - `secondary`: with more joints than target components, "start" moves along the solutions
-      towards the start joints (the guess, or the seed) until the tip is within tolerance (a bias
-      towards the start, not a search for the nearest solution); "none": plain Levenberg-Marquardt.
+    - `secondary`: with more joints than target components and a `guess`, "start" returns the solution
+      nearest the guess (a local minimum of the joint distance, translations in units of the longest
+      tube length, rotations in rad, on the solutions within the limits; within `max_steps`): after
+      the tip is within tolerance, the iteration moves along the solutions towards the guess until
+      that move vanishes. "none": plain Levenberg-Marquardt, stopping as soon as the tip is within
+      tolerance. Starts from the seed table are not pulled (their joints are arbitrary).
     - `solver`: the shooting solver (its `stability` setting is used for the seed table and starts;
       the iterations skip the test; the answer is tested).
     - `table`: a `ctr.ik_seed_table` to reuse (else one of `table_size` entries is swept here, under
@@ -586,9 +638,11 @@ def inverse_kinematics(
                                   jnp.nan)
         else:
             unknowns0 = jnp.asarray(unknowns0)[todo]
+        # the secondary objective: the solution nearest the guess (a seed's joints are arbitrary)
+        pull = 1.0 if secondary == "start" and guess_q is not None and attempt == 0 else 0.0
         target = _Target(position=jnp.asarray(positions[todo]),
                          rotation=None if rotations is None else jnp.asarray(rotations[todo]),
-                         start=q0, unknowns=unknowns0)
+                         start=q0, pull=jnp.full(todo.size, pull, q0.dtype), unknowns=unknowns0)
         usable = np.asarray(jnp.all(jnp.isfinite(unknowns0), axis=-1))
         if not usable.any():
             continue

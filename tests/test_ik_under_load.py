@@ -28,33 +28,39 @@ def test_ik_under_a_tip_force_on_a_three_tube_robot():
     assert np.all(np.asarray(ik.position_error) <= TOLERANCE)
     q_ik = np.concatenate([ik.joints.translation, ik.joints.rotation], -1)
     assert np.all(np.asarray(feasible_joints(robot, limits).contains(jnp.asarray(q_ik))))
-    # redundancy (6 joints, 3 conditions): secondary="start" moves along the solutions towards the
-    # start joints; from the same starts it ends closer to them than plain Levenberg-Marquardt
-    scale = np.array([0.25] * 3 + [1.0] * 3)  # m, rad: the joints' units in the distance
+    # redundancy (6 joints, 3 conditions): secondary="start" returns the solution nearest the guess (scaled
+    # joints: translations in units of the longest tube, rotations in rad), "none" the first one reached
+    scale = np.array([0.25] * 3 + [1.0] * 3)
     start = np.asarray(jax.vmap(feasible_joints(robot, limits).clamp)(jnp.asarray(
         q_ik + np.random.default_rng(4).normal(size=q_ik.shape) * np.array([0.005] * 3 + [0.3] * 3))))
     guess = as_joints(jnp.asarray(start), 3)
     near, plain = (ctr.inverse_kinematics(robot, targets, loads, guess=guess, limits=limits, solver=SOLVER,
                                           table=table, secondary=mode) for mode in ("start", "none"))
     assert np.all(np.asarray(near.converged)) and np.all(np.asarray(plain.converged))
+    assert np.all(np.asarray(near.position_error) <= TOLERANCE)
 
-    def distance(result):
-        q_found = jnp.concatenate([result.joints.translation, result.joints.rotation], -1)
-        return np.linalg.norm((np.asarray(q_found) - start) / scale, axis=-1)
+    def joints_of(result):
+        return np.asarray(jnp.concatenate([result.joints.translation, result.joints.rotation], -1))
 
-    # where both searches end on the same branch of solutions (distances within 0.1 of each other),
-    # the pulled one ends closer in total, and closer more often than farther; an element or two can
-    # end on different branches (measured 2026-12-21: 3 or 4 of 16, which way depends on rounding, so a
-    # mean over all 16 is decided by them). The pull acts until the tip is within tolerance, so it biases
-    # the answer, it does not find the nearest solution: one element can end a little farther (measured
-    # 2026-12-21 with XLA's optimisation level 0: one by 0.0045 while the total fell 2.55 -> 2.48).
-    near_distance, plain_distance = distance(near), distance(plain)
-    same = np.abs(near_distance - plain_distance) < 0.1
-    assert np.count_nonzero(same) >= 10, (near_distance, plain_distance)
-    assert np.sum(near_distance[same]) < np.sum(plain_distance[same]) - 0.01, (near_distance, plain_distance)
-    closer = np.count_nonzero(near_distance[same] < plain_distance[same] - 1e-4)
-    farther = np.count_nonzero(near_distance[same] > plain_distance[same] + 1e-4)
-    assert closer > farther, (near_distance, plain_distance)
+    near_distance, plain_distance = (np.linalg.norm((joints_of(r) - start) / scale, axis=-1) for r in (near, plain))
+    # from the guess the two iterations agree until the tip is within tolerance, where "none" stops and
+    # "start" goes on towards the guess and answers with the nearest point within tolerance: never farther
+    from_guess = (np.asarray(near.attempt) == 0) & (np.asarray(plain.attempt) == 0)
+    assert np.count_nonzero(from_guess) >= 12, (near.attempt, plain.attempt)
+    assert np.all(near_distance[from_guess] <= plain_distance[from_guess] + 1e-12), (near_distance, plain_distance)
+    assert np.sum(near_distance[from_guess]) < np.sum(plain_distance[from_guess]) - 1e-3
+    # and it is the nearest solution where it settles: (q - guess) has no part left in the null space of the
+    # tip Jacobian (measured: 4 of 16 below 1e-4, none of "none"'s; the others stop at a joint limit, at
+    # max_steps, or where two transition points of the tubes meet: the tip's derivative has a kink there)
+
+    def null_part(result, i):
+        q = joints_of(result)[i]
+        jac = np.asarray(ctr.jacobian(robot, as_joints(jnp.asarray(q), 3), loads, solver=SOLVER))[:3] * scale
+        v = (q - start[i]) / scale
+        return np.linalg.norm(v - np.linalg.pinv(jac) @ (jac @ v))
+
+    near_null, plain_null = (np.array([null_part(r, i) for i in np.flatnonzero(from_guess)]) for r in (near, plain))
+    assert np.count_nonzero(near_null < 1e-4) >= 3 + np.count_nonzero(plain_null < 1e-4), (near_null, plain_null)
     # the load matters: the same joints without the force put the tip elsewhere (mm, not um)
     unloaded = ctr.sweep(robot, ik.joints, solver=SOLVER, progress=False).equilibrium
     assert np.min(np.linalg.norm(np.asarray(unloaded.tip_position) - targets, axis=-1)) > 1e-3
