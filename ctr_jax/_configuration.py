@@ -15,7 +15,7 @@ from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
 from ._segments import distal_ends
-from ._validation import branched_error_if, is_concrete, on_host
+from ._validation import branched_error_if, is_concrete, namespace, on_host
 
 # Nesting checks allow this much rounding (m), so that tube ends meant to coincide may differ by an ulp.
 NESTING_TOLERANCE = 1e-9
@@ -24,19 +24,18 @@ NESTING_TOLERANCE = 1e-9
 def configuration_checks(robot: Robot, joints: Joints, loads: Loads):
     """(condition that must hold, message) pairs that involve joint and load values."""
     # concrete values are checked in NumPy (no small JAX programs to compile), traced ones in JAX
-    concrete = is_concrete(robot, joints, loads)
-    xp, values = (np, on_host) if concrete else (jnp, lambda x: x)
-    beta = values(joints.translation)
+    xp = namespace(robot, joints, loads)
+    beta = on_host(joints.translation)
     ends = distal_ends(robot, joints, xp)
     slack = NESTING_TOLERANCE
     base_detail = end_detail = ""
-    if concrete:  # name the first offending pair of tubes with their values
+    if xp is np:  # name the first offending pair of tubes with their values
         b, e = np.asarray(beta, float), np.asarray(ends, float)
         base_detail = _first_broken_pair(robot, b[:-1] < b[1:] - slack, "has beta =", b, "in front of", "at beta =")
         end_detail = _first_broken_pair(robot, e[:-1] > e[1:] + slack, "ends at beta + L =", e, "behind", "at")
     checks = [
         (xp.all(xp.isfinite(beta)), "Joints.translation: must be finite (no NaN or infinity)"),
-        (xp.all(xp.isfinite(values(joints.rotation))), "Joints.rotation: must be finite (no NaN or infinity)"),
+        (xp.all(xp.isfinite(on_host(joints.rotation))), "Joints.rotation: must be finite (no NaN or infinity)"),
         (xp.all(beta <= 0), "Joints.translation: every beta_i must be <= 0"),
         (xp.all(beta[:-1] >= beta[1:] - slack),
          "Joints.translation: nesting order broken, need beta_outer >= beta_inner (an inner "
@@ -46,15 +45,15 @@ def configuration_checks(robot: Robot, joints: Joints, loads: Loads):
         (xp.all(ends[:-1] <= ends[1:] + slack),
          "Joints.translation: nesting order broken, every inner tube's distal end beta_i + L_i "
          "must be at or beyond its outer tube's (1 nm rounding allowed)" + end_detail),
-        (xp.all(values(loads.point_force_positions) <= ends[-1]),
+        (xp.all(on_host(loads.point_force_positions) <= ends[-1]),
          "Loads.point_force_positions: must be <= the robot tip arc length beta_N + L_N"),
     ]
     for name in ("tip_force", "tip_moment", "point_forces", "point_force_positions",
                  "distributed_force", "distributed_moment"):
-        checks.append((xp.all(xp.isfinite(values(getattr(loads, name)))),
+        checks.append((xp.all(xp.isfinite(on_host(getattr(loads, name)))),
                        f"Loads.{name}: must be finite (no NaN or infinity)"))
     if loads.tube_distributed_force is not None:
-        checks.append((xp.all(xp.isfinite(values(loads.tube_distributed_force))),
+        checks.append((xp.all(xp.isfinite(on_host(loads.tube_distributed_force))),
                        "Loads.tube_distributed_force: must be finite (no NaN or infinity)"))
     return checks
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import re
 from collections.abc import Mapping
 
@@ -12,10 +13,12 @@ import numpy as np
 from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
-from ._shooting import ShootingSolver
 from ._sweep import NoValidElementError, blank_sweep, sweep
 
 _AXIS = re.compile(r"^\s*(translation|rotation|rotation_deg|tip_force|tip_moment)\s*\[\s*([\w-]+)\s*\]\s*$")
+# `sweep`'s defaults (solver, samples, ...), for the blank result of a block without valid points
+_SWEEP_DEFAULTS = {name: p.default for name, p in inspect.signature(sweep).parameters.items()
+                   if p.default is not inspect.Parameter.empty}
 _UNITS = {"translation": "m", "rotation": "rad", "rotation_deg": "deg", "tip_force": "N", "tip_moment": "N m"}
 _MEANING = {"translation": "base translation", "rotation": "base rotation", "rotation_deg": "base rotation",
             "tip_force": "tip force", "tip_moment": "tip moment"}
@@ -140,8 +143,8 @@ def _grid_dataset(robot, axes, joints, loads, sweep_options, attrs, *, blank_if_
     except NoValidElementError:
         if not blank_if_none_valid:
             raise
-        result = blank_sweep(robot, grid_joints, grid_loads, sweep_options.get("solver", ShootingSolver()),
-                             sweep_options.get("samples", "tip"))
+        options = {**_SWEEP_DEFAULTS, **sweep_options}
+        result = blank_sweep(robot, grid_joints, grid_loads, options["solver"], options["samples"])
     data = result.to_xarray(dims, {**coords, "tube": ("tube", list(robot.tube_names))})
     data["translation"] = (dims + ["tube"], fields["translation"], {"units": "m", "long_name":
                            "base translation beta_i of each tube"})

@@ -6,11 +6,10 @@ import math
 import warnings
 
 import equinox as eqx
-import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._validation import as_float_array, from_host, is_concrete, on_host, require, require_finite
+from ._validation import as_float_array, from_host, is_concrete, namespace, on_host, require, require_finite
 
 # |alpha| beyond this many radians (two full turns) is more likely degrees passed as radians than a
 # tube turned twice at its base
@@ -65,7 +64,7 @@ class Joints(eqx.Module):
                     f"Joints.translation shape {translation.shape} (both are (..., N), N = number of "
                     "tubes; batch dimensions broadcast with NumPy's rules)"
                 ) from None
-            xp = np if is_concrete(translation, rotation) else jnp
+            xp = namespace(translation, rotation)
             translation = from_host(xp.broadcast_to(on_host(translation), shape))
             rotation = from_host(xp.broadcast_to(on_host(rotation), shape))
         self.translation = translation

@@ -9,11 +9,10 @@ import copy
 import math
 
 import equinox as eqx
-import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._validation import as_float_array, from_host, is_concrete, on_host, require, require_finite
+from ._validation import as_float_array, from_host, is_concrete, namespace, on_host, require, require_finite
 
 
 class Tube(eqx.Module):
@@ -79,7 +78,7 @@ class Tube(eqx.Module):
                 "must not exceed Tube.length (the curved part is part of the tube)", curved_length)
         self.length = length
         # the two sections: straight from 0, curved about x from L - L_c (built in NumPy when concrete)
-        xp = np if is_concrete(length, curved_length, curvature) else jnp
+        xp = namespace(length, curved_length, curvature)
         length_, curved_length_, curvature_ = (xp.asarray(v) for v in (length, curved_length, curvature))
         zero = xp.zeros_like(length_)
         self.section_starts = from_host(xp.stack([zero, length_ - curved_length_]))
@@ -110,7 +109,7 @@ class Tube(eqx.Module):
                 f"Tube.section_curvatures: expected shape ({starts.shape[0]}, 2), "
                 f"got {self.section_curvatures.shape}"
             )
-        xp = np if is_concrete(starts) else jnp
+        xp = namespace(starts)
         require(starts[0] == 0, "Tube.section_starts", "the first section must start at 0", starts)
         require(xp.all(xp.diff(starts) >= 0), "Tube.section_starts", "must be ascending", starts)
         require(starts[-1] <= length, "Tube.section_starts",
@@ -307,7 +306,7 @@ class Robot(eqx.Module):
     def _per_tube(self, field: str) -> Float[Array, " N"]:
         """One scalar field of every tube, stacked (in NumPy, then transferred, when concrete)."""
         values = [getattr(tube, field) for tube in self.tubes]
-        return from_host(np.stack(values)) if is_concrete(values) else jnp.stack(values)
+        return from_host(namespace(*values).stack(values))
 
     @property
     def lengths(self) -> Float[Array, " N"]:

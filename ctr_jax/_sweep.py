@@ -35,7 +35,7 @@ from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
 from ._shooting import ShootingSolver, solve_traced
-from ._validation import from_host
+from ._validation import from_host, namespace
 
 
 class Start(enum.IntEnum):
@@ -173,7 +173,7 @@ def load_batch_shape(loads: Loads) -> tuple[int, ...]:
 def _flatten(value, batch_shape, event_ndim):
     """`value` broadcast to `batch_shape` + its event shape, batch flattened; concrete values as NumPy
     arrays (the batch stays on the host and goes to the devices chunk by chunk)."""
-    xp = jnp if isinstance(value, jax.core.Tracer) else np
+    xp = namespace(value)
     value = xp.asarray(value)
     event = value.shape[value.ndim - event_ndim:]
     return xp.broadcast_to(value, batch_shape + event).reshape((math.prod(batch_shape),) + event)

@@ -25,6 +25,11 @@ def on_host(value):
     return value if isinstance(value, jax.core.Tracer) else np.asarray(value)
 
 
+def namespace(*values):
+    """`numpy` when none of `values` is traced (compute on the host, no JAX program), else `jax.numpy`."""
+    return np if is_concrete(*values) else jnp
+
+
 def from_host(value) -> jax.Array:
     """A NumPy array as a JAX array (a transfer: `jnp.asarray` would compile a copy program per shape);
     a traced value unchanged."""
