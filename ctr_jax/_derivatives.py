@@ -1,8 +1,9 @@
 """Derivatives of the equilibrium's tip pose: joint Jacobian, compliance and stiffness.
 
-All of them differentiate `ctr.solve` in forward mode; the shooting solve itself is differentiated
-implicitly (the implicit function theorem at the root), so each column costs one linear solve with the shooting
-Jacobian plus one tangent integration, not a pass through Newton's iterations.
+All of them solve first (`ctr.solve`, stability as the solver says) and then differentiate at the
+root found: the implicit function theorem, with the residual's and the tip's partial derivatives from
+one forward-mode integration (`_problem.tip_pose_derivatives`), never a pass through Newton's
+iterations.
 
 Tip pose changes are (delta p, delta phi) in the world frame: delta p (m) is the tip displacement,
 delta phi (rad) the small rotation vector of the tip frame, R_new = exp(hat(delta phi)) R.
@@ -11,35 +12,17 @@ Loads stay fixed in the world frame. Where the solve did not converge, results a
 
 from __future__ import annotations
 
-import dataclasses
-
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._equilibrium import Equilibrium
 from ._joints import Joints
 from ._loads import Loads
+from ._problem import shooting_problem, tip_pose_derivatives
 from ._robot import Robot
 from ._rotation import skew_vee
 from ._shooting import ShootingSolver, solve
-from ._validation import is_concrete
-
-
-def _root_first(robot, joints, loads, solver, guess=None):
-    """For concrete inputs with `stability="ensure"`: solve eagerly first (the energy descent is then
-    compiled only where the root needs it) and differentiate at that equilibrium with the test only,
-    warm-started from it, so that the derivative's program carries no descent (half the compile
-    time); that first solve starts from `guess` (a warm start: an `Equilibrium`, unknowns or None).
-    Returns (solver, guess), or (None, None) when that solve did not converge (result NaN); traced
-    inputs: `solver` and `guess` unchanged (the descent is part of the traced program)."""
-    if solver.stability != "ensure" or not is_concrete(robot, joints, loads, guess):
-        return solver, guess
-    root = solve(robot, joints, loads, solver=solver, samples="tip", guess=guess)
-    if not bool(root.converged):
-        return None, None
-    return dataclasses.replace(solver, stability="check"), root.shooting_unknowns
 
 
 def rotation_vector_rates(rotation, rotation_rates):
@@ -47,15 +30,32 @@ def rotation_vector_rates(rotation, rotation_rates):
     return skew_vee(jnp.einsum("ijk,lj->ilk", rotation_rates, rotation))
 
 
-def _tip_pose_jacobian(pose_fn, x) -> Float[Array, "6 K"]:
-    def pose(z):
-        eq = pose_fn(z)
-        return (eq.tip_position, eq.tip_rotation), eq
+def _pose_rows(eq: Equilibrium, derivatives) -> Float[Array, "6 K"]:
+    """(delta p, delta phi) rows from `tip_pose_derivatives`' output; NaN where `eq` did not converge."""
+    _, rotation, d_position, d_rotation = derivatives
+    rows = jnp.concatenate([d_position, rotation_vector_rates(rotation, d_rotation)], axis=0)
+    return jnp.where(eq.converged, rows, jnp.nan)
 
-    (dp, d_rotation), eq = jax.jacfwd(pose, has_aux=True)(x)
-    dphi = rotation_vector_rates(eq.tip_rotation, d_rotation)
-    derivative = jnp.concatenate([dp, dphi], axis=0)
-    return jnp.where(eq.converged, derivative, jnp.nan)
+
+@eqx.filter_jit
+def _joint_jacobian(robot: Robot, joints: Joints, loads: Loads, eq: Equilibrium, solver: ShootingSolver):
+    n = robot.num_tubes
+    q = jnp.concatenate([joints.translation, joints.rotation])
+    return _pose_rows(eq, tip_pose_derivatives(
+        eq.shooting_unknowns, q, lambda q: shooting_problem(robot, Joints(q[:n], q[n:]), loads, solver.num_steps),
+        solver.integrator))
+
+
+def _with_tip_wrench(loads: Loads, wrench) -> Loads:
+    return eqx.tree_at(lambda x: (x.tip_force, x.tip_moment), loads,
+                       (loads.tip_force + wrench[:3], loads.tip_moment + wrench[3:]))
+
+
+@eqx.filter_jit
+def _wrench_jacobian(robot: Robot, joints: Joints, loads: Loads, eq: Equilibrium, solver: ShootingSolver):
+    return _pose_rows(eq, tip_pose_derivatives(
+        eq.shooting_unknowns, jnp.zeros(6, loads.tip_force.dtype),
+        lambda w: shooting_problem(robot, joints, _with_tip_wrench(loads, w), solver.num_steps), solver.integrator))
 
 
 def jacobian(
@@ -70,16 +70,8 @@ def jacobian(
     NaN where the solve did not converge.
     """
     loads = Loads() if loads is None else loads
-    n = robot.num_tubes
-    q = jnp.concatenate([joints.translation, joints.rotation])
-    solver, guess = _root_first(robot, joints, loads, solver, guess)
-    if solver is None:
-        return jnp.full((6, 2 * n), jnp.nan, q.dtype)
-
-    def pose(q):
-        return solve(robot, Joints(q[:n], q[n:]), loads, solver=solver, samples="tip", guess=guess)
-
-    return _tip_pose_jacobian(pose, q)
+    eq = solve(robot, joints, loads, solver=solver, samples="tip", guess=guess)
+    return _joint_jacobian(robot, joints, loads, eq, solver)
 
 
 def compliance(
@@ -95,16 +87,8 @@ def compliance(
     did not converge.
     """
     loads = Loads() if loads is None else loads
-    solver, guess = _root_first(robot, joints, loads, solver, guess)
-    if solver is None:
-        return jnp.full((6, 6), jnp.nan, loads.tip_force.dtype)
-
-    def pose(wrench):
-        changed = eqx.tree_at(lambda x: (x.tip_force, x.tip_moment), loads,
-                              (loads.tip_force + wrench[:3], loads.tip_moment + wrench[3:]))
-        return solve(robot, joints, changed, solver=solver, samples="tip", guess=guess)
-
-    return _tip_pose_jacobian(pose, jnp.zeros(6, loads.tip_force.dtype))
+    eq = solve(robot, joints, loads, solver=solver, samples="tip", guess=guess)
+    return _wrench_jacobian(robot, joints, loads, eq, solver)
 
 
 def stiffness(

@@ -30,6 +30,7 @@ from ._derivatives import rotation_vector_rates
 from ._equilibrium import Equilibrium
 from ._joints import Joints
 from ._loads import Loads
+from ._problem import shooting_problem, tip_pose_derivatives
 from ._robot import Robot
 from ._rotation import skew_vee
 from ._shooting import ShootingSolver, solve_traced, with_stability_test
@@ -139,16 +140,12 @@ def _search_root(robot, joints, loads, wrench, base_wrench, guess, solver) -> tu
     return found, ok, jnp.where(ok, found.shooting_unknowns, guess), jnp.where(ok, wrench, base_wrench)
 
 
-def _pose_jacobian(robot, joints, loads, root, wrench, solver):
-    """The equilibrium at the root `root` (N m) under loads + `wrench`, and d(tip position) (3, K) and
-    the tip's small rotation vector (3, K) per unit of wrench there (implicit differentiation)."""
-    def pose(w):
-        eq = solve_traced(robot, joints, _with_tip_wrench(loads, w), solver, root, "tip", False, stabilise=False,
-                          known_root=True, checked=True)[0]
-        return (eq.tip_position, eq.tip_rotation), eq
-
-    (d_position, d_rotation), eq = jax.jacfwd(pose, has_aux=True)(wrench)
-    return eq, d_position, d_rotation, rotation_vector_rates(eq.tip_rotation, d_rotation)
+def _pose_derivatives(robot, joints, loads, root, wrench, solver):
+    """Tip position, rotation, d(tip position) (3, K) and d(tip rotation) (3, 3, K) per unit of tip
+    wrench at the root `root` (N m) under loads + `wrench` (implicit differentiation, one integration)."""
+    return tip_pose_derivatives(
+        root, wrench, lambda w: shooting_problem(robot, joints, _with_tip_wrench(loads, w), solver.num_steps),
+        solver.integrator)
 
 
 class _Trial(eqx.Module):
@@ -179,8 +176,9 @@ def _trial_pose_jvp(primals, tangents):
     dw = tangents[0]
     _, ok, root, used = _search_root(trial.robot, trial.joints, trial.loads, wrench, trial.base_wrench, trial.guess,
                                      trial.solver)
-    eq, d_position, d_rotation, _ = _pose_jacobian(trial.robot, trial.joints, trial.loads, root, used, trial.solver)
-    primal = jnp.where(ok, eq.tip_position, jnp.nan), jnp.where(ok, eq.tip_rotation, jnp.nan)
+    position, rotation, d_position, d_rotation = _pose_derivatives(trial.robot, trial.joints, trial.loads, root, used,
+                                                                   trial.solver)
+    primal = jnp.where(ok, position, jnp.nan), jnp.where(ok, rotation, jnp.nan)
     if dw is None:
         return primal, jax.tree_util.tree_map(jnp.zeros_like, primal)
     d_position = jnp.where(ok & jnp.isfinite(d_position), d_position, 0.0)
@@ -220,8 +218,11 @@ def _estimate_one(robot: Robot, joints: Joints, loads: Loads, measurement: _Meas
 
     # the equilibrium at the estimate, its stability, and d(tip pose) / d(wrench) there
     _, ok, root, used = _search_root(robot, joints, loads, estimate, model.prior_mean, guess, model.search_solver)
-    eq, d_position, _, d_phi = _pose_jacobian(robot, joints, loads, root, used, model.search_solver)
+    eq = solve_traced(robot, joints, _with_tip_wrench(loads, used), model.search_solver, root, "tip", False,
+                      stabilise=False, known_root=True, checked=True)[0]
     eq = with_stability_test(eq, robot, joints, _with_tip_wrench(loads, used), model.search_solver)
+    _, rotation, d_position, d_rotation = _pose_derivatives(robot, joints, loads, root, used, model.search_solver)
+    d_phi = rotation_vector_rates(rotation, d_rotation)
     rows = [model.position_weight[:, None] * d_position]
     if measurement.rotation is not None:
         rows.append(model.rotation_weight[:, None] * d_phi)

@@ -40,6 +40,7 @@ from ._equilibrium import Equilibrium
 from ._joint_limits import FeasibleJoints, JointLimits, feasible_joints
 from ._joints import Joints
 from ._loads import Loads
+from ._problem import shooting_problem, tip_pose_derivatives
 from ._robot import Robot
 from ._rotation import skew_vee
 from ._shooting import ShootingSolver, solve_traced
@@ -132,17 +133,12 @@ class _Settings(eqx.Module):
 
 
 def _tip_and_jacobian(robot, q, loads, unknowns, solver):
-    """Tip position, rotation, d(position)/dq (3, 2N), d(rotation vector)/dq (3, 2N) at the root
-    `unknowns` (N m) of joints q, and the equilibrium (implicit differentiation)."""
+    """Tip position, rotation, d(position)/dq (3, 2N) and d(rotation)/dq (3, 3, 2N) at the root
+    `unknowns` (N m) of joints q (implicit differentiation, one integration)."""
     n = robot.num_tubes
-
-    def pose(q):
-        eq = solve_traced(robot, Joints(q[:n], q[n:]), loads, solver, unknowns, "tip", False,
-                          stabilise=False, known_root=True, checked=True)[0]
-        return (eq.tip_position, eq.tip_rotation), eq
-
-    (d_position, d_rotation), eq = jax.jacfwd(pose, has_aux=True)(q)
-    return eq, d_position, d_rotation
+    return tip_pose_derivatives(
+        unknowns, q, lambda q: shooting_problem(robot, Joints(q[:n], q[n:]), loads, solver.num_steps),
+        solver.integrator)
 
 
 def _residual(position, rotation, d_position, d_rotation, target_position, target_rotation, length,
@@ -187,8 +183,8 @@ def _evaluate(robot, loads, q, unknowns, fallback_q, target, settings):
     ok = found.converged & jnp.all(jnp.isfinite(found.shooting_unknowns))
     root = jnp.where(ok, found.shooting_unknowns, unknowns)
     used = jnp.where(ok, q, fallback_q)
-    eq, d_position, d_rotation = _tip_and_jacobian(robot, used, loads, root, settings.search_solver)
-    residual, jacobian = _residual(eq.tip_position, eq.tip_rotation, d_position, d_rotation, target.position,
+    position, rotation, d_position, d_rotation = _tip_and_jacobian(robot, used, loads, root, settings.search_solver)
+    residual, jacobian = _residual(position, rotation, d_position, d_rotation, target.position,
                                    target.rotation, settings.length, settings.orientation_weight, settings.scale)
     ok = ok & jnp.all(jnp.isfinite(residual)) & jnp.all(jnp.isfinite(jacobian))
     return ok, root, residual, jnp.where(jnp.isfinite(jacobian), jacobian, 0.0)
@@ -751,7 +747,7 @@ def ik_step(
                       checked=False)[0]
     q = jnp.concatenate([joints.translation, joints.rotation])
     root = jnp.where(jnp.all(jnp.isfinite(eq.shooting_unknowns)), eq.shooting_unknowns, 0.0)
-    _, d_position, d_rotation = _tip_and_jacobian(robot, q, loads, root, dataclasses.replace(solver, stability="off"))
+    _, _, d_position, d_rotation = _tip_and_jacobian(robot, q, loads, root, solver)
     residual, jacobian = _residual(eq.tip_position, eq.tip_rotation, d_position, d_rotation, position, rotation,
                                    length, weight, scale)
     jacobian = jnp.where(jnp.isfinite(jacobian), jacobian, 0.0)

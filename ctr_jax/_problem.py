@@ -18,6 +18,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from . import _small_linalg as small_linalg
 from ._equilibrium import Equilibrium
 from ._integrate import integrate
 from ._joints import Joints
@@ -180,3 +181,34 @@ def equilibrium_from_states(states: RodState, problem: ShootingProblem, unknowns
         margin=margin,
         stabilised=stabilised,
     )
+
+
+def tip_pose_derivatives(shooting_unknowns, parameters, problem_of, integrator: diffrax.AbstractERK):
+    """Tip position (3,) m, tip rotation (3, 3) (`Equilibrium.tip_rotation`) and their derivatives
+    (3, K) and (3, 3, K) with respect to `parameters` (K,), at the root `shooting_unknowns` (N m, as
+    `Equilibrium.shooting_unknowns`) of the problem `problem_of(parameters)`.
+
+    The implicit function theorem with one integration: forward mode carries the N + 2 directions of
+    the unknowns and the K of the parameters through the same tip integration, which gives the
+    residual's and the tip pose's partial derivatives together; then d unknowns = -R_u^-1 R_x. (Solving
+    with the root attached by `attach_implicit_derivative` and `jax.jacfwd` over the parameters costs
+    four integrations: the tangent problem, the residual's Jacobian, its parameter derivative and the
+    tip's.) Where R_u is singular the derivatives are not finite. The unknowns are differentiated in
+    N m (the tip's derivative along the roots does not depend on how they are parametrised). To
+    differentiate the results again, pass a root that carries its own derivative (`ctr.solve`'s)."""
+    unknowns = shooting_unknowns
+    m = unknowns.shape[0]
+
+    def residual_and_pose(z):
+        problem = problem_of(z[m:])
+        tip = integrate(integrator, initial_state(z[:m] / problem.moment_scale, problem), problem.constants,
+                        problem.grid, save_all=False)
+        rotation = quaternion_to_matrix(tip.quaternion) @ rotation_z(tip.tube_angles[-1])
+        return tip_residual(tip, problem), (tip.position, rotation)
+
+    z = jnp.concatenate([unknowns, jnp.asarray(parameters, unknowns.dtype)])
+    (d_residual, (d_position, d_rotation)), (_, (position, rotation)) = jax.jacfwd(
+        lambda z: (residual_and_pose(z),) * 2, has_aux=True)(z)
+    d_unknowns = -jax.vmap(small_linalg.solve, in_axes=(None, 1), out_axes=1)(d_residual[:, :m], d_residual[:, m:])
+    return (position, rotation, d_position[:, m:] + d_position[:, :m] @ d_unknowns,
+            d_rotation[..., m:] + d_rotation[..., :m] @ d_unknowns)

@@ -50,6 +50,16 @@ class RodConstants(eqx.Module):
     distributed_moment: Float[Array, "3"]
 
 
+def _sum_last(x):
+    """Sum over the last axis (tubes or vector components) as explicit additions: XLA fuses them with
+    the surrounding elementwise operations, where a reduction would end the fused kernel (on the CPU
+    the vector field is bound by the number of kernels, not by arithmetic)."""
+    total = x[..., 0]
+    for i in range(1, x.shape[-1]):
+        total = total + x[..., i]
+    return total
+
+
 def bending_curvature(moment_bishop_xy, tube_phasors, precurvature, present_stiffness):
     """Backbone curvature (omega_x, omega_y) (1/m) and the precurvatures in the Bishop frame.
 
@@ -60,9 +70,9 @@ def bending_curvature(moment_bishop_xy, tube_phasors, precurvature, present_stif
     kx, ky = precurvature[:, 0], precurvature[:, 1]
     bishop_kx = c * kx - s * ky
     bishop_ky = s * kx + c * ky
-    total = jnp.sum(present_stiffness)
-    omega_x = (moment_bishop_xy[0] + jnp.sum(present_stiffness * bishop_kx)) / total
-    omega_y = (moment_bishop_xy[1] + jnp.sum(present_stiffness * bishop_ky)) / total
+    total = _sum_last(present_stiffness)
+    omega_x = (moment_bishop_xy[..., 0] + _sum_last(present_stiffness * bishop_kx)) / total
+    omega_y = (moment_bishop_xy[..., 1] + _sum_last(present_stiffness * bishop_ky)) / total
     return omega_x, omega_y, bishop_kx, bishop_ky
 
 
@@ -76,7 +86,7 @@ def rod_vector_field(s, y: RodState, args) -> RodState:
         moment_bishop[:2], y.tube_phasors, step.precurvature, stiffness
     )
     force = step.internal_force(s)
-    axial_distributed_moment = jnp.dot(tangent, constants.distributed_moment)
+    axial_distributed_moment = _sum_last(tangent * constants.distributed_moment)
     # (u_i x u*_i)_z = (omega x Rz(theta_i) u*_i)_z, since rotations about z keep z-components
     torque_rate = (stiffness * (omega_x * bishop_ky - omega_y * bishop_kx)
                    - step.outermost * axial_distributed_moment)

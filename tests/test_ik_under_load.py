@@ -20,7 +20,8 @@ def test_ik_under_a_tip_force_on_a_three_tube_robot():
     limits = ctr.JointLimits(translation_min=-0.2)
     _, q = random_feasible(robot, 64, 3, limits)
     truth = ctr.sweep(robot, as_joints(q, 3), loads, solver=SOLVER, progress=False).equilibrium
-    targets = np.asarray(truth.tip_position)[np.asarray(truth.stable)][:16]
+    stable = np.asarray(truth.stable)
+    targets = np.asarray(truth.tip_position)[stable][:16]
     # the seed table has the truth sweep's size: the same compiled sweep
     table = ctr.ik_seed_table(robot, loads, limits=limits, count=64, solver=SOLVER, seed=7)
     ik = ctr.inverse_kinematics(robot, targets, loads, limits=limits, solver=SOLVER, table=table)
@@ -29,10 +30,12 @@ def test_ik_under_a_tip_force_on_a_three_tube_robot():
     q_ik = np.concatenate([ik.joints.translation, ik.joints.rotation], -1)
     assert np.all(np.asarray(feasible_joints(robot, limits).contains(jnp.asarray(q_ik))))
     # redundancy (6 joints, 3 conditions): secondary="start" returns the solution nearest the guess (scaled
-    # joints: translations in units of the longest tube, rotations in rad), "none" the first one reached
+    # joints: translations in units of the longest tube, rotations in rad), "none" the first one reached.
+    # The guesses: the hidden truth plus noise (not the answers above, whose last digits depend on the path)
     scale = np.array([0.25] * 3 + [1.0] * 3)
+    q_truth = np.asarray(q)[stable][:16]
     start = np.asarray(jax.vmap(feasible_joints(robot, limits).clamp)(jnp.asarray(
-        q_ik + np.random.default_rng(4).normal(size=q_ik.shape) * np.array([0.005] * 3 + [0.3] * 3))))
+        q_truth + np.random.default_rng(4).normal(size=q_truth.shape) * np.array([0.005] * 3 + [0.3] * 3))))
     guess = as_joints(jnp.asarray(start), 3)
     near, plain = (ctr.inverse_kinematics(robot, targets, loads, guess=guess, limits=limits, solver=SOLVER,
                                           table=table, secondary=mode) for mode in ("start", "none"))
