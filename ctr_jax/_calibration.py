@@ -22,7 +22,6 @@ iteration is well conditioned.
 
 from __future__ import annotations
 
-import dataclasses
 import re
 from collections.abc import Sequence
 from functools import partial
@@ -37,6 +36,7 @@ from jaxtyping import Array, Bool, Float, Int
 from ._configuration import configuration_flags, first_broken_rule
 from ._joints import Joints
 from ._loads import Loads
+from ._problem import shooting_problem, tip_pose_derivatives
 from ._robot import Robot
 from ._rotation import rotation_from_vector
 from ._shooting import ShootingSolver, solve_traced
@@ -278,14 +278,10 @@ class _Problem(eqx.Module):
     excluded: tuple[Array, ...]  # per group (M_g,) bool: measurements left out (solved in-plane, NaN out)
     tip_offset: Array  # (N, 3) m: starting tool offsets, to which the fitted ones are added
     tip_mass: Array  # () kg: starting tip mass, to which the fitted change is added
-    # True: the guesses are equilibria already found and tested at these parameters; each "solve" only
-    # attaches the implicit derivative there (no search, no stability test, no descent)
-    at_known_roots: bool = eqx.field(static=True, default=False)
 
 
-def _with_starts(problem: _Problem, guesses, excluded, at_known_roots: bool = False) -> _Problem:
-    problem = eqx.tree_at(lambda p: (p.guesses, p.excluded), problem, (tuple(guesses), tuple(excluded)))
-    return dataclasses.replace(problem, at_known_roots=at_known_roots)
+def _with_starts(problem: _Problem, guesses, excluded) -> _Problem:
+    return eqx.tree_at(lambda p: (p.guesses, p.excluded), problem, (tuple(guesses), tuple(excluded)))
 
 
 def _starting(problem: _Problem, guesses) -> _Problem:
@@ -306,63 +302,89 @@ def _starting(problem: _Problem, guesses) -> _Problem:
     return _with_starts(problem, guesses, [jnp.zeros(shape[0], bool) for shape in shapes])
 
 
+def _measurement_inputs(z, problem: _Problem, num_tubes: int, joints: Joints, loads: Loads, guess, excluded):
+    """What one measurement's solve takes at parameters z: (robot, joints, loads, guess, excluded, tool),
+    tool (3,) m being the tip offset in the tip frame.
+
+    An excluded measurement is solved at its translations with every tube's curvature plane aligned
+    (absolute rotations 0) and no load, from the zero guess: that torsion-free planar state is an exact
+    equilibrium whatever the parameters, so the solve converges at once and derivatives stay finite (a
+    NaN equilibrium would make the fit's derivatives NaN). A trial translation offset may break the
+    nesting order (e.g. flush tube ends): such a measurement is excluded too (it fails: large residual,
+    the step is rejected) instead of raising."""
+    values = _apply(z, problem.spec, problem.robot)
+    n = num_tubes
+    robot = Robot(values.robot.tubes[:n])
+    shifted = joints.translation + values.translation_offset[:n]
+    valid = jnp.all(configuration_flags(robot, Joints(shifted, joints.rotation), loads))
+    excluded = excluded | ~valid
+    rotation = jnp.where(excluded, jnp.zeros_like(joints.rotation),
+                         values.rotation_gain[:n] * joints.rotation + values.rotation_offset[:n])
+    joints = Joints(jnp.where(valid, shifted, joints.translation), rotation)
+    if problem.gravity is not None:
+        gravity = _gravity(problem.gravity, values.gravity_angles)
+        weight = robot.linear_density[:, None] * gravity[None, :]
+        extra = weight if loads.tube_distributed_force is None else loads.tube_distributed_force + weight
+        loads = eqx.tree_at(lambda x: x.tube_distributed_force, loads, extra, is_leaf=lambda x: x is None)
+        tip_weight = (problem.tip_mass + values.tip_mass) * gravity
+        loads = eqx.tree_at(lambda x: x.tip_force, loads, loads.tip_force + tip_weight)
+    loads = jax.tree.map(lambda x: jnp.where(excluded, jnp.zeros_like(x), x), loads)
+    guess = jnp.where(excluded, jnp.zeros_like(guess), guess)
+    return robot, joints, loads, guess, excluded, problem.tip_offset[n - 1] + values.tip_offset[n - 1]
+
+
+def _per_measurement(problem: _Problem, fn):
+    """fn(group, joints, loads, guess, excluded) over every measurement (vmapped per group), as a list
+    per group."""
+    results = []
+    for group, guesses, excluded in zip(problem.groups, problem.guesses, problem.excluded):
+        in_axes = (0, 0 if group.loads_batched else None, 0, 0)
+        results.append(jax.vmap(partial(fn, group), in_axes=in_axes)(group.joints, group.loads, guesses, excluded))
+    return results
+
+
 @eqx.filter_jit
 def _tip_positions_impl(z, problem: _Problem):
     """(M, 3) model tip positions (robot frame, m) and per group the shooting unknowns (M_g, N_g + 2) N m,
-    both NaN where the solve did not converge or the measurement is excluded.
+    both NaN where the solve did not converge or the measurement is excluded. (Jitted on its own so
+    that its calls with the same structure share one compilation.)"""
 
-    An excluded measurement is solved at its translations with every tube's curvature plane aligned
-    (absolute rotations 0) and no load, from the zero guess: that torsion-free planar state is an
-    exact equilibrium whatever the parameters, so the solve converges at once and derivatives stay
-    finite (a NaN equilibrium would make the fit's derivatives NaN). (Jitted on its own so that
-    its calls with the same structure share one compilation.)
-    """
-    values = _apply(z, problem.spec, problem.robot)
-    robot, translation_offset, rotation_offset = values.robot, values.translation_offset, values.rotation_offset
-    gravity = None if problem.gravity is None else _gravity(problem.gravity, values.gravity_angles)
-    tips, unknowns = [], []
-    for group, guesses, excluded in zip(problem.groups, problem.guesses, problem.excluded):
-        n = group.num_tubes
-        sub_robot = Robot(robot.tubes[:n])
-        weight = None if gravity is None else sub_robot.linear_density[:, None] * gravity[None, :]
-        tip_weight = None if gravity is None else (problem.tip_mass + values.tip_mass) * gravity
+    def one(group, joints, loads, guess, excluded):
+        robot, joints, loads, guess, excluded, tool = _measurement_inputs(z, problem, group.num_tubes, joints,
+                                                                          loads, guess, excluded)
+        # checked=True: the joints are valid (or excluded and replaced by valid ones) by construction
+        eq = solve_traced(robot, joints, loads, problem.solver, guess, "tip", False,
+                          stabilise=problem.solver.stability == "ensure", checked=True)[0]
+        # a prediction is the robot's shape only if it is stable (with the default "ensure" the
+        # solve has descended to a stable equilibrium where it could; what is left is a failure)
+        ok = eq.converged & ~excluded & (eq.stable if problem.solver.stability == "ensure" else True)
+        return (jnp.where(ok, eq.tip_position + eq.tip_rotation @ tool, jnp.nan),
+                jnp.where(ok, jax.lax.stop_gradient(eq.shooting_unknowns), jnp.nan))
 
-        def one(joints, loads, guess, excluded, sub_robot=sub_robot, n=n, weight=weight, tip_weight=tip_weight,
-                tool=problem.tip_offset[n - 1] + values.tip_offset[n - 1]):
-            # a trial translation offset may break the nesting order (e.g. flush tube ends): such a
-            # measurement fails (large residual, the step is rejected) instead of raising
-            shifted = joints.translation + translation_offset[:n]
-            valid = jnp.all(configuration_flags(sub_robot, Joints(shifted, joints.rotation), loads))
-            excluded = excluded | ~valid
-            rotation = jnp.where(excluded, jnp.zeros_like(joints.rotation),
-                                 values.rotation_gain[:n] * joints.rotation + rotation_offset[:n])
-            joints = Joints(jnp.where(valid, shifted, joints.translation), rotation)
-            if weight is not None:
-                extra = weight if loads.tube_distributed_force is None else loads.tube_distributed_force + weight
-                loads = eqx.tree_at(lambda x: x.tube_distributed_force, loads, extra,
-                                    is_leaf=lambda x: x is None)
-                loads = eqx.tree_at(lambda x: x.tip_force, loads, loads.tip_force + tip_weight)
-            loads = jax.tree.map(lambda x: jnp.where(excluded, jnp.zeros_like(x), x), loads)
-            guess = jnp.where(excluded, jnp.zeros_like(guess), guess)
-            # checked=True: the joints are valid (or excluded and replaced by valid ones) by construction
-            if problem.at_known_roots:
-                eq = solve_traced(sub_robot, joints, loads, dataclasses.replace(problem.solver, stability="off"),
-                                  guess, "tip", False, stabilise=False, known_root=True, checked=True)[0]
-                ok = eq.converged & ~excluded
-            else:
-                eq = solve_traced(sub_robot, joints, loads, problem.solver, guess, "tip", False,
-                                  stabilise=problem.solver.stability == "ensure", checked=True)[0]
-                # a prediction is the robot's shape only if it is stable (with the default "ensure" the
-                # solve has descended to a stable equilibrium where it could; what is left is a failure)
-                ok = eq.converged & ~excluded & (eq.stable if problem.solver.stability == "ensure" else True)
-            return (jnp.where(ok, eq.tip_position + eq.tip_rotation @ tool, jnp.nan),
-                    jnp.where(ok, jax.lax.stop_gradient(eq.shooting_unknowns), jnp.nan))
+    results = _per_measurement(problem, one)
+    return jnp.concatenate([tips for tips, _ in results], axis=0), tuple(unknowns for _, unknowns in results)
 
-        in_axes = (0, 0 if group.loads_batched else None, 0, 0)
-        group_tips, group_unknowns = jax.vmap(one, in_axes=in_axes)(group.joints, group.loads, guesses, excluded)
-        tips.append(group_tips)
-        unknowns.append(group_unknowns)
-    return jnp.concatenate(tips, axis=0), tuple(unknowns)
+
+@eqx.filter_jit
+def _tip_jacobian(z, problem: _Problem, unknowns):
+    """(M, 3, P) derivatives of the model tips at the roots `unknowns` (per group, N m; NaN: the solve
+    failed there, derivative 0), by the implicit function theorem (`tip_pose_derivatives`: no search,
+    stability test or descent in this program; jitted for calls outside the fit's program)."""
+    solver = problem.solver
+    problem = _with_starts(problem, unknowns, [jnp.any(~jnp.isfinite(u), axis=1) for u in unknowns])
+
+    def one(group, joints, loads, root, failed):
+        def inputs(x):
+            return _measurement_inputs(x, problem, group.num_tubes, joints, loads, root, failed)
+
+        _, _, _, root, excluded, tool = inputs(z)
+        _, rotation, d_position, d_rotation = tip_pose_derivatives(
+            root, z, lambda x: shooting_problem(*inputs(x)[:3], solver.num_steps), solver.integrator)
+        d_tool = jax.jacfwd(lambda x: inputs(x)[5])(z)
+        d_tip = d_position + jnp.einsum("ijk,j->ik", d_rotation, tool) + rotation @ d_tool
+        return jnp.where(excluded | ~jnp.isfinite(d_tip), 0.0, d_tip)
+
+    return jnp.concatenate(_per_measurement(problem, one), axis=0)
 
 
 @eqx.filter_custom_jvp
@@ -372,23 +394,16 @@ def _tip_positions(z, problem):
 
 @_tip_positions.def_jvp
 def _tip_positions_jvp(primals, tangents):
-    # The Jacobian (M, 3, P) is formed here with jacfwd (P tangents through the implicit solve). It
-    # depends on the primal only, so `jax.linearize` (used by optimistix) computes it once per
-    # iteration and every Jacobian-vector product after that is a matrix product. The tangent of
-    # `problem` (data, not parameters) is ignored.
+    # The Jacobian (M, 3, P) is formed here, at the first solve's equilibria. It depends on the primal
+    # only, so `jax.linearize` (used by optimistix) computes it once per iteration and every
+    # Jacobian-vector product after that is a matrix product. The tangent of `problem` (data, not
+    # parameters) is ignored.
     z, problem = primals
     dz = tangents[0]
     tips, unknowns = _tip_positions_impl(z, problem)
     if dz is None:
         return tips, jnp.zeros_like(tips)
-    # differentiate at the first solve's equilibria (implicit function theorem there: no second search,
-    # so the tangent program holds no root finder, stability test or descent), with the measurements
-    # whose first solve failed excluded
-    failed = [jnp.any(~jnp.isfinite(u), axis=1) for u in unknowns]
-    restarted = _with_starts(problem, unknowns, failed, at_known_roots=True)
-    jacobian = jax.jacfwd(lambda x: _tip_positions_impl(x, restarted)[0])(z)
-    jacobian = jnp.where(jnp.isfinite(jacobian), jacobian, 0.0)
-    return tips, jacobian @ dz
+    return tips, _tip_jacobian(z, problem, unknowns) @ dz
 
 
 def _model_tips(z, problem: _Problem):

@@ -300,7 +300,7 @@ def test_tip_mass_and_rotation_gain_are_recovered():
 
 
 def test_residual_jacobian_of_the_fit_matches_finite_differences():
-    """The custom JVP of the model tips (a jacfwd through a restarted implicit solve) and the registration
+    """The custom JVP of the model tips (implicit derivatives at the fit's roots) and the registration
     chain rule, against central differences of the residual, with the parameters that enter differently:
     registration, gravity_direction, tip_mass, curved_length, torsion_ratio, curvature, translation_offset."""
     from ctr_jax import _calibration as calibration
