@@ -18,7 +18,7 @@ from jaxtyping import Array, Float
 
 from ._equilibrium import Equilibrium
 from ._joints import Joints
-from ._loads import Loads
+from ._loads import Loads, with_tip_wrench
 from ._problem import shooting_problem, tip_pose_derivatives
 from ._robot import Robot
 from ._rotation import skew_vee
@@ -46,16 +46,11 @@ def _joint_jacobian(robot: Robot, joints: Joints, loads: Loads, eq: Equilibrium,
         solver.integrator))
 
 
-def _with_tip_wrench(loads: Loads, wrench) -> Loads:
-    return eqx.tree_at(lambda x: (x.tip_force, x.tip_moment), loads,
-                       (loads.tip_force + wrench[:3], loads.tip_moment + wrench[3:]))
-
-
 @eqx.filter_jit
 def _wrench_jacobian(robot: Robot, joints: Joints, loads: Loads, eq: Equilibrium, solver: ShootingSolver):
     return _pose_rows(eq, tip_pose_derivatives(
         eq.shooting_unknowns, jnp.zeros(6, loads.tip_force.dtype),
-        lambda w: shooting_problem(robot, joints, _with_tip_wrench(loads, w), solver.num_steps), solver.integrator))
+        lambda w: shooting_problem(robot, joints, with_tip_wrench(loads, w), solver.num_steps), solver.integrator))
 
 
 def jacobian(

@@ -29,7 +29,7 @@ from jaxtyping import Array, Bool, Float, Int
 from ._derivatives import rotation_vector_rates
 from ._equilibrium import Equilibrium
 from ._joints import Joints
-from ._loads import Loads
+from ._loads import Loads, with_tip_wrench
 from ._problem import shooting_problem, tip_pose_derivatives
 from ._robot import Robot
 from ._rotation import skew_vee
@@ -118,11 +118,6 @@ class _Model(eqx.Module):
     max_steps: int = eqx.field(static=True)
 
 
-def _with_tip_wrench(loads: Loads, wrench) -> Loads:
-    moment = loads.tip_moment + (wrench[3:] if wrench.shape[0] == 6 else 0.0)
-    return eqx.tree_at(lambda x: (x.tip_force, x.tip_moment), loads, (loads.tip_force + wrench[:3], moment))
-
-
 def _rotation_error(model_rotation, measured_rotation):
     """Small rotation vector (world frame, rad) of model R relative to measured R_m: vee of the skew
     part of R R_m^T (sin(angle) times the axis; the rotation vector to first order)."""
@@ -134,7 +129,7 @@ def _search_root(robot, joints, loads, wrench, base_wrench, guess, solver) -> tu
     `base_wrench`), no derivatives. Returns it, whether the search converged, and a root (N m) with
     the wrench it belongs to for implicit derivatives: where the search failed, `guess` under
     `base_wrench` (a true root, so that the derivatives stay finite; the caller masks them)."""
-    found = solve_traced(robot, joints, _with_tip_wrench(loads, wrench), solver, guess, "tip", False,
+    found = solve_traced(robot, joints, with_tip_wrench(loads, wrench), solver, guess, "tip", False,
                          stabilise=False, checked=True)[0]
     ok = found.converged & jnp.all(jnp.isfinite(found.shooting_unknowns))
     return found, ok, jnp.where(ok, found.shooting_unknowns, guess), jnp.where(ok, wrench, base_wrench)
@@ -144,7 +139,7 @@ def _pose_derivatives(robot, joints, loads, root, wrench, solver):
     """Tip position, rotation, d(tip position) (3, K) and d(tip rotation) (3, 3, K) per unit of tip
     wrench at the root `root` (N m) under loads + `wrench` (implicit differentiation, one integration)."""
     return tip_pose_derivatives(
-        root, wrench, lambda w: shooting_problem(robot, joints, _with_tip_wrench(loads, w), solver.num_steps),
+        root, wrench, lambda w: shooting_problem(robot, joints, with_tip_wrench(loads, w), solver.num_steps),
         solver.integrator)
 
 
@@ -218,9 +213,9 @@ def _estimate_one(robot: Robot, joints: Joints, loads: Loads, measurement: _Meas
 
     # the equilibrium at the estimate, its stability, and d(tip pose) / d(wrench) there
     _, ok, root, used = _search_root(robot, joints, loads, estimate, model.prior_mean, guess, model.search_solver)
-    eq = solve_traced(robot, joints, _with_tip_wrench(loads, used), model.search_solver, root, "tip", False,
+    eq = solve_traced(robot, joints, with_tip_wrench(loads, used), model.search_solver, root, "tip", False,
                       stabilise=False, known_root=True, checked=True)[0]
-    eq = with_stability_test(eq, robot, joints, _with_tip_wrench(loads, used), model.search_solver)
+    eq = with_stability_test(eq, robot, joints, with_tip_wrench(loads, used), model.search_solver)
     _, rotation, d_position, d_rotation = _pose_derivatives(robot, joints, loads, root, used, model.search_solver)
     d_phi = rotation_vector_rates(rotation, d_rotation)
     rows = [model.position_weight[:, None] * d_position]
@@ -363,7 +358,7 @@ def estimate_tip_force(
     flat_joints = flatten_joints(joints, batch_shape)
     flat_loads = flatten_loads(loads, batch_shape)
     # the starting equilibria: stable shapes under the known loads (and the prior mean wrench)
-    base = sweep(robot, flat_joints, jax.vmap(_with_tip_wrench, in_axes=(0, None))(flat_loads, prior_mean),
+    base = sweep(robot, flat_joints, jax.vmap(with_tip_wrench, in_axes=(0, None))(flat_loads, prior_mean),
                  solver=solver, chunk_size=chunk_size, progress=progress, samples="tip", devices=devices)
     valid = np.asarray(base.valid)
     stand_in = np.where(valid, np.arange(total), np.flatnonzero(valid)[0])

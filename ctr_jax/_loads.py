@@ -96,6 +96,13 @@ class Loads(eqx.Module):
         return self.point_force_positions.shape[-1]
 
 
+def with_tip_wrench(loads: Loads, wrench) -> Loads:
+    """`loads` with `wrench` added at the tip (world frame): a force (3,) N, or a force and a moment (6,)
+    N and N m."""
+    moment = loads.tip_moment + (wrench[3:] if wrench.shape[0] == 6 else 0.0)
+    return eqx.tree_at(lambda x: (x.tip_force, x.tip_moment), loads, (loads.tip_force + wrench[:3], moment))
+
+
 def gravity_force(robot: Robot, acceleration=(0.0, 0.0, -STANDARD_GRAVITY)) -> Float[Array, "N 3"]:
     """Weight per unit length of each tube, (N, 3) N/m in the world frame, for
     `Loads(tube_distributed_force=...)`: row i is `linear_density_i * acceleration`.

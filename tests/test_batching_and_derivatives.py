@@ -227,6 +227,23 @@ def test_forward_and_reverse_jacobians_agree(derivative_case):
         np.testing.assert_allclose(forward[key], reverse[key], rtol=1e-9, atol=1e-12, err_msg=key)
 
 
+def test_tip_jacobian_and_compliance_equal_jacfwd_through_the_solve(derivative_case):
+    """`ctr.jacobian` / `ctr.compliance` take the tip's derivatives at the root in one integration
+    (`tip_pose_derivatives`); `jax.jacfwd` of `ctr.solve` goes through its implicit derivative and the
+    backbone integration: two computations of the same derivative."""
+    robot, p, keys, _ = derivative_case
+    forward = _jacfwd(p, robot)
+    joints, loads = ctr.Joints(p["translation"], p["rotation"]), ctr.Loads(tip_force=p["tip_force"])
+    n = robot.num_tubes
+    jacobian = np.asarray(ctr.jacobian(robot, joints, loads, solver=SOLVER))
+    compliance = np.asarray(ctr.compliance(robot, joints, loads, solver=SOLVER))
+    pairs = [(compliance[:3, :3], forward["tip_force"]), (jacobian[:3, n:], forward["rotation"])]
+    if "translation" in keys:  # (the loaded case's translations sit on the boundary beta = 0)
+        pairs.append((jacobian[:3, :n], forward["translation"]))
+    for ours, expected in pairs:
+        np.testing.assert_allclose(ours, expected, rtol=1e-9, atol=1e-12 * np.max(np.abs(expected)))
+
+
 # ---------------------------------------------------------------------------------------------
 # Warm start
 
