@@ -37,20 +37,33 @@ def _pose_rows(eq: Equilibrium, derivatives) -> Float[Array, "6 K"]:
     return jnp.where(eq.converged, rows, jnp.nan)
 
 
+def joint_derivatives(robot: Robot, q, loads: Loads, unknowns, solver: ShootingSolver):
+    """`tip_pose_derivatives` with respect to the joints q = (translations, rotations) (2N,) at the root
+    `unknowns` (N m): tip position, rotation, (3, 2N), (3, 3, 2N)."""
+    n = robot.num_tubes
+    return tip_pose_derivatives(
+        unknowns, q, lambda q: shooting_problem(robot, Joints(q[:n], q[n:]), loads, solver.num_steps),
+        solver.integrator)
+
+
+def wrench_derivatives(robot: Robot, joints: Joints, loads: Loads, unknowns, wrench, solver: ShootingSolver):
+    """`tip_pose_derivatives` with respect to a tip wrench (3,) or (6,) added to `loads`, at the root
+    `unknowns` (N m) under loads + wrench: tip position, rotation, (3, K), (3, 3, K)."""
+    return tip_pose_derivatives(
+        unknowns, wrench, lambda w: shooting_problem(robot, joints, with_tip_wrench(loads, w), solver.num_steps),
+        solver.integrator)
+
+
 @eqx.filter_jit
 def _joint_jacobian(robot: Robot, joints: Joints, loads: Loads, eq: Equilibrium, solver: ShootingSolver):
-    n = robot.num_tubes
     q = jnp.concatenate([joints.translation, joints.rotation])
-    return _pose_rows(eq, tip_pose_derivatives(
-        eq.shooting_unknowns, q, lambda q: shooting_problem(robot, Joints(q[:n], q[n:]), loads, solver.num_steps),
-        solver.integrator))
+    return _pose_rows(eq, joint_derivatives(robot, q, loads, eq.shooting_unknowns, solver))
 
 
 @eqx.filter_jit
 def _wrench_jacobian(robot: Robot, joints: Joints, loads: Loads, eq: Equilibrium, solver: ShootingSolver):
-    return _pose_rows(eq, tip_pose_derivatives(
-        eq.shooting_unknowns, jnp.zeros(6, loads.tip_force.dtype),
-        lambda w: shooting_problem(robot, joints, with_tip_wrench(loads, w), solver.num_steps), solver.integrator))
+    wrench = jnp.zeros(6, loads.tip_force.dtype)
+    return _pose_rows(eq, wrench_derivatives(robot, joints, loads, eq.shooting_unknowns, wrench, solver))
 
 
 def jacobian(

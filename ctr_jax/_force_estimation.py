@@ -26,11 +26,10 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
-from ._derivatives import rotation_vector_rates
+from ._derivatives import rotation_vector_rates, wrench_derivatives
 from ._equilibrium import Equilibrium
 from ._joints import Joints
 from ._loads import Loads, with_tip_wrench
-from ._problem import shooting_problem, tip_pose_derivatives
 from ._robot import Robot
 from ._rotation import skew_vee
 from ._shooting import ShootingSolver, solve_traced, with_stability_test
@@ -135,14 +134,6 @@ def _search_root(robot, joints, loads, wrench, base_wrench, guess, solver) -> tu
     return found, ok, jnp.where(ok, found.shooting_unknowns, guess), jnp.where(ok, wrench, base_wrench)
 
 
-def _pose_derivatives(robot, joints, loads, root, wrench, solver):
-    """Tip position, rotation, d(tip position) (3, K) and d(tip rotation) (3, 3, K) per unit of tip
-    wrench at the root `root` (N m) under loads + `wrench` (implicit differentiation, one integration)."""
-    return tip_pose_derivatives(
-        root, wrench, lambda w: shooting_problem(robot, joints, with_tip_wrench(loads, w), solver.num_steps),
-        solver.integrator)
-
-
 class _Trial(eqx.Module):
     """One element's data for the fit's trial solves (`_trial_pose`)."""
 
@@ -171,7 +162,7 @@ def _trial_pose_jvp(primals, tangents):
     dw = tangents[0]
     _, ok, root, used = _search_root(trial.robot, trial.joints, trial.loads, wrench, trial.base_wrench, trial.guess,
                                      trial.solver)
-    position, rotation, d_position, d_rotation = _pose_derivatives(trial.robot, trial.joints, trial.loads, root, used,
+    position, rotation, d_position, d_rotation = wrench_derivatives(trial.robot, trial.joints, trial.loads, root, used,
                                                                    trial.solver)
     primal = jnp.where(ok, position, jnp.nan), jnp.where(ok, rotation, jnp.nan)
     if dw is None:
@@ -216,7 +207,7 @@ def _estimate_one(robot: Robot, joints: Joints, loads: Loads, measurement: _Meas
     eq = solve_traced(robot, joints, with_tip_wrench(loads, used), model.search_solver, root, "tip", False,
                       stabilise=False, known_root=True, checked=True)[0]
     eq = with_stability_test(eq, robot, joints, with_tip_wrench(loads, used), model.search_solver)
-    _, rotation, d_position, d_rotation = _pose_derivatives(robot, joints, loads, root, used, model.search_solver)
+    _, rotation, d_position, d_rotation = wrench_derivatives(robot, joints, loads, root, used, model.search_solver)
     d_phi = rotation_vector_rates(rotation, d_rotation)
     rows = [model.position_weight[:, None] * d_position]
     if measurement.rotation is not None:

@@ -35,12 +35,11 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from ._derivatives import rotation_vector_rates
+from ._derivatives import joint_derivatives, rotation_vector_rates
 from ._equilibrium import Equilibrium
 from ._joint_limits import FeasibleJoints, JointLimits, feasible_joints
 from ._joints import Joints
 from ._loads import Loads
-from ._problem import shooting_problem, tip_pose_derivatives
 from ._robot import Robot
 from ._rotation import skew_vee
 from ._shooting import ShootingSolver, solve_traced
@@ -132,15 +131,6 @@ class _Settings(eqx.Module):
     max_steps: int = eqx.field(static=True)
 
 
-def _tip_and_jacobian(robot, q, loads, unknowns, solver):
-    """Tip position, rotation, d(position)/dq (3, 2N) and d(rotation)/dq (3, 3, 2N) at the root
-    `unknowns` (N m) of joints q (implicit differentiation, one integration)."""
-    n = robot.num_tubes
-    return tip_pose_derivatives(
-        unknowns, q, lambda q: shooting_problem(robot, Joints(q[:n], q[n:]), loads, solver.num_steps),
-        solver.integrator)
-
-
 def _residual(position, rotation, d_position, d_rotation, target_position, target_rotation, length,
               orientation_weight, scale):
     """Scaled residual r (3 or 6,): position error in units of `length` (m), orientation error
@@ -183,7 +173,7 @@ def _evaluate(robot, loads, q, unknowns, fallback_q, target, settings):
     ok = found.converged & jnp.all(jnp.isfinite(found.shooting_unknowns))
     root = jnp.where(ok, found.shooting_unknowns, unknowns)
     used = jnp.where(ok, q, fallback_q)
-    position, rotation, d_position, d_rotation = _tip_and_jacobian(robot, used, loads, root, settings.search_solver)
+    position, rotation, d_position, d_rotation = joint_derivatives(robot, used, loads, root, settings.search_solver)
     residual, jacobian = _residual(position, rotation, d_position, d_rotation, target.position,
                                    target.rotation, settings.length, settings.orientation_weight, settings.scale)
     ok = ok & jnp.all(jnp.isfinite(residual)) & jnp.all(jnp.isfinite(jacobian))
@@ -747,7 +737,7 @@ def ik_step(
                       checked=False)[0]
     q = jnp.concatenate([joints.translation, joints.rotation])
     root = jnp.where(jnp.all(jnp.isfinite(eq.shooting_unknowns)), eq.shooting_unknowns, 0.0)
-    _, _, d_position, d_rotation = _tip_and_jacobian(robot, q, loads, root, solver)
+    _, _, d_position, d_rotation = joint_derivatives(robot, q, loads, root, solver)
     residual, jacobian = _residual(eq.tip_position, eq.tip_rotation, d_position, d_rotation, position, rotation,
                                    length, weight, scale)
     jacobian = jnp.where(jnp.isfinite(jacobian), jacobian, 0.0)

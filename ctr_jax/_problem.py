@@ -134,6 +134,12 @@ def rigid_guess(problem: ShootingProblem):
     return jnp.concatenate([bending[:2], torsion]) / problem.moment_scale
 
 
+def _material_frame(bishop_rotation, tube_angles):
+    """The innermost tube's material frame (`Equilibrium.tip_rotation` at the tip) from the Bishop frame
+    and the tube angles (N,) at one arc length."""
+    return bishop_rotation @ rotation_z(tube_angles[-1])
+
+
 def equilibrium_from_states(states: RodState, problem: ShootingProblem, unknowns, residual, *, converged, result,
                             num_steps, stable, margin, stabilised, samples) -> Equilibrium:
     """The `Equilibrium` of the integrated `states` (s = 0 and after every step) at the scaled
@@ -151,7 +157,7 @@ def equilibrium_from_states(states: RodState, problem: ShootingProblem, unknowns
     present = grid.present[step_of_sample]
     force = grid.internal_force(arc_length, step_of_sample)
     rotations = jax.vmap(quaternion_to_matrix)(states.quaternion)
-    tip_rotation = rotations[-1] @ rotation_z(states.tube_angles[-1, -1])
+    tip_rotation = _material_frame(rotations[-1], states.tube_angles[-1])
     gj = problem.constants.torsional_stiffness
     moment_bishop = jnp.einsum("pji,pj->pi", rotations, states.moment)
     stiffness = problem.constants.bending_stiffness[None, :] * present
@@ -196,19 +202,17 @@ def tip_pose_derivatives(shooting_unknowns, parameters, problem_of, integrator: 
     tip's.) Where R_u is singular the derivatives are not finite. The unknowns are differentiated in
     N m (the tip's derivative along the roots does not depend on how they are parametrised). To
     differentiate the results again, pass a root that carries its own derivative (`ctr.solve`'s)."""
-    unknowns = shooting_unknowns
-    m = unknowns.shape[0]
+    m = shooting_unknowns.shape[0]
 
     def residual_and_pose(z):
         problem = problem_of(z[m:])
         tip = integrate(integrator, initial_state(z[:m] / problem.moment_scale, problem), problem.constants,
                         problem.grid, save_all=False)
-        rotation = quaternion_to_matrix(tip.quaternion) @ rotation_z(tip.tube_angles[-1])
-        return tip_residual(tip, problem), (tip.position, rotation)
+        pose = (tip.position, _material_frame(quaternion_to_matrix(tip.quaternion), tip.tube_angles))
+        return (tip_residual(tip, problem), pose), pose  # the pose again as auxiliary output: its value
 
-    z = jnp.concatenate([unknowns, jnp.asarray(parameters, unknowns.dtype)])
-    (d_residual, (d_position, d_rotation)), (_, (position, rotation)) = jax.jacfwd(
-        lambda z: (residual_and_pose(z),) * 2, has_aux=True)(z)
+    z = jnp.concatenate([shooting_unknowns, jnp.asarray(parameters, shooting_unknowns.dtype)])
+    (d_residual, (d_position, d_rotation)), (position, rotation) = jax.jacfwd(residual_and_pose, has_aux=True)(z)
     d_unknowns = -jax.vmap(small_linalg.solve, in_axes=(None, 1), out_axes=1)(d_residual[:, :m], d_residual[:, m:])
     return (position, rotation, d_position[:, m:] + d_position[:, :m] @ d_unknowns,
             d_rotation[..., m:] + d_rotation[..., :m] @ d_unknowns)
