@@ -295,21 +295,21 @@ def solve(
         solver = solver.for_cold_search()
     ensure = solver.stability == "ensure"
     if is_concrete(robot, joints, loads, guess):
-        # checked now: the compiled solve carries no run-time checks (no host callbacks, so that JAX's
-        # persistent compilation cache can keep it, and it compiles faster)
+        # checked now: the compiled programs carry no run-time checks (no host callbacks, so that JAX's
+        # persistent compilation cache can keep them, and they compile faster)
         apply_checks(configuration_checks(robot, joints, loads), joints)
-        if ensure:
-            # the descent is compiled (and run) only for configurations that need it
-            first = _solve(robot, joints, loads, solver, guess, samples, False, False, True)
-            if bool(first.stable) or not bool(moments_are_zero(loads)):
-                if throw:
-                    _raise_now(first, solver, robot, joints, loads)
-                return first
-        eq = _solve(robot, joints, loads, solver, guess, samples, False, ensure, True)
+        # three programs, so that what is compiled is shared: the search (and test) does not depend on
+        # `samples`, the descent is compiled (and run) only for configurations that need it and starts
+        # from the root found, and the small output program is the only one per `samples`
+        root = _eager_root(robot, joints, loads, solver, guess)
+        if ensure and not bool(_is_stable(root)) and bool(moments_are_zero(loads)):
+            root = _eager_descent(robot, joints, loads, solver, root)
+        eq = _eager_equilibrium(robot, joints, loads, root, samples, solver.num_steps, solver.integrator,
+                                solver.stability != "off")
         if throw:
             _raise_now(eq, solver, robot, joints, loads)
         return eq
-    return _solve(robot, joints, loads, solver, guess, samples, throw, ensure, False)
+    return _solve(robot, joints, loads, solver, guess, samples, throw, ensure)
 
 
 _FAILED = ("ctr.solve: the shooting (Newton) solve did not converge; try a warm start (guess=), "
@@ -340,9 +340,76 @@ def _raise_if_failed(eq: Equilibrium, solver: ShootingSolver) -> Equilibrium:
 
 
 @eqx.filter_jit
-def _solve(robot, joints, loads, solver, guess, samples, throw, stabilise, checked) -> Equilibrium:
-    return solve_traced(robot, joints, loads, solver, guess, samples, throw, stabilise=stabilise,
-                        checked=checked)[0]
+def _solve(robot, joints, loads, solver, guess, samples, throw, stabilise) -> Equilibrium:
+    return solve_traced(robot, joints, loads, solver, guess, samples, throw, stabilise=stabilise)[0]
+
+
+@eqx.filter_jit
+def _eager_root(robot, joints, loads, solver, guess) -> _Root:
+    """The search and the stability test of an eager `solve` (inputs checked already)."""
+    problem = jax.lax.stop_gradient(shooting_problem(robot, joints, loads, solver.num_steps))
+    return _first_root(problem, solver, _initial_unknowns(problem, guess, robot.num_tubes))[0]
+
+
+@eqx.filter_jit
+def _eager_descent(robot, joints, loads, solver, root: _Root) -> _Root:
+    """The stabilisation of an eager `solve` from the root its search found."""
+    problem = jax.lax.stop_gradient(shooting_problem(robot, joints, loads, solver.num_steps))
+    return _descend_to_stable(robot, joints, loads, problem, solver, root)
+
+
+@eqx.filter_jit
+def _eager_equilibrium(robot, joints, loads, root: _Root, samples, num_steps, integrator, tested) -> Equilibrium:
+    """The `Equilibrium` of an eager `solve` at its root (only the integration and the outputs)."""
+    return _equilibrium_at_root(shooting_problem(robot, joints, loads, num_steps), integrator, root, samples,
+                                tested)
+
+
+def _initial_unknowns(problem: ShootingProblem, guess, num_tubes: int) -> jax.Array:
+    """The scaled unknowns a search starts from: `guess` (N m, (N + 2,)) where it is finite, else the
+    default guess. `problem` carries no derivatives."""
+    default = rigid_guess(problem)
+    if guess is None:
+        return default
+    guess = jnp.asarray(guess, problem.grid.start.dtype)
+    if guess.shape != (num_tubes + 2,):
+        raise ValueError(f"guess: expected shape ({num_tubes + 2},), got {guess.shape}")
+    guess = jax.lax.stop_gradient(guess) / problem.moment_scale
+    return jnp.where(jnp.all(jnp.isfinite(guess)), guess, default)
+
+
+def _first_root(problem: ShootingProblem, solver: ShootingSolver, unknowns0, *, requested_method=None,
+                jacobian=None, step_cap=None, known_root=False):
+    """Stages 1 and the test of 2: the root (`_Root`) searched from `unknowns0`, or `unknowns0` itself
+    with `known_root`, and Broyden's final Jacobian (None unless `requested_method` is "broyden")."""
+    if known_root:
+        found, result, num_steps, final_jacobian = unknowns0, optx.RESULTS.successful, jnp.array(0), None
+    else:
+        search = _search(problem, solver, unknowns0, _root_options(jacobian, step_cap))
+        found, result, num_steps = search.value, search.result, search.stats["num_steps"]
+        final_jacobian = getattr(search.state, "jacobian", None)
+        if final_jacobian is None and requested_method == "broyden":
+            # a cold Newton search for Broyden settings: the exact Jacobian at its root lets Broyden
+            # continue from it (along a continuation line; removed from programs that do not use it)
+            final_jacobian = jax.jacfwd(lambda u: shooting_residual(u, (problem, solver.integrator)))(found)
+    converged = _converged(found, result, problem, solver)
+    root = _Root(unknowns=found, converged=converged, result=result, num_steps=num_steps,
+                 margin=_margin(found, converged, problem, solver), stabilised=jnp.array(False))
+    return root, final_jacobian
+
+
+def _equilibrium_at_root(problem: ShootingProblem, integrator, root: _Root, samples, tested: bool) -> Equilibrium:
+    """Stage 3 and the outputs: the root with the implicit function theorem's derivative (from
+    `problem`'s), the backbone integrated from it, sampled as `samples` says. `tested`: the
+    stability test ran (else `stable` is False)."""
+    unknowns = attach_implicit_derivative(root.unknowns, (problem, integrator), shooting_residual)
+    states = integrate_backbone(unknowns, problem, integrator)
+    residual = tip_residual(jax.tree_util.tree_map(lambda x: x[-1], states), problem)
+    stable = _is_stable(root) if tested else jnp.array(False)
+    return equilibrium_from_states(
+        states, problem, unknowns, residual, converged=root.converged, result=root.result,
+        num_steps=root.num_steps, stable=stable, margin=root.margin, stabilised=root.stabilised,
+        samples=samples)
 
 
 def solve_traced(robot, joints, loads, solver, guess, samples, throw, *, stabilise, jacobian=None, step_cap=None,
@@ -364,44 +431,13 @@ def solve_traced(robot, joints, loads, solver, guess, samples, throw, *, stabili
         solver = solver.for_cold_search()
     problem = shooting_problem(robot, joints, loads, solver.num_steps)
     fixed = jax.lax.stop_gradient(problem)  # the search sees no derivatives; stage 3 attaches them
-    dtype = problem.grid.start.dtype
-    num_unknowns = robot.num_tubes + 2
-    default = rigid_guess(fixed)
-    if guess is None:
-        unknowns0 = default
-    else:
-        guess = jnp.asarray(guess, dtype)
-        if guess.shape != (num_unknowns,):
-            raise ValueError(f"guess: expected shape ({num_unknowns},), got {guess.shape}")
-        guess = jax.lax.stop_gradient(guess) / fixed.moment_scale
-        unknowns0 = jnp.where(jnp.all(jnp.isfinite(guess)), guess, default)
-
-    if known_root:
-        found, result, num_steps, final_jacobian = unknowns0, optx.RESULTS.successful, jnp.array(0), None
-    else:
-        search = _search(fixed, solver, unknowns0, _root_options(jacobian, step_cap))
-        found, result, num_steps = search.value, search.result, search.stats["num_steps"]
-        final_jacobian = getattr(search.state, "jacobian", None)
-        if final_jacobian is None and requested_method == "broyden":
-            # a cold Newton search for Broyden settings: the exact Jacobian at its root lets Broyden
-            # continue from it (along a continuation line; removed from programs that do not use it)
-            final_jacobian = jax.jacfwd(lambda u: shooting_residual(u, (fixed, solver.integrator)))(found)
-    converged = _converged(found, result, fixed, solver)
-    root = _Root(unknowns=found, converged=converged, result=result, num_steps=num_steps,
-                 margin=_margin(found, converged, fixed, solver), stabilised=jnp.array(False))
+    root, final_jacobian = _first_root(fixed, solver, _initial_unknowns(fixed, guess, robot.num_tubes),
+                                       requested_method=requested_method, jacobian=jacobian, step_cap=step_cap,
+                                       known_root=known_root)
     if stabilise:
         root = _descend_to_stable(jax.lax.stop_gradient(robot), jax.lax.stop_gradient(joints),
                                   jax.lax.stop_gradient(loads), fixed, solver, root)
-
-    # derivatives: the implicit function theorem at the root (no iterations here)
-    unknowns = attach_implicit_derivative(root.unknowns, (problem, solver.integrator), shooting_residual)
-    states = integrate_backbone(unknowns, problem, solver.integrator)
-    residual = tip_residual(jax.tree_util.tree_map(lambda x: x[-1], states), problem)
-    stable = _is_stable(root) if solver.stability != "off" else jnp.array(False)
-    equilibrium = equilibrium_from_states(
-        states, problem, unknowns, residual, converged=root.converged, result=root.result,
-        num_steps=root.num_steps, stable=stable, margin=root.margin, stabilised=root.stabilised,
-        samples=samples)
+    equilibrium = _equilibrium_at_root(problem, solver.integrator, root, samples, solver.stability != "off")
     if throw:
         equilibrium = _raise_if_failed(equilibrium, solver)
     return equilibrium, final_jacobian
