@@ -1,5 +1,5 @@
 """`ctr.sweep` in a job of several processes (`jax.distributed.initialize()`, JAX's multi-controller
-runtime): processes started here on localhost, with one or two CPU devices each, Gloo collectives. Every process
+runtime): processes started here on localhost, with two CPU devices each, Gloo collectives. Every process
 calls the sweep with the same arguments; each solves the shards of its own devices and gets the whole
 result. Compared element by element with the single-process sweep of the same inputs, run here; a grid
 written in blocks by the processes (`sweep_grid(output=...)`) is compared with the in-memory grid."""
@@ -136,12 +136,13 @@ def single_process():
     return namespace["sweeps"](), namespace["grid"]()
 
 
-# 4 devices, 2 in each of 2 processes: the cold sweep and the grid (the continuation lines' and the inverse
-# problems' programs compile once, with one device per process). Two processes rather than four: every
-# process of a job compiles every program, and this machine has two cores
+# one job of 2 processes with 2 CPU devices each (4 devices): several processes and several devices per
+# process at once. Every process of a job compiles every program, and this machine has two cores, so
+# one job runs everything (cold sweep, continuation, inverse problems, grid blocks): a second job with one
+# device per process compiled the cold sweep and the grid again for no path of its own (measured alone:
+# 94 s for that job and 27 s for the second one, against 84 s for this one)
 @pytest.mark.parametrize(("num_processes", "local_devices", "labels"),
-                         [(2, 1, ("cold", "continuation", "inverse")), (2, 2, ("cold",))],
-                         ids=["2-processes", "2-processes-of-2-devices"])
+                         [(2, 2, ("cold", "continuation", "inverse"))], ids=["2-processes-of-2-devices"])
 def test_a_sweep_over_several_processes_equals_the_single_process_sweep(num_processes, local_devices, labels,
                                                                         single_process, tmp_path):
     outputs = _run_job(num_processes, tmp_path / "result", labels=labels, local_devices=local_devices)
