@@ -301,10 +301,10 @@ def solve(
         # three programs, so that what is compiled is shared: the search (and test) does not depend on
         # `samples`, the descent is compiled (and run) only for configurations that need it and starts
         # from the root found, and the small output program is the only one per `samples`
-        root = _eager_root(robot, joints, loads, solver, guess)
+        root = _solve_search(robot, joints, loads, solver, guess)
         if ensure and not bool(_is_stable(root)) and bool(moments_are_zero(loads)):
-            root = _eager_descent(robot, joints, loads, solver, root)
-        eq = _eager_equilibrium(robot, joints, loads, root, samples, solver.num_steps, solver.integrator,
+            root = _solve_descent(robot, joints, loads, solver, root)
+        eq = _solve_outputs(robot, joints, loads, root, samples, solver.num_steps, solver.integrator,
                                 solver.stability != "off")
         if throw:
             _raise_now(eq, solver, robot, joints, loads)
@@ -345,21 +345,21 @@ def _solve(robot, joints, loads, solver, guess, samples, throw, stabilise) -> Eq
 
 
 @eqx.filter_jit
-def _eager_root(robot, joints, loads, solver, guess) -> _Root:
+def _solve_search(robot, joints, loads, solver, guess) -> _Root:
     """The search and the stability test of an eager `solve` (inputs checked already)."""
     problem = jax.lax.stop_gradient(shooting_problem(robot, joints, loads, solver.num_steps))
     return _first_root(problem, solver, _initial_unknowns(problem, guess, robot.num_tubes))[0]
 
 
 @eqx.filter_jit
-def _eager_descent(robot, joints, loads, solver, root: _Root) -> _Root:
+def _solve_descent(robot, joints, loads, solver, root: _Root) -> _Root:
     """The stabilisation of an eager `solve` from the root its search found."""
     problem = jax.lax.stop_gradient(shooting_problem(robot, joints, loads, solver.num_steps))
     return _descend_to_stable(robot, joints, loads, problem, solver, root)
 
 
 @eqx.filter_jit
-def _eager_equilibrium(robot, joints, loads, root: _Root, samples, num_steps, integrator, tested) -> Equilibrium:
+def _solve_outputs(robot, joints, loads, root: _Root, samples, num_steps, integrator, tested) -> Equilibrium:
     """The `Equilibrium` of an eager `solve` at its root (only the integration and the outputs)."""
     return _equilibrium_at_root(shooting_problem(robot, joints, loads, num_steps), integrator, root, samples,
                                 tested)

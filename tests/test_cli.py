@@ -396,8 +396,8 @@ def test_the_command_line_keeps_its_compiled_programs(tmp_path):
     for run in runs:
         assert run.returncode == 0, run.stderr
     folder = tmp_path / "xdg" / "ctr_jax" / "jax"
-    # the solver's program is cached (no host callbacks in it), not only the small eager ones
-    assert any(path.name.startswith("jit__solve") for path in folder.iterdir()), sorted(folder.iterdir())
+    # the solver's search program is cached (no host callbacks in it), not only the small eager ones
+    assert any(path.name.startswith("jit__solve_search") for path in folder.iterdir()), sorted(folder.iterdir())
     assert json.loads(runs[1].stdout)["tip_position"] == json.loads(runs[0].stdout)["tip_position"]
 
     # CTR_JAX_CACHE_DIR moves the cache, CTR_JAX_CACHE_DIR=off turns it off
