@@ -305,7 +305,7 @@ def solve(
         if ensure and not bool(_is_stable(root)) and bool(moments_are_zero(loads)):
             root = _solve_descent(robot, joints, loads, solver, root)
         eq = _solve_outputs(robot, joints, loads, root, samples, solver.num_steps, solver.integrator,
-                                solver.stability != "off")
+                            solver.stability != "off")
         if throw:
             _raise_now(eq, solver, robot, joints, loads)
         return eq
