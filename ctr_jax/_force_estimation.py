@@ -162,8 +162,8 @@ def _trial_pose_jvp(primals, tangents):
     dw = tangents[0]
     _, ok, root, used = _search_root(trial.robot, trial.joints, trial.loads, wrench, trial.base_wrench, trial.guess,
                                      trial.solver)
-    position, rotation, d_position, d_rotation = wrench_derivatives(trial.robot, trial.joints, trial.loads, root, used,
-                                                                   trial.solver)
+    position, rotation, d_position, d_rotation = wrench_derivatives(trial.robot, trial.joints, trial.loads, root,
+                                                                    used, trial.solver)
     primal = jnp.where(ok, position, jnp.nan), jnp.where(ok, rotation, jnp.nan)
     if dw is None:
         return primal, jax.tree_util.tree_map(jnp.zeros_like, primal)

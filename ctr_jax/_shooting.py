@@ -304,8 +304,7 @@ def solve(
         root = _solve_search(robot, joints, loads, solver, guess)
         if ensure and not bool(_is_stable(root)) and bool(moments_are_zero(loads)):
             root = _solve_descent(robot, joints, loads, solver, root)
-        eq = _solve_outputs(robot, joints, loads, root, samples, solver.num_steps, solver.integrator,
-                            solver.stability != "off")
+        eq = _solve_outputs(robot, joints, loads, root, samples, solver.num_steps, solver.integrator)
         if throw:
             _raise_now(eq, solver, robot, joints, loads)
         return eq
@@ -359,10 +358,9 @@ def _solve_descent(robot, joints, loads, solver, root: _Root) -> _Root:
 
 
 @eqx.filter_jit
-def _solve_outputs(robot, joints, loads, root: _Root, samples, num_steps, integrator, tested) -> Equilibrium:
+def _solve_outputs(robot, joints, loads, root: _Root, samples, num_steps, integrator) -> Equilibrium:
     """The `Equilibrium` of an eager `solve` at its root (only the integration and the outputs)."""
-    return _equilibrium_at_root(shooting_problem(robot, joints, loads, num_steps), integrator, root, samples,
-                                tested)
+    return _equilibrium_at_root(shooting_problem(robot, joints, loads, num_steps), integrator, root, samples)
 
 
 def _initial_unknowns(problem: ShootingProblem, guess, num_tubes: int) -> jax.Array:
@@ -398,17 +396,16 @@ def _first_root(problem: ShootingProblem, solver: ShootingSolver, unknowns0, *, 
     return root, final_jacobian
 
 
-def _equilibrium_at_root(problem: ShootingProblem, integrator, root: _Root, samples, tested: bool) -> Equilibrium:
+def _equilibrium_at_root(problem: ShootingProblem, integrator, root: _Root, samples) -> Equilibrium:
     """Stage 3 and the outputs: the root with the implicit function theorem's derivative (from
-    `problem`'s), the backbone integrated from it, sampled as `samples` says. `tested`: the
-    stability test ran (else `stable` is False)."""
+    `problem`'s), the backbone integrated from it, sampled as `samples` says. `stable` is False where
+    the stability test did not run (`stability="off"`: the margin is NaN)."""
     unknowns = attach_implicit_derivative(root.unknowns, (problem, integrator), shooting_residual)
     states = integrate_backbone(unknowns, problem, integrator)
     residual = tip_residual(jax.tree_util.tree_map(lambda x: x[-1], states), problem)
-    stable = _is_stable(root) if tested else jnp.array(False)
     return equilibrium_from_states(
         states, problem, unknowns, residual, converged=root.converged, result=root.result,
-        num_steps=root.num_steps, stable=stable, margin=root.margin, stabilised=root.stabilised,
+        num_steps=root.num_steps, stable=_is_stable(root), margin=root.margin, stabilised=root.stabilised,
         samples=samples)
 
 
@@ -437,7 +434,7 @@ def solve_traced(robot, joints, loads, solver, guess, samples, throw, *, stabili
     if stabilise:
         root = _descend_to_stable(jax.lax.stop_gradient(robot), jax.lax.stop_gradient(joints),
                                   jax.lax.stop_gradient(loads), fixed, solver, root)
-    equilibrium = _equilibrium_at_root(problem, solver.integrator, root, samples, solver.stability != "off")
+    equilibrium = _equilibrium_at_root(problem, solver.integrator, root, samples)
     if throw:
         equilibrium = _raise_if_failed(equilibrium, solver)
     return equilibrium, final_jacobian

@@ -138,9 +138,9 @@ def single_process():
 
 # one job of 2 processes with 2 CPU devices each (4 devices): several processes and several devices per
 # process at once. Every process of a job compiles every program, and this machine has two cores, so
-# one job runs everything (cold sweep, continuation, inverse problems, grid blocks): a second job with one
-# device per process compiled the cold sweep and the grid again for no path of its own (measured alone:
-# 94 s for that job and 27 s for the second one, against 84 s for this one)
+# one job runs everything (cold sweep, continuation, inverse problems, grid blocks). Measured alone: the
+# former pair, a 2 x 1-device job with everything and a 2 x 2-device job repeating the cold sweep and the
+# grid, 94 + 27 s; this job 84 s
 @pytest.mark.parametrize(("num_processes", "local_devices", "labels"),
                          [(2, 2, ("cold", "continuation", "inverse"))], ids=["2-processes-of-2-devices"])
 def test_a_sweep_over_several_processes_equals_the_single_process_sweep(num_processes, local_devices, labels,
