@@ -167,18 +167,24 @@ class _Root(eqx.Module):
     stabilised: jax.Array
 
 
-def _converged(unknowns, result, problem, solver) -> jax.Array:
-    _, atol = solver.tolerances(unknowns.dtype)
-    residual = shooting_residual(unknowns, (problem, solver.integrator))
+def _tested_root(unknowns, result, num_steps, problem, solver, *, stabilised) -> _Root:
+    """The `_Root` at `unknowns` (the search's `result` and `num_steps`): converged (a successful
+    search whose boundary residual is small) and, unless stability is off, the conjugate-point
+    test's margin (NaN where not converged). The test's integration gives the residual too."""
+    if solver.stability == "off":
+        residual = shooting_residual(unknowns, (problem, solver.integrator))
+        margin = jnp.full((), jnp.nan, unknowns.dtype)
+    else:
+        _, margin, residual = conjugate_point_test(unknowns, problem, solver.integrator)
+    converged = _converged(residual, result, solver)
+    return _Root(unknowns=unknowns, converged=converged, result=result, num_steps=num_steps,
+                 margin=jnp.where(converged, margin, jnp.nan), stabilised=jnp.array(stabilised))
+
+
+def _converged(residual, result, solver) -> jax.Array:
+    _, atol = solver.tolerances(residual.dtype)
     return ((result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(residual))
             & (jnp.max(jnp.abs(residual)) <= _RESIDUAL_FACTOR * atol))
-
-
-def _margin(unknowns, converged, problem, solver) -> jax.Array:
-    if solver.stability == "off":
-        return jnp.full((), jnp.nan, unknowns.dtype)
-    margin = conjugate_point_test(unknowns, problem, solver.integrator)[1]
-    return jnp.where(converged, margin, jnp.nan)
 
 
 def _is_stable(root: _Root) -> jax.Array:
@@ -228,10 +234,9 @@ def _descend_to_stable(robot, joints, loads, problem, solver, root: _Root) -> _R
         guess = minimum.equilibrium.shooting_unknowns / problem.moment_scale
         guess = jnp.where(jnp.all(jnp.isfinite(guess)), guess, root.unknowns)
         polished = _search(problem, solver, guess, None)
-        converged = _converged(polished.value, polished.result, problem, solver)
-        new = _Root(unknowns=polished.value, converged=converged, result=polished.result,
-                    num_steps=root.num_steps + polished.stats["num_steps"],
-                    margin=_margin(polished.value, converged, problem, solver), stabilised=jnp.array(True))
+        new = _tested_root(polished.value, polished.result, root.num_steps + polished.stats["num_steps"],
+                           problem, solver, stabilised=True)
+        converged = new.converged
         better = _is_stable(new) | (converged & jnp.logical_not(root.converged))
         kept = jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), new, root)
         return kept, jnp.array(True)
@@ -390,10 +395,7 @@ def _first_root(problem: ShootingProblem, solver: ShootingSolver, unknowns0, *, 
             # a cold Newton search for Broyden settings: the exact Jacobian at its root lets Broyden
             # continue from it (along a continuation line; removed from programs that do not use it)
             final_jacobian = jax.jacfwd(lambda u: shooting_residual(u, (problem, solver.integrator)))(found)
-    converged = _converged(found, result, problem, solver)
-    root = _Root(unknowns=found, converged=converged, result=result, num_steps=num_steps,
-                 margin=_margin(found, converged, problem, solver), stabilised=jnp.array(False))
-    return root, final_jacobian
+    return _tested_root(found, result, num_steps, problem, solver, stabilised=False), final_jacobian
 
 
 def _equilibrium_at_root(problem: ShootingProblem, integrator, root: _Root, samples) -> Equilibrium:
@@ -444,8 +446,8 @@ def with_stability_test(eq: Equilibrium, robot, joints, loads, solver: ShootingS
     """`eq`, an equilibrium of this problem found without the stability test, with `stable` and
     `margin` from the conjugate-point test (on `solver`'s steps, whatever its `stability` says)."""
     problem = jax.lax.stop_gradient(shooting_problem(robot, joints, loads, solver.num_steps))
-    margin = _margin(eq.shooting_unknowns / problem.moment_scale, eq.converged, problem,
-                     dataclasses.replace(solver, stability="check"))
+    margin = conjugate_point_test(eq.shooting_unknowns / problem.moment_scale, problem, solver.integrator)[1]
+    margin = jnp.where(eq.converged, margin, jnp.nan)
     return eqx.tree_at(lambda e: (e.stable, e.margin), eq, (_stable(eq.converged, margin), margin))
 
 

@@ -29,15 +29,17 @@ from jaxtyping import Array, Bool, Float
 from ._equilibrium import Equilibrium
 from ._joints import Joints
 from ._loads import Loads
-from ._problem import ShootingProblem, integrate_backbone, shooting_problem
+from ._problem import ShootingProblem, integrate_backbone, shooting_problem, tip_residual
 from ._robot import Robot
 from ._rotation import quaternion_to_matrix
 from ._small_linalg import batched_det, batched_is_positive_definite
 
 
 def conjugate_point_test(unknowns, problem: ShootingProblem, integrator: diffrax.AbstractERK):
-    """det J(s) at s = 0 and after every step (M + 1,), and the margin, for the scaled shooting
-    unknowns `unknowns` of `problem` (no derivative flows through either).
+    """det J(s) at s = 0 and after every step (M + 1,), the margin, and the scaled boundary residual
+    (N + 2,) at the tip, for the scaled shooting unknowns `unknowns` of `problem` (no derivative flows
+    through any). The residual comes from the test's own integration of the backbone, so a caller that
+    needs both (is this root converged, is it stable) integrates once.
 
     The margin is min_{s > 0} det J(s), made negative (-|min det J|) where a second, sign-robust
     test finds a conjugate point: det J only changes sign at a conjugate point of odd multiplicity,
@@ -63,15 +65,15 @@ def conjugate_point_test(unknowns, problem: ShootingProblem, integrator: diffrax
         phi = 0.5 * jnp.stack([relative[:, 2, 1] - relative[:, 1, 2], relative[:, 0, 2] - relative[:, 2, 0],
                                relative[:, 1, 0] - relative[:, 0, 1]], axis=-1)
         angles = jnp.concatenate([phi[:, :2], states.tube_angles + phi[:, 2:]], axis=1)
-        return moments, angles
+        return (moments, angles), tip_residual(jax.tree_util.tree_map(lambda x: x[-1], states), problem)
 
-    moments, angles = jax.jacfwd(perturbations)(unknowns)  # (M + 1, N + 2, N + 2) each
+    (moments, angles), residual = jax.jacfwd(perturbations, has_aux=True)(unknowns)  # (M + 1, N + 2, N + 2) each
     determinant = batched_det(moments)
     crossing = jnp.einsum("pki,pkj->pij", angles[1:], moments[1:])
     symmetric = 0.5 * (crossing + jnp.swapaxes(crossing, 1, 2))
     positive = jnp.all(batched_is_positive_definite(symmetric))
     smallest = jnp.min(determinant[1:])
-    return determinant, jnp.where(positive, smallest, -jnp.abs(smallest))
+    return determinant, jnp.where(positive, smallest, -jnp.abs(smallest)), residual
 
 
 class Stability(eqx.Module):
@@ -113,7 +115,7 @@ def stability(
 @eqx.filter_jit
 def _stability(robot, joints, loads, solver, equilibrium) -> Stability:
     problem = shooting_problem(robot, joints, loads, solver.num_steps)
-    determinant, margin = conjugate_point_test(equilibrium.shooting_unknowns / problem.moment_scale, problem,
+    determinant, margin, _ = conjugate_point_test(equilibrium.shooting_unknowns / problem.moment_scale, problem,
                                                solver.integrator)
     return Stability(
         stable=equilibrium.converged & (margin > 0),
