@@ -37,6 +37,7 @@ from collections.abc import Callable
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
@@ -144,11 +145,25 @@ def _interval_data(robot: Robot, joints: Joints, loads: Loads, arc_length) -> _I
     middle = 0.5 * (arc_length[1:] + arc_length[:-1])
     ends = distal_ends(robot, joints)
     present = (middle[:, None] < ends[None, :]).astype(arc_length.dtype)
-    segment = jnp.searchsorted(breakpoints(robot, joints, loads), middle, side="right") - 1
+    segment = jnp.searchsorted(breakpoints(robot, joints, loads), middle, side="right", method="compare_all") - 1
     return _IntervalData(size=arc_length[1:] - arc_length[:-1], present=present,
                          precurvature=precurvatures_at(robot, joints, middle),
                          force_rate=distributed_force_rate(loads, present), segment=segment)
 
+
+
+def _interpolate(points, nodes, values):
+    """`values` (K, 3) at the nodes `nodes` (K,) linearly interpolated to `points` (P,): `jnp.interp`
+    per column (the same arithmetic, constant beyond the ends), with the interval found by comparing
+    all pairs (few points and nodes) instead of `jnp.searchsorted`'s loop."""
+    i = jnp.clip(jnp.searchsorted(nodes, points, side="right", method="compare_all"), 1, nodes.shape[0] - 1)
+    df = values[i] - values[i - 1]
+    dx = (nodes[i] - nodes[i - 1])[:, None]
+    delta = (points - nodes[i - 1])[:, None]
+    dx0 = jnp.abs(dx) <= np.spacing(np.finfo(nodes.dtype).eps)
+    f = jnp.where(dx0, values[i - 1], values[i - 1] + (delta / jnp.where(dx0, 1, dx)) * df)
+    f = jnp.where((points < nodes[0])[:, None], values[0], f)
+    return jnp.where((points > nodes[-1])[:, None], values[-1], f)
 
 def _composite_weights(local, count):
     """Quadrature weights (in units of the step) of a segment of `count` equal intervals.
@@ -271,8 +286,7 @@ def _potential_energy(robot: Robot, joints: Joints, loads: Loads, eq: Equilibriu
     weight_left, weight_right = _composite_weights(local, counts[data.segment])
     integral = jnp.sum(data.size * (weight_left * left + weight_right * right))
 
-    point_positions = jax.vmap(lambda column: jnp.interp(loads.point_force_positions, s, column),
-                               in_axes=1, out_axes=1)(positions)
+    point_positions = _interpolate(loads.point_force_positions, s, positions)
     work = jnp.dot(loads.tip_force, positions[-1]) + jnp.sum(loads.point_forces * point_positions)
     behind = (_behind_base_bending_energy(robot, joints)
               + _transmission_energy(robot, joints, theta[0]))
@@ -398,8 +412,7 @@ def _discrete_energy(y, problem: _Discretisation) -> Float[Array, ""]:
     # torsion of every tube element (present or not; absent ones are the inert terms)
     elastic = elastic + jnp.sum(grid.size[:, None] * 0.5 * robot.torsional_stiffness * shape.torsion**2)
     transmission = jnp.sum(0.5 * robot.torsional_stiffness * shape.base_offset**2) / problem.length
-    point_positions = jax.vmap(lambda column: jnp.interp(loads.point_force_positions, shape.nodes, column),
-                               in_axes=1, out_axes=1)(shape.positions)
+    point_positions = _interpolate(loads.point_force_positions, shape.nodes, shape.positions)
     work = (jnp.dot(loads.tip_force, shape.positions[-1]) + jnp.sum(loads.point_forces * point_positions)
             + jnp.sum(grid.force_rate * shape.position_integrals))
     return elastic + transmission + problem.constant_energy - work
@@ -452,7 +465,7 @@ def _project(eq: Equilibrium, problem: _Discretisation):
         moment[:-1], eq.tube_angles[:-1], data.present, data.precurvature)
 
     def locate(points):
-        index = jnp.clip(jnp.searchsorted(s, points, side="right") - 1, 0, s.shape[0] - 2)
+        index = jnp.clip(jnp.searchsorted(s, points, side="right", method="compare_all") - 1, 0, s.shape[0] - 2)
         return index, (points - s[index]) / data.size[index]
 
     middle = grid.start + 0.5 * grid.size

@@ -77,7 +77,25 @@ def breakpoints(robot: Robot, joints: Joints, loads: Loads) -> Float[Array, " B"
         points.append(jnp.clip(joints.translation[i] + tube.section_starts[1:], 0.0, tip))
     points.append(jnp.clip(ends, 0.0, tip))
     points.append(jnp.clip(loads.point_force_positions, 0.0, tip))
-    return jnp.sort(jnp.concatenate(points))
+    return _sort_few(jnp.concatenate(points))
+
+
+# A robot has a handful of breakpoints and segments, so the sorting and searching below compare all
+# pairs: a few elementwise operations that XLA fuses, where `jnp.sort`, `jnp.argsort` and the default
+# `jnp.searchsorted` are loops (and batched while loops under `jax.vmap`). The results are the same.
+
+def _stable_rank(values: Float[Array, " G"]) -> Int[Array, " G"]:
+    """Each element's position in a stable ascending sort of `values` (`argsort(argsort(values))`)."""
+    index = jnp.arange(values.shape[0])
+    before = (values[None, :] < values[:, None]) | ((values[None, :] == values[:, None])
+                                                    & (index[None, :] < index[:, None]))
+    return jnp.sum(before, axis=1)
+
+
+def _sort_few(values: Float[Array, " G"]) -> Float[Array, " G"]:
+    """`values` in ascending order (derivatives follow the elements)."""
+    rank = _stable_rank(values)
+    return jnp.sum(jnp.where(rank[None, :] == jnp.arange(values.shape[0])[:, None], values[None, :], 0.0), axis=1)
 
 
 def _allocate_steps(lengths: Float[Array, " G"], num_steps: int) -> Int[Array, " G"]:
@@ -97,7 +115,7 @@ def _allocate_steps(lengths: Float[Array, " G"], num_steps: int) -> Int[Array, "
     deficit = spare - jnp.sum(floor.astype(jnp.int32))
     golden = 0.6180339887498949
     bias = 0.1 * ((jnp.arange(lengths.shape[0]) + 1) * golden % 1.0)
-    rank = jnp.argsort(jnp.argsort(-(share - floor + bias)))
+    rank = _stable_rank(-(share - floor + bias))
     return positive + floor.astype(jnp.int32) + (rank < deficit).astype(jnp.int32)
 
 
@@ -123,7 +141,7 @@ def precurvatures_at(robot: Robot, joints: Joints, arc_length: Float[Array, " G"
     precurvature = []
     for i, tube in enumerate(robot.tubes):
         local = arc_length - joints.translation[i]
-        section = jnp.clip(jnp.searchsorted(tube.section_starts, local, side="right") - 1,
+        section = jnp.clip(jnp.searchsorted(tube.section_starts, local, side="right", method="compare_all") - 1,
                            0, tube.section_starts.shape[0] - 1)
         precurvature.append(tube.section_curvatures[section])
     return jnp.stack(precurvature, axis=1)
@@ -165,7 +183,7 @@ def step_grid(robot: Robot, joints: Joints, loads: Loads, num_steps: int) -> Ste
     counts = _allocate_steps(lengths, num_steps)
     first_step = jnp.cumsum(counts) - counts
     step = jnp.arange(num_steps)
-    segment = jnp.clip(jnp.searchsorted(jnp.cumsum(counts), step, side="right"), 0,
+    segment = jnp.clip(jnp.searchsorted(jnp.cumsum(counts), step, side="right", method="compare_all"), 0,
                        num_segments - 1)
     local_index = step - first_step[segment]
     size = lengths[segment] / jnp.maximum(counts[segment], 1).astype(dtype)
