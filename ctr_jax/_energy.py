@@ -151,7 +151,6 @@ def _interval_data(robot: Robot, joints: Joints, loads: Loads, arc_length) -> _I
                          force_rate=distributed_force_rate(loads, present), segment=segment)
 
 
-
 def _interpolate(points, nodes, values):
     """`values` (K, 3) at the nodes `nodes` (K,) linearly interpolated to `points` (P,): `jnp.interp`
     per column (the same arithmetic, constant beyond the ends), with the interval found by comparing
@@ -164,6 +163,7 @@ def _interpolate(points, nodes, values):
     f = jnp.where(dx0, values[i - 1], values[i - 1] + (delta / jnp.where(dx0, 1, dx)) * df)
     f = jnp.where((points < nodes[0])[:, None], values[0], f)
     return jnp.where((points > nodes[-1])[:, None], values[-1], f)
+
 
 def _composite_weights(local, count):
     """Quadrature weights (in units of the step) of a segment of `count` equal intervals.

@@ -84,6 +84,7 @@ def breakpoints(robot: Robot, joints: Joints, loads: Loads) -> Float[Array, " B"
 # pairs: a few elementwise operations that XLA fuses, where `jnp.sort`, `jnp.argsort` and the default
 # `jnp.searchsorted` are loops (and batched while loops under `jax.vmap`). The results are the same.
 
+
 def _stable_rank(values: Float[Array, " G"]) -> Int[Array, " G"]:
     """Each element's position in a stable ascending sort of `values` (`argsort(argsort(values))`)."""
     index = jnp.arange(values.shape[0])
