@@ -176,15 +176,11 @@ def _tested_root(unknowns, result, num_steps, problem, solver, *, stabilised) ->
         margin = jnp.full((), jnp.nan, unknowns.dtype)
     else:
         _, margin, residual = conjugate_point_test(unknowns, problem, solver.integrator)
-    converged = _converged(residual, result, solver)
+    _, atol = solver.tolerances(residual.dtype)
+    converged = ((result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(residual))
+                 & (jnp.max(jnp.abs(residual)) <= _RESIDUAL_FACTOR * atol))
     return _Root(unknowns=unknowns, converged=converged, result=result, num_steps=num_steps,
                  margin=jnp.where(converged, margin, jnp.nan), stabilised=jnp.array(stabilised))
-
-
-def _converged(residual, result, solver) -> jax.Array:
-    _, atol = solver.tolerances(residual.dtype)
-    return ((result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(residual))
-            & (jnp.max(jnp.abs(residual)) <= _RESIDUAL_FACTOR * atol))
 
 
 def _is_stable(root: _Root) -> jax.Array:
@@ -236,8 +232,7 @@ def _descend_to_stable(robot, joints, loads, problem, solver, root: _Root) -> _R
         polished = _search(problem, solver, guess, None)
         new = _tested_root(polished.value, polished.result, root.num_steps + polished.stats["num_steps"],
                            problem, solver, stabilised=True)
-        converged = new.converged
-        better = _is_stable(new) | (converged & jnp.logical_not(root.converged))
+        better = _is_stable(new) | (new.converged & jnp.logical_not(root.converged))
         kept = jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), new, root)
         return kept, jnp.array(True)
 
