@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import optimistix as optx
 
 from . import _small_linalg as small_linalg
-from ._problem import TipPartials, rigid_guess, shooting_residual, tip_partials
+from ._problem import ShootingProblem, TipPartials, residual_is_small, rigid_guess, shooting_residual, tip_partials
 
 
 class ControlRoot(eqx.Module):
@@ -33,6 +33,7 @@ class ControlRoot(eqx.Module):
     - `partials`: the `TipPartials` at `unknowns` (residual, tip state and pose, partial derivatives).
     - `converged`: the Newton step from `unknowns` is below the tolerance and the scaled boundary
       residual below `residual_limit`; `num_steps`: passes made.
+    - `problem`: `problem_of(parameters)`, without derivatives.
     """
 
     unknowns: jax.Array
@@ -40,6 +41,7 @@ class ControlRoot(eqx.Module):
     converged: jax.Array
     result: optx.RESULTS
     num_steps: jax.Array
+    problem: ShootingProblem
 
 
 def solve_with_tip_partials(problem_of, parameters, guess, solver, residual_limit, along=None) -> ControlRoot:
@@ -93,10 +95,9 @@ def solve_with_tip_partials(problem_of, parameters, guess, solver, residual_limi
     # carry: the iterate evaluated last and its partials, passes, stop flags, the next iterate
     unknowns, partials, num_steps, small, finite, _ = jax.lax.while_loop(
         not_done, body, (start, blank, jnp.array(1), jnp.array(False), finite, start))
-    residual = partials.residual
-    converged = small & finite & jnp.all(jnp.isfinite(residual)) & (jnp.max(jnp.abs(residual)) <= residual_limit)
+    converged = small & finite & residual_is_small(partials.residual, residual_limit)
     result = optx.RESULTS.where(
         small, optx.RESULTS.successful,
         optx.RESULTS.where(finite, optx.RESULTS.nonlinear_max_steps_reached, optx.RESULTS.nonlinear_divergence))
     return ControlRoot(unknowns=unknowns, partials=partials, converged=converged, result=result,
-                       num_steps=num_steps)
+                       num_steps=num_steps, problem=problem)

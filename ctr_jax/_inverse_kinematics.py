@@ -47,6 +47,7 @@ from ._problem import (
     equilibrium_from_states,
     implicit_tip_derivatives,
     initial_state,
+    is_stable,
     shooting_problem,
     tip_partials,
 )
@@ -730,10 +731,10 @@ def _control_solve(robot: Robot, joints: Joints, loads: Loads, guess, solver: Sh
         return shooting_problem(robot, Joints(x[:n], x[n:]), loads, solver.num_steps)
 
     q = jnp.concatenate([joints.translation, joints.rotation])
-    problem = jax.lax.stop_gradient(problem_of(q))
     # the conjugate-point test from the Jacobi fields that the accepted iterate's pass carries anyway
     along = None if solver.stability == "off" else jacobi_samples
     root = solve_with_tip_partials(problem_of, q, guess, solver, boundary_residual_limit(solver, q.dtype), along)
+    problem = root.problem
     if along is None:
         margin = jnp.full((), jnp.nan, q.dtype)
     else:
@@ -752,12 +753,13 @@ def _control_solve(robot: Robot, joints: Joints, loads: Loads, guess, solver: Sh
             unknowns = jnp.where(jnp.all(jnp.isfinite(found.shooting_unknowns)), found.shooting_unknowns, 0.0)
             partials = tip_partials(unknowns, q, problem_of, solver.integrator, along)
             new = ControlRoot(unknowns=unknowns, partials=partials, converged=found.converged, result=found.result,
-                              num_steps=root.num_steps + found.num_newton_steps.astype(root.num_steps.dtype))
+                              num_steps=root.num_steps + found.num_newton_steps.astype(root.num_steps.dtype),
+                              problem=root.problem)
             return new, found.margin, found.stabilised, q, loads, jnp.array(True)
 
         def needed(carry):
             root, margin, _, _, _, tried = carry
-            return jnp.logical_not(tried) & jnp.logical_not(root.converged & (margin > 0))
+            return jnp.logical_not(tried) & jnp.logical_not(is_stable(root.converged, margin))
 
         root, margin, stabilised, *_ = jax.lax.while_loop(
             needed, stabilise, (root, margin, stabilised, q, loads, jnp.array(False)))
@@ -766,7 +768,7 @@ def _control_solve(robot: Robot, joints: Joints, loads: Loads, guess, solver: Sh
     base = initial_state(scaled, problem)
     states = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), base, root.partials.tip)
     eq = equilibrium_from_states(states, problem, scaled, root.partials.residual, converged=root.converged,
-                                 result=root.result, num_steps=root.num_steps, stable=root.converged & (margin > 0),
+                                 result=root.result, num_steps=root.num_steps, stable=is_stable(root.converged, margin),
                                  margin=margin, stabilised=stabilised, samples="tip")
     return eq, d_position, d_rotation
 

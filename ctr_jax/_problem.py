@@ -82,6 +82,17 @@ def tip_residual(tip: RodState, problem: ShootingProblem):
     return residual / problem.moment_scale
 
 
+def residual_is_small(residual, limit) -> jax.Array:
+    """Whether the scaled boundary `residual` is finite with no component above `limit` (a converged root's
+    last test)."""
+    return jnp.all(jnp.isfinite(residual)) & (jnp.max(jnp.abs(residual)) <= limit)
+
+
+def is_stable(converged, margin) -> jax.Array:
+    """The stability verdict of a root: converged, with a finite, positive conjugate-point margin."""
+    return converged & jnp.isfinite(margin) & (margin > 0)
+
+
 def shooting_residual(unknowns, args):
     """The residual as optimistix wants it: `args = (ShootingProblem, integrator)`."""
     problem, integrator = args
@@ -220,7 +231,8 @@ def tip_partials(shooting_unknowns, parameters, problem_of, integrator: diffrax.
         tip = states if along is None else jax.tree_util.tree_map(lambda x: x[-1], states)
         pose = (tip.position, _material_frame(quaternion_to_matrix(tip.quaternion), tip.tube_angles))
         extra = None if along is None else along(states, problem)
-        return (tip_residual(tip, problem), pose, extra), (tip_residual(tip, problem), tip, pose)
+        residual = tip_residual(tip, problem)
+        return (residual, pose, extra), (residual, tip, pose)
 
     z = jnp.concatenate([shooting_unknowns, jnp.asarray(parameters, shooting_unknowns.dtype)])
     (d_residual, (d_position, d_rotation), d_along), (residual, tip, (position, rotation)) = jax.jacfwd(

@@ -38,6 +38,8 @@ from ._problem import (
     ShootingProblem,
     equilibrium_from_states,
     integrate_backbone,
+    is_stable,
+    residual_is_small,
     rigid_guess,
     scale_loads,
     shooting_problem,
@@ -178,7 +180,7 @@ def _tested_root(unknowns, result, num_steps, problem, solver, *, stabilised) ->
         margin = jnp.full((), jnp.nan, unknowns.dtype)
     else:
         _, margin, residual = conjugate_point_test(unknowns, problem, solver.integrator)
-        converged = converged & _residual_is_small(residual, boundary_residual_limit(solver, residual.dtype))
+        converged = converged & residual_is_small(residual, boundary_residual_limit(solver, residual.dtype))
     return _Root(unknowns=unknowns, converged=converged, result=result, num_steps=num_steps,
                  margin=jnp.where(converged, margin, jnp.nan), stabilised=jnp.array(stabilised))
 
@@ -188,16 +190,8 @@ def boundary_residual_limit(solver: ShootingSolver, dtype) -> float:
     return _RESIDUAL_FACTOR * solver.tolerances(dtype)[1]
 
 
-def _residual_is_small(residual, limit) -> jax.Array:
-    return jnp.all(jnp.isfinite(residual)) & (jnp.max(jnp.abs(residual)) <= limit)
-
-
 def _is_stable(root: _Root) -> jax.Array:
-    return _stable(root.converged, root.margin)
-
-
-def _stable(converged, margin) -> jax.Array:
-    return converged & jnp.isfinite(margin) & (margin > 0)
+    return is_stable(root.converged, root.margin)
 
 
 def _search(problem, solver, unknowns0, options):
@@ -417,7 +411,7 @@ def _equilibrium_at_root(problem: ShootingProblem, integrator, root: _Root, samp
     residual = tip_residual(jax.tree_util.tree_map(lambda x: x[-1], states), problem)
     converged = root.converged
     if residual_limit is not None:
-        converged = converged & _residual_is_small(jax.lax.stop_gradient(residual), residual_limit)
+        converged = converged & residual_is_small(jax.lax.stop_gradient(residual), residual_limit)
     return equilibrium_from_states(
         states, problem, unknowns, residual, converged=converged, result=root.result,
         num_steps=root.num_steps, stable=_is_stable(root), margin=root.margin, stabilised=root.stabilised,
@@ -462,7 +456,7 @@ def with_stability_test(eq: Equilibrium, robot, joints, loads, solver: ShootingS
     problem = jax.lax.stop_gradient(shooting_problem(robot, joints, loads, solver.num_steps))
     margin = conjugate_point_test(eq.shooting_unknowns / problem.moment_scale, problem, solver.integrator)[1]
     margin = jnp.where(eq.converged, margin, jnp.nan)
-    return eqx.tree_at(lambda e: (e.stable, e.margin), eq, (_stable(eq.converged, margin), margin))
+    return eqx.tree_at(lambda e: (e.stable, e.margin), eq, (is_stable(eq.converged, margin), margin))
 
 
 def _root_options(jacobian, step_cap) -> dict | None:

@@ -29,7 +29,7 @@ from jaxtyping import Array, Bool, Float
 from ._equilibrium import Equilibrium
 from ._joints import Joints
 from ._loads import Loads
-from ._problem import ShootingProblem, integrate_backbone, shooting_problem, tip_residual
+from ._problem import ShootingProblem, integrate_backbone, is_stable, shooting_problem, tip_residual
 from ._robot import Robot
 from ._rotation import quaternion_to_matrix
 from ._small_linalg import batched_det, batched_is_positive_definite
@@ -131,7 +131,7 @@ def _stability(robot, joints, loads, solver, equilibrium) -> Stability:
     determinant, margin, _ = conjugate_point_test(equilibrium.shooting_unknowns / problem.moment_scale, problem,
                                                solver.integrator)
     return Stability(
-        stable=equilibrium.converged & (margin > 0),
+        stable=is_stable(equilibrium.converged, margin),
         margin=margin,
         arc_length=jnp.concatenate([problem.grid.start[:1], problem.grid.start + problem.grid.size]),
         determinant=determinant,
