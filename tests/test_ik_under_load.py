@@ -10,7 +10,7 @@ import ctr_jax as ctr
 from ctr_jax._joint_limits import feasible_joints
 from helpers import as_joints, random_feasible, three_tube_robot
 
-SOLVER = ctr.ShootingSolver(num_steps=32)
+SOLVER = ctr.ShootingSolver(num_steps=16)
 TOLERANCE = 1e-6  # m: the IK's default position tolerance
 
 
