@@ -744,12 +744,15 @@ def _control_solve(robot: Robot, joints: Joints, loads: Loads, guess, solver: Sh
     stabilised = jnp.array(False)
     if solver.stability == "ensure":
         def stabilise(carry):
-            # everything from the carry, not the closure: what depends on nothing the loop carries is
-            # loop-invariant, and XLA hoists it out of the loop (it would run on every call)
             root, _, _, q, loads, _ = carry
+            # XLA hoists what depends only on values the loop does not change (the robot, the joints, the
+            # loads: the descent's setup, ~200 kernels) out of the loop, so it ran on every call, also when
+            # the loop does not run (~200 us); the barrier ties them to the iterate, which the loop changes
+            arrays, static = eqx.partition(robot, eqx.is_array)
+            root, arrays, q, loads = jax.lax.optimization_barrier((root, arrays, q, loads))
             joints = Joints(q[:n], q[n:])
-            found = solve_traced(robot, joints, loads, solver, root.unknowns, "tip", False, stabilise=True,
-                                 checked=True)[0]
+            found = solve_traced(eqx.combine(arrays, static), joints, loads, solver, root.unknowns, "tip", False,
+                                 stabilise=True, checked=True)[0]
             unknowns = jnp.where(jnp.all(jnp.isfinite(found.shooting_unknowns)), found.shooting_unknowns, 0.0)
             partials = tip_partials(unknowns, q, problem_of, solver.integrator, along)
             new = ControlRoot(unknowns=unknowns, partials=partials, converged=found.converged, result=found.result,
