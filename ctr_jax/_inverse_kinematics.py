@@ -746,8 +746,8 @@ def _control_solve(robot: Robot, joints: Joints, loads: Loads, guess, solver: Sh
         def stabilise(carry):
             root, _, _, q, loads, _ = carry
             # XLA hoists what depends only on values the loop does not change (the robot, the joints, the
-            # loads: the descent's setup, ~200 kernels) out of the loop, so it ran on every call, also when
-            # the loop does not run (~200 us); the barrier ties them to the iterate, which the loop changes
+            # loads: the descent's setup, ~100 kernels in an XLA profile) out of the loop, where it runs on
+            # every call, also when the loop does not; the barrier ties them to the iterate, which changes
             arrays, static = eqx.partition(robot, eqx.is_array)
             root, arrays, q, loads = jax.lax.optimization_barrier((root, arrays, q, loads))
             joints = Joints(q[:n], q[n:])
