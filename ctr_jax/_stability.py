@@ -31,7 +31,7 @@ from ._joints import Joints
 from ._loads import Loads
 from ._problem import ShootingProblem, integrate_backbone, is_stable, shooting_problem, tip_residual
 from ._robot import Robot
-from ._rotation import quaternion_to_matrix
+from ._rotation import quaternion_to_matrix, skew_vee
 from ._small_linalg import batched_det, batched_is_positive_definite
 
 
@@ -72,8 +72,7 @@ def jacobi_samples(states, problem: ShootingProblem):
     moments = jnp.concatenate([bending, states.torsional_moments], axis=1) / problem.moment_scale
     # rotation perturbation in the (unperturbed) Bishop frame: R = R0 (I + hat(phi)) to first order
     relative = jnp.einsum("pji,pjk->pik", jax.lax.stop_gradient(rotations), rotations)
-    phi = 0.5 * jnp.stack([relative[:, 2, 1] - relative[:, 1, 2], relative[:, 0, 2] - relative[:, 2, 0],
-                           relative[:, 1, 0] - relative[:, 0, 1]], axis=-1)
+    phi = skew_vee(jnp.moveaxis(relative, 0, -1)).T
     angles = jnp.concatenate([phi[:, :2], states.tube_angles + phi[:, 2:]], axis=1)
     return moments, angles
 
