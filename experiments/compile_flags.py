@@ -5,11 +5,13 @@ Programs: a 3-tube robot (`--tubes 2`: the paper's Table 1 robot) under a 1 N ti
 of `ctr.solve(..., samples="tip")` with `stability="check"` (one solve), `stability="ensure"` (one
 solve with the energy descent compiled in) and `stability="check"` vmapped over 256 base rotations.
 Each program in a fresh process (no caches), with the default XLA flags, with
-`--xla_cpu_use_fusion_emitters=false`, and with that plus `--xla_backend_optimization_level` 1 and 0;
+`--xla_cpu_use_fusion_emitters=false`, with that plus `--xla_backend_optimization_level` 1 and 0, and
+with level 0 and `--xla_cpu_parallel_codegen_split_count=1` (no parallel LLVM code generation);
 trace + lower, compile and the steady-state run time (minimum of 5 calls, outputs blocked) are
 printed separately.
 
     python experiments/compile_flags.py [--programs check ensure check_vmap] [--tubes 3]
+    taskset -c 0 python experiments/compile_flags.py    # one core, as each of the test suite's two workers
 """
 
 from __future__ import annotations
@@ -25,7 +27,11 @@ FLAGS = {"default": "", "no fusion emitters": _NO_FUSION,
          # LLVM's optimisation level of XLA's CPU backend (default 3): a test suite whose time is
          # compilation might trade run time for it
          "+ backend opt 1": _NO_FUSION + " --xla_backend_optimization_level=1",
-         "+ backend opt 0": _NO_FUSION + " --xla_backend_optimization_level=0"}
+         "+ backend opt 0": _NO_FUSION + " --xla_backend_optimization_level=0",
+         # XLA splits the LLVM module into this many parts compiled on a thread pool (default: one per
+         # core); where every core is busy compiling anyway (pytest-xdist workers), splitting is overhead
+         "+ codegen split 1": (_NO_FUSION + " --xla_backend_optimization_level=0"
+                               " --xla_cpu_parallel_codegen_split_count=1")}
 
 
 def measure(program: str, num_tubes: int) -> str:

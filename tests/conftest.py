@@ -5,10 +5,12 @@ import pathlib
 # compilation: XLA's CPU fusion emitters off (1.2x-2x faster compiles, runs as fast or faster) and LLVM's
 # optimisation level 0 (the 3-tube solve compiles in 16 s instead of 27 s; a vmapped program runs up to
 # 5x slower). experiments/compile_flags.py measures both; on two test files the wall went 409 -> 251 s.
-# Tests only: the library leaves XLA's defaults to its users. Set before JAX starts its CPU backend,
-# inherited by the subprocess tests.
+# And no parallel LLVM code generation: the two pytest-xdist workers keep both cores busy, where splitting
+# the module is overhead (one core: the stabilising solve's compile 9.7 -> 8.4 s). Tests only: the library
+# leaves XLA's defaults to its users. Set before JAX starts its CPU backend, inherited by the subprocess tests.
 os.environ["XLA_FLAGS"] = (
     os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false --xla_backend_optimization_level=0"
+    " --xla_cpu_parallel_codegen_split_count=1"
 ).strip()
 
 import jax  # noqa: E402
