@@ -168,6 +168,10 @@ class _Root(eqx.Module):
     margin: jax.Array
     stabilised: jax.Array
 
+    @property
+    def stable(self) -> jax.Array:
+        return is_stable(self.converged, self.margin)
+
 
 def _tested_root(unknowns, result, num_steps, problem, solver, *, stabilised) -> _Root:
     """The `_Root` at `unknowns` (the search's `result` and `num_steps`): converged (a successful
@@ -188,10 +192,6 @@ def _tested_root(unknowns, result, num_steps, problem, solver, *, stabilised) ->
 def boundary_residual_limit(solver: ShootingSolver, dtype) -> float:
     """The largest scaled boundary residual of a converged root: `_RESIDUAL_FACTOR` atol."""
     return _RESIDUAL_FACTOR * solver.tolerances(dtype)[1]
-
-
-def _is_stable(root: _Root) -> jax.Array:
-    return is_stable(root.converged, root.margin)
 
 
 def _search(problem, solver, unknowns0, options):
@@ -235,13 +235,13 @@ def _descend_to_stable(robot, joints, loads, problem, solver, root: _Root) -> _R
         polished = _search(problem, solver, guess, None)
         new = _tested_root(polished.value, polished.result, root.num_steps + polished.stats["num_steps"],
                            problem, solver, stabilised=True)
-        better = _is_stable(new) | (new.converged & jnp.logical_not(root.converged))
+        better = new.stable | (new.converged & jnp.logical_not(root.converged))
         kept = jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), new, root)
         return kept, jnp.array(True)
 
     def needed(carry):
         root, tried = carry
-        return jnp.logical_not(tried) & jnp.logical_not(_is_stable(root)) & moments_are_zero(loads)
+        return jnp.logical_not(tried) & jnp.logical_not(root.stable) & moments_are_zero(loads)
 
     return jax.lax.while_loop(needed, descend, (root, jnp.array(False)))[0]
 
@@ -305,7 +305,7 @@ def solve(
         # `samples`, the descent is compiled (and run) only for configurations that need it and starts
         # from the root found, and the small output program is the only one per `samples`
         root = _solve_search(robot, joints, loads, solver, guess)
-        if ensure and not bool(_is_stable(root)) and bool(moments_are_zero(loads)):
+        if ensure and not bool(root.stable) and bool(moments_are_zero(loads)):
             root = _solve_descent(robot, joints, loads, solver, root)
         limit = None if solver.stability != "off" else jnp.asarray(boundary_residual_limit(solver, root.unknowns.dtype))
         eq = _solve_outputs(robot, joints, loads, root, samples, solver.num_steps, solver.integrator, limit)
@@ -414,7 +414,7 @@ def _equilibrium_at_root(problem: ShootingProblem, integrator, root: _Root, samp
         converged = converged & residual_is_small(jax.lax.stop_gradient(residual), residual_limit)
     return equilibrium_from_states(
         states, problem, unknowns, residual, converged=converged, result=root.result,
-        num_steps=root.num_steps, stable=_is_stable(root), margin=root.margin, stabilised=root.stabilised,
+        num_steps=root.num_steps, stable=root.stable, margin=root.margin, stabilised=root.stabilised,
         samples=samples)
 
 
