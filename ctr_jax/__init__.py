@@ -27,6 +27,7 @@ from ._inverse_kinematics import SeedTable as SeedTable
 from ._inverse_kinematics import ik_seed_table as ik_seed_table
 from ._inverse_kinematics import ik_step as ik_step
 from ._inverse_kinematics import inverse_kinematics as inverse_kinematics
+from ._inverse_kinematics import solve_with_jacobian as solve_with_jacobian
 from ._joint_limits import JointLimits as JointLimits
 from ._joints import Joints as Joints
 from ._joints import UnitWarning as UnitWarning

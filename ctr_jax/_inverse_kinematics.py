@@ -716,6 +716,38 @@ class IKStep(eqx.Module):
     orientation_error: Float[Array, ""]
 
 
+def solve_with_jacobian(
+    robot: Robot,
+    joints: Joints,
+    loads: Loads | None = None,
+    *,
+    guess: Equilibrium | Array | None = None,
+    solver: ShootingSolver = ShootingSolver(),
+) -> tuple[Equilibrium, Float[Array, "6 2N"]]:
+    """The equilibrium at `joints` and its tip Jacobian, warm from `guess`, for control loops with their
+    own control law: the solve of `ctr.ik_step` without its step.
+
+    **Returns:** `(equilibrium, jacobian)`: the `Equilibrium` (tip samples; pass it, or its
+    `shooting_unknowns`, as the next call's `guess`; `converged` and, unless the solver's stability is
+    "off", `stable` hold as in `ctr.solve`, "ensure" included) and the tip Jacobian (6, 2N) as
+    `ctr.jacobian` defines it (columns delta beta_1..N (m), delta alpha_1..N (rad); rows delta p (m),
+    delta phi (rad), world frame; loads fixed in the world frame; NaN where not converged).
+
+    Newton passes that carry the joints' directions (`ctr.ik_step`'s solve): a warm call integrates
+    the backbone twice, where `ctr.solve` followed by `ctr.jacobian` solves twice. The price: the root
+    is within the solver's tolerance (the last Newton step is not taken), and no derivatives flow
+    through it (differentiate `ctr.solve` or `ctr.jacobian` instead). Unbatched and jittable
+    (`jax.jit` with static `solver`); batch with `jax.vmap`.
+    """
+    loads = Loads() if loads is None else loads
+    if isinstance(guess, Equilibrium):
+        guess = guess.shooting_unknowns
+    joints = apply_checks(configuration_checks(robot, joints, loads), joints)
+    eq, d_position, d_rotation = _control_solve(robot, joints, loads, guess, solver)
+    rows = jnp.concatenate([d_position, rotation_vector_rates(eq.tip_rotation, d_rotation)], axis=0)
+    return eq, jnp.where(eq.converged, rows, jnp.nan)
+
+
 def _control_solve(robot: Robot, joints: Joints, loads: Loads, guess, solver: ShootingSolver):
     """The equilibrium at `joints` (tip samples; warm from `guess`, N m) and its tip position and
     rotation derivatives (3, 2N), (3, 3, 2N) with respect to q = (translations, rotations): Newton

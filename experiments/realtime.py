@@ -4,12 +4,16 @@ controller that ignores the load.
 
 Latencies are per call of a `jax.jit`-compiled function driven from Python the way a control loop
 drives it: the joints change a little each call (the closed loop's trajectory) and each call starts
-from the previous call's shooting unknowns; outputs are blocked (`jax.block_until_ready`). Reported:
+from the previous call's shooting unknowns; the arguments are the plain arrays that change between calls
+(joints (2N,), tip force (3,), unknowns (N + 2,), target (3,)), with `ctr.Joints` / `ctr.Loads` built
+inside the jitted function, so that the loads that stay zero are constants XLA removes (a `ctr.Loads`
+argument makes every field an input: the last row); outputs are blocked (`jax.block_until_ready`). Reported:
 p50 / p99 / max over `--calls` calls, after compilation, for
 - the per-call dispatch overhead (a jitted function that returns its input, same arguments),
 - warm solve (tip position + shooting unknowns; stability "off" and "check"),
-- warm solve + 6 x 2N tip Jacobian,
-- one `ctr.ik_step` (stability "off" and "check").
+- warm solve + 6 x 2N tip Jacobian (`ctr.solve_with_jacobian`, stability "off" and "check"; and
+  `ctr.solve` then `ctr.jacobian`, the differentiable pair),
+- one `ctr.ik_step` (stability "off" and "check"; and "check" with `ctr.Joints` / `ctr.Loads` arguments).
 The accuracy setting: the fewest RK4 steps whose tip is within 1e-3 mm of a 512-step solve on the
 same branch, worst case over random joints under the demo's largest load; Newton tolerance 1e-6.
 
@@ -151,6 +155,10 @@ def timed_calls(fn, first_args, advance, calls):
 
 
 def latencies(robot, loop, steps, calls):
+    """The latency rows. Calls take what a control loop changes between calls as plain arrays: the joints
+    q (2N,), the tip force (3,), the previous shooting unknowns (N + 2,) (and the target (3,)); `ctr.Joints`
+    and `ctr.Loads` are built inside the jitted function, so the loads that stay zero are constants XLA
+    removes. The last row passes `ctr.Joints` / `ctr.Loads` arguments instead, for comparison."""
     n = robot.num_tubes
     q_path = loop["joints"]
     forces = loop["forces"]
@@ -158,57 +166,87 @@ def latencies(robot, loop, steps, calls):
     length = len(q_path)
     base = ctr.ShootingSolver(num_steps=steps, rtol=1e-6, atol=1e-6)
 
-    def joints_at(k):
-        q = jnp.asarray(q_path[k % length])
+    def q_at(k):
+        return jnp.asarray(q_path[k % length])
+
+    def force_at(k):
+        return jnp.asarray(forces[k % length])
+
+    def joints(q):
         return ctr.Joints(q[:n], q[n:])
 
-    def loads_at(k):
-        return ctr.Loads(tip_force=jnp.asarray(forces[k % length]))
+    def loads(force):
+        return ctr.Loads(tip_force=force)
 
-    u0 = ctr.solve(robot, joints_at(0), loads_at(0), solver=dataclasses.replace(base, stability="off"),
+    def along_path(k, out, args):
+        return q_at(k + 1), force_at(k + 1), out[1]
+
+    u0 = ctr.solve(robot, joints(q_at(0)), loads(force_at(0)), solver=dataclasses.replace(base, stability="off"),
                    samples="tip").shooting_unknowns
+    first = (q_at(0), force_at(0), u0)
     rows = []
 
-    identity = jax.jit(lambda joints, loads, unknowns: unknowns)
-    rows.append(("dispatch overhead (jit identity)", timed_calls(
-        identity, (joints_at(0), loads_at(0), u0),
-        lambda k, out, args: (joints_at(k + 1), loads_at(k + 1), out), calls)))
+    identity = jax.jit(lambda q, force, unknowns: (q, unknowns))
+    rows.append(("dispatch overhead (jit identity)", timed_calls(identity, first, along_path, calls)))
 
     def make_warm_solve(solver):
-        def warm_solve(joints, loads, unknowns):
-            eq = ctr.solve(robot, joints, loads, solver=solver, guess=unknowns, samples="tip")
+        def warm_solve(q, force, unknowns):
+            eq = ctr.solve(robot, joints(q), loads(force), solver=solver, guess=unknowns, samples="tip")
             return eq.tip_position, eq.shooting_unknowns, eq.converged, eq.stable
         return jax.jit(warm_solve)
 
     for stability in ("off", "check"):
         rows.append((f"warm solve, stability {stability}", timed_calls(
-            make_warm_solve(dataclasses.replace(base, stability=stability)), (joints_at(0), loads_at(0), u0),
-            lambda k, out, args: (joints_at(k + 1), loads_at(k + 1), out[1]), calls)))
+            make_warm_solve(dataclasses.replace(base, stability=stability)), first, along_path, calls)))
+
+    def make_solve_with_jacobian(solver):
+        def warm_solve_jacobian(q, force, unknowns):
+            eq, jacobian = ctr.solve_with_jacobian(robot, joints(q), loads(force), solver=solver, guess=unknowns)
+            return eq.tip_position, eq.shooting_unknowns, jacobian, eq.converged, eq.stable
+        return jax.jit(warm_solve_jacobian)
+
+    for stability in ("off", "check"):
+        rows.append((f"warm solve + tip Jacobian, {stability}", timed_calls(
+            make_solve_with_jacobian(dataclasses.replace(base, stability=stability)), first, along_path, calls)))
 
     solver = dataclasses.replace(base, stability="off")
 
     @jax.jit
-    def warm_solve_jacobian(joints, loads, unknowns):
-        eq = ctr.solve(robot, joints, loads, solver=solver, guess=unknowns, samples="tip")
-        jacobian = ctr.jacobian(robot, joints, loads, solver=solver, guess=eq.shooting_unknowns)
+    def solve_then_jacobian(q, force, unknowns):
+        # the same outputs from the differentiable functions: ctr.jacobian solves again from the root
+        eq = ctr.solve(robot, joints(q), loads(force), solver=solver, guess=unknowns, samples="tip")
+        jacobian = ctr.jacobian(robot, joints(q), loads(force), solver=solver, guess=eq.shooting_unknowns)
         return eq.tip_position, eq.shooting_unknowns, jacobian, eq.converged
 
-    rows.append(("warm solve + tip Jacobian", timed_calls(
-        warm_solve_jacobian, (joints_at(0), loads_at(0), u0),
-        lambda k, out, args: (joints_at(k + 1), loads_at(k + 1), out[1]), calls)))
+    rows.append(("ctr.solve + ctr.jacobian, off", timed_calls(solve_then_jacobian, first, along_path, calls)))
 
     def make_step(solver):
-        def step(joints, target, loads, unknowns):
-            s = ctr.ik_step(robot, joints, target, loads, guess=unknowns, solver=solver)
-            return s.joints, s.equilibrium.shooting_unknowns, s.position_error
+        def step(q, target, force, unknowns):
+            s = ctr.ik_step(robot, joints(q), target, loads(force), guess=unknowns, solver=solver)
+            return jnp.concatenate([s.joints.translation, s.joints.rotation]), s.equilibrium.shooting_unknowns, \
+                s.position_error
         return jax.jit(step)
 
+    def along_loop(k, out, args):
+        return out[0], jnp.asarray(targets[(k + 1) % length]), force_at(k + 1), out[1]
+
+    first_step = (q_at(0), jnp.asarray(targets[0]), force_at(0), u0)
     for stability in ("off", "check"):
         rows.append((f"ik_step, stability {stability}", timed_calls(
-            make_step(dataclasses.replace(base, stability=stability)),
-            (joints_at(0), jnp.asarray(targets[0]), loads_at(0), u0),
-            lambda k, out, args: (out[0], jnp.asarray(targets[(k + 1) % length]), loads_at(k + 1), out[1]),
-            calls)))
+            make_step(dataclasses.replace(base, stability=stability)), first_step, along_loop, calls)))
+
+    check = dataclasses.replace(base, stability="check")
+
+    @jax.jit
+    def step_of_pytrees(joints_in, target, loads_in, unknowns):
+        # every field of `ctr.Loads` is then an input of the program, zero or not: nothing folds away
+        s = ctr.ik_step(robot, joints_in, target, loads_in, guess=unknowns, solver=check)
+        return s.joints, s.equilibrium.shooting_unknowns, s.position_error
+
+    rows.append(("ik_step, check, Joints/Loads args", timed_calls(
+        step_of_pytrees, (joints(q_at(0)), jnp.asarray(targets[0]), loads(force_at(0)), u0),
+        lambda k, out, args: (out[0], jnp.asarray(targets[(k + 1) % length]), loads(force_at(k + 1)), out[1]),
+        calls)))
     return rows
 
 

@@ -194,12 +194,14 @@ def test_ik_step_equilibrium_and_jacobian_are_the_solvers():
     warm = reference.shooting_unknowns * (1.0 + 1e-3)
     for stability in ("off", "check"):
         settings = dataclasses.replace(SOLVER, stability=stability)
-        eq, d_position, _ = _control_solve(robot, joints, loads, warm, settings)
+        # the public face of that solve: the equilibrium and the whole 6 x 2N tip Jacobian
+        eq, tip_jacobian = ctr.solve_with_jacobian(robot, joints, loads, guess=warm, solver=settings)
         assert bool(eq.converged) and int(eq.num_newton_steps) <= 3
         np.testing.assert_allclose(eq.tip_position, reference.tip_position, atol=1e-10)
         np.testing.assert_allclose(eq.tip_rotation, reference.tip_rotation, atol=1e-9)
         np.testing.assert_allclose(eq.shooting_unknowns, reference.shooting_unknowns, rtol=1e-6, atol=1e-9)
-        np.testing.assert_allclose(d_position, jacobian[:3], rtol=1e-6, atol=1e-9)
+        assert tip_jacobian.shape == (6, 4)
+        np.testing.assert_allclose(tip_jacobian, jacobian, rtol=1e-6, atol=1e-9)
         if stability == "off":
             assert not bool(eq.stable) and np.isnan(float(eq.margin))
         else:
@@ -211,6 +213,10 @@ def test_ik_step_equilibrium_and_jacobian_are_the_solvers():
     assert bool(saddle.converged) and not bool(saddle.stable)
     found = _control_solve(robot, half_turn, ctr.Loads(), saddle.shooting_unknowns, check)[0]
     assert bool(found.converged) and not bool(found.stable)
+    # not converged: NaN Jacobian, flagged (one Newton pass cannot reach the root from far away)
+    one_pass = dataclasses.replace(check, max_newton_steps=1)
+    far, far_jacobian = ctr.solve_with_jacobian(robot, joints, loads, guess=jnp.zeros(4), solver=one_pass)
+    assert not bool(far.converged) and np.all(np.isnan(far_jacobian))
     target = jnp.array([0.0, 0.0, 0.08])
     step = ctr.ik_step(robot, half_turn, target, guess=saddle, solver=SOLVER)
     assert bool(step.equilibrium.stable) and bool(step.equilibrium.stabilised)
