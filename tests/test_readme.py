@@ -4,6 +4,7 @@ gives converged results. Blocks that read a dataset from ../shared run only wher
 import pathlib
 import re
 
+import jax
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -40,6 +41,7 @@ def test_readme_example_runs(tmp_path, monkeypatch):
     assert bool(namespace["eqs"].converged.all())
     assert namespace["jac"].shape == (3, 2)
     assert namespace["minimum"].energy.shape == () and (tmp_path / "sweep.nc").is_file()
+    assert namespace["q"].shape == (4,) and bool(jax.numpy.all(jax.numpy.isfinite(namespace["q"])))
 
 
 @pytest.mark.skipif(not (SHARED / "datasets" / "comet-ctr-ndi").is_dir(),
