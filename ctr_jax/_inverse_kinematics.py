@@ -737,7 +737,8 @@ def solve_with_jacobian(
     the backbone twice, where `ctr.solve` followed by `ctr.jacobian` solves twice. The price: the root
     is within the solver's tolerance (the last Newton step is not taken), and no derivatives flow
     through it (differentiate `ctr.solve` or `ctr.jacobian` instead). Unbatched and jittable
-    (`jax.jit` with static `solver`); batch with `jax.vmap`.
+    (`jax.jit` with static `solver`; in a control loop build `Loads` inside the jitted function, as for
+    `ctr.ik_step`); batch with `jax.vmap`.
     """
     loads = Loads() if loads is None else loads
     if isinstance(guess, Equilibrium):
@@ -834,7 +835,10 @@ def ik_step(
     its largest scaled component.
 
     Unbatched and jittable (`jax.jit(ctr.ik_step)` with static `solver`): no Python in the hot
-    path, no recompilation between calls with the same shapes; batch with `jax.vmap`.
+    path, no recompilation between calls with the same shapes; batch with `jax.vmap`. In a control
+    loop, pass the arrays that change (joints, target, tip force, the previous shooting unknowns) and
+    build `Joints` and `Loads` inside the jitted function: the loads that stay zero are then constants
+    that XLA removes (a `Loads` argument measured about 2x the latency; README, "Real-time steps").
     """
     loads = Loads() if loads is None else loads
     n = robot.num_tubes
