@@ -10,7 +10,8 @@ inside the jitted function, so that the loads that stay zero are constants XLA r
 argument makes every field an input: the last row); outputs are blocked (`jax.block_until_ready`). Reported:
 p50 / p99 / max over `--calls` calls, after compilation, for
 - the per-call dispatch overhead (a jitted function that returns its input, same arguments),
-- warm solve (tip position + shooting unknowns; stability "off" and "check"),
+- warm solve (tip position + shooting unknowns; stability "off" and "check"; and "off" with
+  `method="broyden"`),
 - warm solve + 6 x 2N tip Jacobian (`ctr.solve_with_jacobian`, stability "off" and "check"; and
   `ctr.solve` then `ctr.jacobian`, the differentiable pair),
 - one `ctr.ik_step` (stability "off" and "check"; and "check" with `ctr.Joints` / `ctr.Loads` arguments).
@@ -198,6 +199,9 @@ def latencies(robot, loop, steps, calls):
     for stability in ("off", "check"):
         rows.append((f"warm solve, stability {stability}", timed_calls(
             make_warm_solve(dataclasses.replace(base, stability=stability)), first, along_path, calls)))
+    # Broyden from the warm start: the exact Jacobian once, then one integration per iteration
+    rows.append(("warm solve, off, method broyden", timed_calls(
+        make_warm_solve(dataclasses.replace(base, stability="off", method="broyden")), first, along_path, calls)))
 
     def make_solve_with_jacobian(solver):
         def warm_solve_jacobian(q, force, unknowns):
