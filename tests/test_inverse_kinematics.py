@@ -213,9 +213,10 @@ def test_ik_step_equilibrium_and_jacobian_are_the_solvers():
     assert bool(saddle.converged) and not bool(saddle.stable)
     found = _control_solve(robot, half_turn, ctr.Loads(), saddle.shooting_unknowns, check)[0]
     assert bool(found.converged) and not bool(found.stable)
-    # not converged: NaN Jacobian, flagged (one Newton pass cannot reach the root from far away)
-    one_pass = dataclasses.replace(check, max_newton_steps=1)
-    far, far_jacobian = ctr.solve_with_jacobian(robot, joints, loads, guess=jnp.zeros(4), solver=one_pass)
+    # not converged (two Newton passes from the zero guess: the second one's step is not yet small): flagged,
+    # and the Jacobian is NaN
+    two_passes = dataclasses.replace(check, max_newton_steps=2)
+    far, far_jacobian = ctr.solve_with_jacobian(robot, joints, loads, guess=jnp.zeros(4), solver=two_passes)
     assert not bool(far.converged) and np.all(np.isnan(far_jacobian))
     target = jnp.array([0.0, 0.0, 0.08])
     step = ctr.ik_step(robot, half_turn, target, guess=saddle, solver=SOLVER)
