@@ -30,8 +30,9 @@ def rotation_vector_rates(rotation, rotation_rates):
     return skew_vee(jnp.einsum("ijk,lj->ilk", rotation_rates, rotation))
 
 
-def _pose_rows(eq: Equilibrium, derivatives) -> Float[Array, "6 K"]:
-    """(delta p, delta phi) rows from `tip_pose_derivatives`' output; NaN where `eq` did not converge."""
+def pose_rows(eq: Equilibrium, derivatives) -> Float[Array, "6 K"]:
+    """(delta p, delta phi) rows (6, K) from a (position, rotation, d_position, d_rotation) tuple such as
+    `tip_pose_derivatives`' output; NaN where `eq` did not converge."""
     _, rotation, d_position, d_rotation = derivatives
     rows = jnp.concatenate([d_position, rotation_vector_rates(rotation, d_rotation)], axis=0)
     return jnp.where(eq.converged, rows, jnp.nan)
@@ -57,13 +58,13 @@ def wrench_derivatives(robot: Robot, joints: Joints, loads: Loads, unknowns, wre
 @eqx.filter_jit
 def _joint_jacobian(robot: Robot, joints: Joints, loads: Loads, eq: Equilibrium, solver: ShootingSolver):
     q = jnp.concatenate([joints.translation, joints.rotation])
-    return _pose_rows(eq, joint_derivatives(robot, q, loads, eq.shooting_unknowns, solver))
+    return pose_rows(eq, joint_derivatives(robot, q, loads, eq.shooting_unknowns, solver))
 
 
 @eqx.filter_jit
 def _wrench_jacobian(robot: Robot, joints: Joints, loads: Loads, eq: Equilibrium, solver: ShootingSolver):
     wrench = jnp.zeros(6, loads.tip_force.dtype)
-    return _pose_rows(eq, wrench_derivatives(robot, joints, loads, eq.shooting_unknowns, wrench, solver))
+    return pose_rows(eq, wrench_derivatives(robot, joints, loads, eq.shooting_unknowns, wrench, solver))
 
 
 def jacobian(

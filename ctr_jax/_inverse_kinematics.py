@@ -38,7 +38,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from ._configuration import apply_checks, configuration_checks
 from ._control import ControlRoot, solve_with_tip_partials
-from ._derivatives import joint_derivatives, rotation_vector_rates
+from ._derivatives import joint_derivatives, pose_rows, rotation_vector_rates
 from ._equilibrium import Equilibrium
 from ._joint_limits import FeasibleJoints, JointLimits, feasible_joints
 from ._joints import Joints
@@ -745,8 +745,7 @@ def solve_with_jacobian(
         guess = guess.shooting_unknowns
     joints = apply_checks(configuration_checks(robot, joints, loads), joints)
     eq, d_position, d_rotation = _control_solve(robot, joints, loads, guess, solver)
-    rows = jnp.concatenate([d_position, rotation_vector_rates(eq.tip_rotation, d_rotation)], axis=0)
-    return eq, jnp.where(eq.converged, rows, jnp.nan)
+    return eq, pose_rows(eq, (eq.tip_position, eq.tip_rotation, d_position, d_rotation))
 
 
 def _control_solve(robot: Robot, joints: Joints, loads: Loads, guess, solver: ShootingSolver):
