@@ -7,6 +7,12 @@ any `diffrax.AbstractERK` such as `diffrax.Tsit5()` or `diffrax.Bosh3()` works).
 unrolled stages under forward-mode autodiff in a batch of 2,000 (measured on the development
 machine). Our grid has a static number of steps with every segment breakpoint on a step boundary,
 so each step starts with a fresh evaluation of the vector field (no FSAL reuse across a jump).
+
+The state is integrated as one vector (`RodState.flat`), not as its six leaves: the same numbers, and
+on the CPU, where the integration is bound by the number of kernels XLA launches, fewer of them. Under
+forward mode with directions of the joints or loads (the step grid then carries tangents) the
+derivative pass of a warm 3-tube solve took 93 us instead of 141 (one core), a batch of 512 of them
+2.2 s instead of 6.3; solves without those directions ran as fast as before (measured 2026-12-24).
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ from typing import ClassVar
 import diffrax
 import jax
 import numpy as np
+from jaxtyping import Array, Float
 
 from ._rod import RodConstants, RodState, rod_vector_field
 from ._segments import StepGrid
@@ -43,23 +50,22 @@ class RK4(diffrax.AbstractERK):
         return 4
 
 
-def _combine(y: RodState, h, weights, rates) -> RodState:
+def _combine(y, h, weights, rates):
     """y + h * sum_j weights[j] * rates[j], skipping zero weights (weights are static numbers)."""
-    terms = [(float(w), k) for w, k in zip(weights, rates) if w != 0]
-
-    def leaf(y_leaf, *k_leaves):
-        increment = sum(w * k for (w, _), k in zip(terms, k_leaves))
-        return y_leaf + h * increment
-
-    return jax.tree_util.tree_map(leaf, y, *[k for _, k in terms])
+    return y + h * sum(float(w) * k for w, k in zip(weights, rates) if w != 0)
 
 
-def runge_kutta_step(tableau: diffrax.ButcherTableau, s, h, y: RodState, args) -> RodState:
-    """One explicit Runge-Kutta step of size h from arc length s, stages unrolled."""
-    rates = [rod_vector_field(s, y, args)]
+def flat_vector_field(s, y: Float[Array, " 10+4N"], args) -> Float[Array, " 10+4N"]:
+    """`rod_vector_field` on the state as one vector (`RodState.flat`)."""
+    return rod_vector_field(s, RodState.from_flat(y), args).flat()
+
+
+def runge_kutta_step(tableau: diffrax.ButcherTableau, s, h, y: Float[Array, " 10+4N"], args):
+    """One explicit Runge-Kutta step of size h from arc length s of the flat state, stages unrolled."""
+    rates = [flat_vector_field(s, y, args)]
     for stage, (c, a) in enumerate(zip(tableau.c, tableau.a_lower), start=1):
         y_stage = _combine(y, h, a, rates[:stage])
-        rates.append(rod_vector_field(s + float(c) * h, y_stage, args))
+        rates.append(flat_vector_field(s + float(c) * h, y_stage, args))
     return _combine(y, h, tableau.b_sol, rates)
 
 
@@ -101,7 +107,8 @@ def integrate(
         y1 = step_fn(step.start, step.size, y, (constants, step))
         return y1, (y1 if save_all else None)
 
-    y_tip, ys = jax.lax.scan(body, y0, grid)
+    start = y0.flat()
+    y_tip, ys = jax.lax.scan(body, start, grid)
     if not save_all:
-        return y_tip
-    return jax.tree_util.tree_map(lambda a, b: jax.numpy.concatenate([a[None], b]), y0, ys)
+        return RodState.from_flat(y_tip)
+    return jax.vmap(RodState.from_flat)(jax.numpy.concatenate([start[None], ys]))

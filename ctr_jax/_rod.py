@@ -41,6 +41,18 @@ class RodState(eqx.Module):
     tube_phasors: Float[Array, "N 2"]
     torsional_moments: Float[Array, " N"]
 
+    def flat(self) -> Float[Array, " 10+4N"]:
+        """The state as one vector (quaternion, position, moment, angles, phasors, torsional moments)."""
+        return jnp.concatenate([self.quaternion, self.position, self.moment, self.tube_angles,
+                                self.tube_phasors.reshape(-1), self.torsional_moments])
+
+    @classmethod
+    def from_flat(cls, flat: Float[Array, " 10+4N"]) -> RodState:
+        """The inverse of `flat`."""
+        n = (flat.shape[0] - 10) // 4
+        return cls(quaternion=flat[:4], position=flat[4:7], moment=flat[7:10], tube_angles=flat[10:10 + n],
+                   tube_phasors=flat[10 + n:10 + 3 * n].reshape(n, 2), torsional_moments=flat[10 + 3 * n:])
+
 
 class RodConstants(eqx.Module):
     """What the vector field needs besides the per-step grid data."""
