@@ -8,11 +8,13 @@ unrolled stages under forward-mode autodiff in a batch of 2,000 (measured on the
 machine). Our grid has a static number of steps with every segment breakpoint on a step boundary,
 so each step starts with a fresh evaluation of the vector field (no FSAL reuse across a jump).
 
-The state is integrated as one vector (`RodState.flat`), not as its six leaves: the same numbers, and
-on the CPU, where the integration is bound by the number of kernels XLA launches, fewer of them. Under
-forward mode with directions of the joints or loads (the step grid then carries tangents) the
-derivative pass of a warm 3-tube solve took 93 us instead of 141 (one core), a batch of 512 of them
-2.2 s instead of 6.3; solves without those directions ran as fast as before (measured 2026-12-24).
+`integrate(..., flat_state=True)` carries the state as one vector (`RodState.flat`) instead of its six
+leaves: the same numbers, and different XLA programs. On the CPU, where the integration is bound by
+the number of kernels XLA launches, the flat state is faster under forward mode with directions of the
+joints or loads (the step grid then carries tangents: the derivative pass `_problem.tip_partials` of a
+warm 3-tube solve 141 -> 93 us, one core; a vmapped batch of 512 cold `ctr.solve_with_jacobian` calls
+6.3 -> 2.2 s) and slower with the unknowns' directions only (the Newton Jacobian 52 -> 70 us; a warm
+2-tube `ctr.solve` 71 -> 95 us), so it is chosen per use (measured 2026-12-24).
 """
 
 from __future__ import annotations
@@ -51,8 +53,15 @@ class RK4(diffrax.AbstractERK):
 
 
 def _combine(y, h, weights, rates):
-    """y + h * sum_j weights[j] * rates[j], skipping zero weights (weights are static numbers)."""
-    return y + h * sum(float(w) * k for w, k in zip(weights, rates) if w != 0)
+    """y + h * sum_j weights[j] * rates[j] leaf by leaf (a `RodState` or its flat vector), skipping zero
+    weights (weights are static numbers)."""
+    terms = [(float(w), k) for w, k in zip(weights, rates) if w != 0]
+
+    def leaf(y_leaf, *k_leaves):
+        increment = sum(w * k for (w, _), k in zip(terms, k_leaves))
+        return y_leaf + h * increment
+
+    return jax.tree_util.tree_map(leaf, y, *[k for _, k in terms])
 
 
 def flat_vector_field(s, y: Float[Array, " 10+4N"], args) -> Float[Array, " 10+4N"]:
@@ -60,24 +69,25 @@ def flat_vector_field(s, y: Float[Array, " 10+4N"], args) -> Float[Array, " 10+4
     return rod_vector_field(s, RodState.from_flat(y), args).flat()
 
 
-def runge_kutta_step(tableau: diffrax.ButcherTableau, s, h, y: Float[Array, " 10+4N"], args):
-    """One explicit Runge-Kutta step of size h from arc length s of the flat state, stages unrolled."""
-    rates = [flat_vector_field(s, y, args)]
+def runge_kutta_step(tableau: diffrax.ButcherTableau, field, s, h, y, args):
+    """One explicit Runge-Kutta step of size h from arc length s, stages unrolled, of `field`
+    (`rod_vector_field` on a `RodState`, or `flat_vector_field` on its flat vector)."""
+    rates = [field(s, y, args)]
     for stage, (c, a) in enumerate(zip(tableau.c, tableau.a_lower), start=1):
         y_stage = _combine(y, h, a, rates[:stage])
-        rates.append(flat_vector_field(s + float(c) * h, y_stage, args))
+        rates.append(field(s + float(c) * h, y_stage, args))
     return _combine(y, h, tableau.b_sol, rates)
 
 
 @functools.cache
-def _jitted_step(integrator_type):
+def _jitted_step(integrator_type, field):
     """`runge_kutta_step` of the tableau of `integrator_type`, as one `jax.jit` function per tableau. The
     solvers trace the integration many times over (Newton, its Jacobian, the stability test, vmap); JAX
     reuses a jitted function's traced program, and its jvp and vmap transforms, between traces with
     the same shapes instead of tracing the vector field again: first calls 20-30% faster (tracing of
     a force estimate 24 -> 11 s), the compiled program and its results unchanged (XLA inlines the call).
     """
-    return jax.jit(functools.partial(runge_kutta_step, integrator_type.tableau))
+    return jax.jit(functools.partial(runge_kutta_step, integrator_type.tableau, field))
 
 
 def integrate(
@@ -87,28 +97,33 @@ def integrate(
     grid: StepGrid,
     *,
     save_all: bool,
+    flat_state: bool = False,
 ):
     """Integrate from s = 0 over every step of `grid` with the tableau of `integrator`.
 
     Returns the state at the tip, or, with `save_all=True`, the states at s = 0 and after every step
-    (a `RodState` whose leaves have a leading axis of length M + 1).
+    (a `RodState` whose leaves have a leading axis of length M + 1). `flat_state`: carry the state as
+    one vector (see the module's docstring for when that is faster); the results are the same.
     """
     tableau = integrator.tableau
     if not isinstance(tableau, diffrax.ButcherTableau):
         raise TypeError("ShootingSolver.integrator: expected an explicit Runge-Kutta diffrax solver "
                         f"with a single Butcher tableau (e.g. ctr.RK4(), diffrax.Tsit5()), got {integrator}")
 
+    field = flat_vector_field if flat_state else rod_vector_field
     if tableau is getattr(type(integrator), "tableau", None):
-        step_fn = _jitted_step(type(integrator))
+        step_fn = _jitted_step(type(integrator), field)
     else:  # a tableau set on the instance: not shared between instances, so not cached
-        step_fn = functools.partial(runge_kutta_step, tableau)
+        step_fn = functools.partial(runge_kutta_step, tableau, field)
 
     def body(y, step):
         y1 = step_fn(step.start, step.size, y, (constants, step))
         return y1, (y1 if save_all else None)
 
-    start = y0.flat()
-    y_tip, ys = jax.lax.scan(body, start, grid)
+    y_tip, ys = jax.lax.scan(body, y0.flat() if flat_state else y0, grid)
+    if flat_state:
+        y_tip = RodState.from_flat(y_tip)
+        ys = jax.vmap(RodState.from_flat)(ys) if save_all else None
     if not save_all:
-        return RodState.from_flat(y_tip)
-    return jax.vmap(RodState.from_flat)(jax.numpy.concatenate([start[None], ys]))
+        return y_tip
+    return jax.tree_util.tree_map(lambda a, b: jax.numpy.concatenate([a[None], b]), y0, ys)

@@ -226,8 +226,9 @@ def tip_partials(shooting_unknowns, parameters, problem_of, integrator: diffrax.
 
     def residual_and_pose(z):
         problem = problem_of(z[m:])
+        # the flat state: faster under these directions (see `_integrate`)
         states = integrate(integrator, initial_state(z[:m] / problem.moment_scale, problem), problem.constants,
-                           problem.grid, save_all=along is not None)
+                           problem.grid, save_all=along is not None, flat_state=True)
         tip = states if along is None else jax.tree_util.tree_map(lambda x: x[-1], states)
         pose = (tip.position, _material_frame(quaternion_to_matrix(tip.quaternion), tip.tube_angles))
         extra = None if along is None else along(states, problem)
