@@ -130,3 +130,31 @@ def test_tube_ends_flush_up_to_rounding_solve_like_exactly_flush_ones():
         np.testing.assert_allclose(eq.tip_position, tip(e).tip_position, atol=1e-12)
         full = ctr.solve(robot, ctr.Joints(jnp.asarray(b), rotation), solver=solver(32), guess=zero)
         assert np.isfinite(float(ctr.potential_energy(robot, ctr.Joints(jnp.asarray(b), rotation), None, full)))
+
+
+def test_flat_and_leaf_state_layouts_integrate_the_same_backbone():
+    # the derivative pass integrates the state as one vector, everything else as its leaves (a speed
+    # choice, `_integrate`'s docstring): both must give the same states and the same forward derivatives
+    import jax
+
+    from ctr_jax._integrate import integrate
+    from ctr_jax._problem import initial_state, shooting_problem
+
+    robot = three_tube_robot()
+    joints = joints_deg((0.0, -0.02, -0.045), (0, 60, -50))
+    loads = ctr.Loads(tip_force=jnp.array([0.2, -0.3, 0.1]))
+    unknowns = jnp.array([0.01, -0.02, 0.003, -0.001, 0.002])
+
+    def states(translation, flat_state):
+        problem = shooting_problem(robot, ctr.Joints(translation, joints.rotation), loads, 24)
+        return integrate(ctr.RK4(), initial_state(unknowns, problem), problem.constants, problem.grid,
+                         save_all=True, flat_state=flat_state)
+
+    leaf, flat = states(joints.translation, False), states(joints.translation, True)
+    for a, b in zip(jax.tree_util.tree_leaves(leaf), jax.tree_util.tree_leaves(flat)):
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-15)
+    assert float(jnp.max(jnp.abs(leaf.position[-1]))) > 1e-2  # a bent backbone, not a trivial one
+    d_leaf = jax.jacfwd(lambda t: states(t, False).position[-1])(joints.translation)
+    d_flat = jax.jacfwd(lambda t: states(t, True).position[-1])(joints.translation)
+    np.testing.assert_allclose(d_flat, d_leaf, rtol=1e-12, atol=1e-14)
+    assert float(jnp.max(jnp.abs(d_leaf))) > 0.1
