@@ -13,7 +13,7 @@ leaves: the same numbers, and different XLA programs. On the CPU, where the inte
 the number of kernels XLA launches, the flat state is faster under forward mode with directions of the
 joints or loads (the step grid then carries tangents: the derivative pass `_problem.tip_partials` of a
 warm 3-tube solve 141 -> 93 us, one core; a vmapped batch of 512 cold `ctr.solve_with_jacobian` calls
-6.3 -> 2.2 s) and slower with the unknowns' directions only (the Newton Jacobian 52 -> 70 us; a warm
+6.3 -> 2.3 s) and slower with the unknowns' directions only (the Newton Jacobian 52 -> 70 us; a warm
 2-tube `ctr.solve` 71 -> 95 us), so it is chosen per use (measured 2026-12-24).
 """
 
@@ -81,11 +81,12 @@ def runge_kutta_step(tableau: diffrax.ButcherTableau, field, s, h, y, args):
 
 @functools.cache
 def _jitted_step(integrator_type, field):
-    """`runge_kutta_step` of the tableau of `integrator_type`, as one `jax.jit` function per tableau. The
-    solvers trace the integration many times over (Newton, its Jacobian, the stability test, vmap); JAX
-    reuses a jitted function's traced program, and its jvp and vmap transforms, between traces with
-    the same shapes instead of tracing the vector field again: first calls 20-30% faster (tracing of
-    a force estimate 24 -> 11 s), the compiled program and its results unchanged (XLA inlines the call).
+    """`runge_kutta_step` of the tableau of `integrator_type` and the `field` of a state layout, as one
+    `jax.jit` function per tableau and layout. The solvers trace the integration many times over
+    (Newton, its Jacobian, the stability test, vmap); JAX reuses a jitted function's traced program,
+    and its jvp and vmap transforms, between traces with the same shapes instead of tracing the vector
+    field again: first calls 20-30% faster (tracing of a force estimate 24 -> 11 s), the compiled
+    program and its results unchanged (XLA inlines the call).
     """
     return jax.jit(functools.partial(runge_kutta_step, integrator_type.tableau, field))
 
