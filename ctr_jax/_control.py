@@ -50,6 +50,11 @@ def solve_with_tip_partials(problem_of, parameters, guess, solver, residual_limi
     (`ShootingSolver`: `rtol`, `atol`, `max_step`, `max_newton_steps`; one Newton iteration per pass,
     whatever `method` says; no load ramping). `along`: as in `tip_partials`, for every full pass. No
     derivatives flow through the iterations."""
+    if solver.max_newton_steps < 2:
+        # the first pass only steps; a root is accepted on a later one (a full pass)
+        raise ValueError("ShootingSolver.max_newton_steps: ctr.ik_step and ctr.solve_with_jacobian need >= 2 "
+                         f"(their first pass only takes a step, a later one accepts the root), got "
+                         f"{solver.max_newton_steps}")
     parameters = jax.lax.stop_gradient(parameters)
     problem = jax.lax.stop_gradient(problem_of(parameters))
     scale = problem.moment_scale
