@@ -13,8 +13,10 @@ leaves: the same numbers, and different XLA programs. On the CPU, where the inte
 the number of kernels XLA launches, the flat state is faster under forward mode with directions of the
 joints or loads (the step grid then carries tangents: the derivative pass `_problem.tip_partials` of a
 warm 3-tube solve 141 -> 93 us, one core; a vmapped batch of 512 cold `ctr.solve_with_jacobian` calls
-6.3 -> 2.3 s) and slower with the unknowns' directions only (the Newton Jacobian 52 -> 70 us; a warm
-2-tube `ctr.solve` 71 -> 95 us), so it is chosen per use (measured 2026-12-24).
+6.3 -> 2.3 s), and in vmapped batches (2,048 cold `ctr.solve`s, 8 steps, 2 cores: 2-3x faster), but
+slower in a single solve's Newton Jacobian, whose only directions are the unknowns' (52 -> 70 us; a warm
+2-tube `ctr.solve` 71 -> 95 us). So it is chosen per use (measured 2026-12-24): the derivative pass and
+the batched programs (`FlatState`) carry the flat state, a single `ctr.solve` the leaves.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import functools
 from typing import ClassVar
 
 import diffrax
+import equinox as eqx
 import jax
 import numpy as np
 from jaxtyping import Array, Float
@@ -91,6 +94,18 @@ def _jitted_step(integrator_type, field):
     return jax.jit(functools.partial(runge_kutta_step, integrator_type.tableau, field))
 
 
+class FlatState(eqx.Module):
+    """`integrator`, with every integration carrying the state as one vector (`integrate`'s
+    `flat_state=True`): what the vmapped programs of `ctr.sweep` and `ctr.inverse_kinematics` use
+    (`ShootingSolver.for_batches`)."""
+
+    integrator: diffrax.AbstractERK
+
+    @property
+    def tableau(self):
+        return self.integrator.tableau
+
+
 def integrate(
     integrator: diffrax.AbstractERK,
     y0: RodState,
@@ -103,9 +118,12 @@ def integrate(
     """Integrate from s = 0 over every step of `grid` with the tableau of `integrator`.
 
     Returns the state at the tip, or, with `save_all=True`, the states at s = 0 and after every step
-    (a `RodState` whose leaves have a leading axis of length M + 1). `flat_state`: carry the state as
-    one vector (see the module's docstring for when that is faster); the results are the same.
+    (a `RodState` whose leaves have a leading axis of length M + 1). `flat_state` (or an `integrator`
+    wrapped in `FlatState`): carry the state as one vector (see the module's docstring for when that is
+    faster); the results are the same.
     """
+    if isinstance(integrator, FlatState):
+        integrator, flat_state = integrator.integrator, True
     tableau = integrator.tableau
     if not isinstance(tableau, diffrax.ButcherTableau):
         raise TypeError("ShootingSolver.integrator: expected an explicit Runge-Kutta diffrax solver "

@@ -30,7 +30,7 @@ from ._configuration import (
 from ._diagnostics import diagnose
 from ._energy import minimise_energy, moments_are_zero, project_onto_grid
 from ._equilibrium import Equilibrium
-from ._integrate import RK4
+from ._integrate import RK4, FlatState
 from ._joints import Joints
 from ._loads import Loads
 from ._newton import ShootingBroyden, ShootingNewton, attach_implicit_derivative
@@ -133,6 +133,13 @@ class ShootingSolver(eqx.Module):
         """These settings for a search from the default guess: `method` becomes `cold_method` (with the
         default `cold_method`, the settings of a Newton solver: the same compiled programs)."""
         return self if self.method == self.cold_method else dataclasses.replace(self, method=self.cold_method)
+
+    def for_batches(self) -> ShootingSolver:
+        """These settings for vmapped batches: the integrations carry the rod state as one vector
+        (`_integrate.FlatState`; the same results, 2-3x faster there, slower in a single solve)."""
+        if isinstance(self.integrator, FlatState):
+            return self
+        return dataclasses.replace(self, integrator=FlatState(self.integrator))
 
     def root_finder(self, dtype) -> optx.AbstractRootFinder:
         rtol, atol = self.tolerances(dtype)

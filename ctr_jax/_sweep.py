@@ -113,6 +113,7 @@ class Sweep(eqx.Module):
 def _solve_batch(robot, joints, loads, solver, samples):
     """vmap of the solve over a chunk, not stabilised (a later pass does that for the elements that need
     it); module-level so that repeated sweeps reuse the compilation."""
+    solver = solver.for_batches()
     return jax.vmap(lambda j, lo: solve_traced(robot, j, lo, solver, None, samples, False, stabilise=False,
                                                checked=True)[0])(joints, loads)
 
@@ -121,6 +122,7 @@ def _solve_batch(robot, joints, loads, solver, samples):
 def _solve_batch_zero_guess(robot, joints, loads, solver, samples):
     """vmap of the solve over a chunk, every solve started from the zero guess (no base moments)."""
     zero = jnp.zeros(robot.num_tubes + 2, joints.translation.dtype)
+    solver = solver.for_batches()
     return jax.vmap(lambda j, lo: solve_traced(robot, j, lo, solver, zero, samples, False, stabilise=False,
                                                checked=True)[0])(joints, loads)
 
@@ -129,6 +131,7 @@ def _solve_batch_zero_guess(robot, joints, loads, solver, samples):
 def _stabilise_batch(robot, joints, loads, solver, samples, unknowns):
     """vmap over a chunk: the energy descent from each root `unknowns` (N m; not converged ones from
     the torsionally rigid shape) to a stable equilibrium (`ShootingSolver.stability == "ensure"`)."""
+    solver = solver.for_batches()
     return jax.vmap(lambda j, lo, u: solve_traced(robot, j, lo, solver, u, samples, False, stabilise=True,
                                                   known_root=True, checked=True)[0])(joints, loads, unknowns)
 
@@ -139,6 +142,7 @@ def _solve_slots(robot, joints, loads, solver, samples, guess, jacobian, step_ca
     times from `guess` (NaN: the default guess) and, for Broyden, `jacobian` (NaN: the exact one).
     **Returns:** the equilibria and the final Jacobian approximations (empty for Newton)."""
     broyden = solver.method == "broyden"
+    solver = solver.for_batches()
 
     def one(j, lo, g, jac, cap):
         eq, final = solve_traced(robot, j, lo, solver, g, samples, False, stabilise=False,
@@ -471,6 +475,7 @@ def _follow_lines(robot, joints, loads, solver, samples):
     Jacobian is formed after the first element (a cold search with `solver.cold_method`, which hands
     on its final Jacobian, exact after a Newton search): a warm solve costs a few integrations."""
     broyden = solver.method == "broyden"
+    solver = solver.for_batches()
 
     def solve_one(j, lo, guess=None, jacobian=None):
         # stabilised in the line, so that the next element continues from the stable branch
