@@ -365,7 +365,8 @@ def estimate_tip_force(
     scale = jnp.asarray([stiffness / length**2] * 3 + [stiffness / length] * (size - 3), dtype)
     model = _Model(position_weight=position_weight, rotation_weight=rotation_weight,
                    prior_mean=prior_mean, prior_sqrt_information=prior_root, scale=scale,
-                   search_solver=dataclasses.replace(solver, stability="off"),
+                   # vmapped (`_estimate_batch`): the flat state layout (`ShootingSolver.for_batches`)
+                   search_solver=dataclasses.replace(solver, stability="off").for_batches(),
                    optimizer=optimizer, max_steps=max_steps)
     sharding, num_devices = batch_sharding(devices)
     chunk = multiple_of(batch_size(total, chunk_size or 1024), num_devices)

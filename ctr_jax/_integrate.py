@@ -96,8 +96,8 @@ def _jitted_step(integrator_type, field):
 
 class FlatState(eqx.Module):
     """`integrator`, with every integration carrying the state as one vector (`integrate`'s
-    `flat_state=True`): what the vmapped programs of `ctr.sweep` and `ctr.inverse_kinematics` use
-    (`ShootingSolver.for_batches`)."""
+    `flat_state=True`): what the vmapped programs of `ctr.sweep`, `ctr.inverse_kinematics` and
+    `ctr.estimate_tip_force` use (`ShootingSolver.for_batches`)."""
 
     integrator: diffrax.AbstractERK
 
