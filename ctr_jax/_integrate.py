@@ -8,15 +8,15 @@ unrolled stages under forward-mode autodiff in a batch of 2,000 (measured on the
 machine). Our grid has a static number of steps with every segment breakpoint on a step boundary,
 so each step starts with a fresh evaluation of the vector field (no FSAL reuse across a jump).
 
-`integrate(..., flat_state=True)` carries the state as one vector (`RodState.flat`) instead of its six
-leaves: the same numbers, and different XLA programs. On the CPU, where the integration is bound by
+An integrator wrapped in `FlatState` carries the state as one vector (`RodState.flat`) instead of its
+six leaves: the same numbers, and different XLA programs. On the CPU, where the integration is bound by
 the number of kernels XLA launches, the flat state is faster under forward mode with directions of the
 joints or loads (the step grid then carries tangents: the derivative pass `_problem.tip_partials` of a
 warm 3-tube solve 141 -> 93 us, one core; a vmapped batch of 512 cold `ctr.solve_with_jacobian` calls
 6.3 -> 2.3 s), and in vmapped batches (2,048 cold `ctr.solve`s, 8 steps, 2 cores: 2-3x faster), but
 slower in a single solve's Newton Jacobian, whose only directions are the unknowns' (52 -> 70 us; a warm
 2-tube `ctr.solve` 71 -> 95 us). So it is chosen per use (measured 2026-12-24): the derivative pass and
-the batched programs (`FlatState`) carry the flat state, a single `ctr.solve` the leaves.
+the batched programs carry the flat state (`with_flat_state`), a single `ctr.solve` the leaves.
 """
 
 from __future__ import annotations
@@ -95,15 +95,20 @@ def _jitted_step(integrator_type, field):
 
 
 class FlatState(eqx.Module):
-    """`integrator`, with every integration carrying the state as one vector (`integrate`'s
-    `flat_state=True`): what the vmapped programs of `ctr.sweep`, `ctr.inverse_kinematics` and
-    `ctr.estimate_tip_force` use (`ShootingSolver.for_batches`)."""
+    """`integrator`, with every integration carrying the state as one vector: what the derivative pass
+    (`_problem.tip_partials`) and the vmapped programs of `ctr.sweep`, `ctr.inverse_kinematics` and
+    `ctr.estimate_tip_force` (`ShootingSolver.for_batches`) use."""
 
     integrator: diffrax.AbstractERK
 
     @property
     def tableau(self):
         return self.integrator.tableau
+
+
+def with_flat_state(integrator) -> FlatState:
+    """`integrator` wrapped in `FlatState` (once)."""
+    return integrator if isinstance(integrator, FlatState) else FlatState(integrator)
 
 
 def integrate(
@@ -113,17 +118,17 @@ def integrate(
     grid: StepGrid,
     *,
     save_all: bool,
-    flat_state: bool = False,
 ):
     """Integrate from s = 0 over every step of `grid` with the tableau of `integrator`.
 
     Returns the state at the tip, or, with `save_all=True`, the states at s = 0 and after every step
-    (a `RodState` whose leaves have a leading axis of length M + 1). `flat_state` (or an `integrator`
-    wrapped in `FlatState`): carry the state as one vector (see the module's docstring for when that is
-    faster); the results are the same.
+    (a `RodState` whose leaves have a leading axis of length M + 1). An `integrator` wrapped in
+    `FlatState` carries the state as one vector (see the module's docstring for when that is faster);
+    the results are the same.
     """
-    if isinstance(integrator, FlatState):
-        integrator, flat_state = integrator.integrator, True
+    flat_state = isinstance(integrator, FlatState)
+    if flat_state:
+        integrator = integrator.integrator
     tableau = integrator.tableau
     if not isinstance(tableau, diffrax.ButcherTableau):
         raise TypeError("ShootingSolver.integrator: expected an explicit Runge-Kutta diffrax solver "

@@ -742,20 +742,21 @@ def solve_with_jacobian(
     `ctr.ik_step`); batch with `jax.vmap`.
     """
     loads = Loads() if loads is None else loads
-    if isinstance(guess, Equilibrium):
-        guess = guess.shooting_unknowns
-    joints = apply_checks(configuration_checks(robot, joints, loads), joints)
     eq, d_position, d_rotation = _control_solve(robot, joints, loads, guess, solver)
     return eq, pose_rows(eq, (eq.tip_position, eq.tip_rotation, d_position, d_rotation))
 
 
 def _control_solve(robot: Robot, joints: Joints, loads: Loads, guess, solver: ShootingSolver):
-    """The equilibrium at `joints` (tip samples; warm from `guess`, N m) and its tip position and
+    """The equilibrium at `joints` (checked here; tip samples; warm from `guess`, an `Equilibrium` or its
+    shooting unknowns, N m) and its tip position and
     rotation derivatives (3, 2N), (3, 3, 2N) with respect to q = (translations, rotations): Newton
     passes that carry the joint directions (`_control.py`), the conjugate-point test unless stability
     is "off"; with "ensure", where that root is not a stable equilibrium, `ctr.solve`'s search and
     descent from it, and the derivative pass at the result. Not differentiable."""
     n = robot.num_tubes
+    if isinstance(guess, Equilibrium):
+        guess = guess.shooting_unknowns
+    joints = apply_checks(configuration_checks(robot, joints, loads), joints)
     robot, joints, loads = eqxi.nondifferentiable(
         (robot, joints, loads), msg="ctr.ik_step is not differentiable with respect to the robot, joints or "
                                     "loads (differentiate ctr.solve or ctr.jacobian instead)")
@@ -847,14 +848,11 @@ def ik_step(
     length = jnp.max(robot.lengths)
     scale = jnp.concatenate([jnp.full(n, length, dtype), jnp.ones(n, dtype)])
     weight = length if orientation_weight is None else jnp.asarray(orientation_weight, dtype)
-    if isinstance(guess, Equilibrium):
-        guess = guess.shooting_unknowns
     position = jnp.asarray(target_position, dtype)
     rotation = None if target_orientation is None else jnp.asarray(target_orientation, dtype)
     if position.shape != (3,) or (rotation is not None and rotation.shape != (3, 3)):
         raise ValueError("ik_step: target_position must have shape (3,) and target_orientation (3, 3) "
                          "(batch with jax.vmap)")
-    joints = apply_checks(configuration_checks(robot, joints, loads), joints)
     eq, d_position, d_rotation = _control_solve(robot, joints, loads, guess, solver)
     q = jnp.concatenate([joints.translation, joints.rotation])
     residual, jacobian = _residual(eq.tip_position, eq.tip_rotation, d_position, d_rotation, position, rotation,

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 
 from . import _small_linalg as small_linalg
 from ._equilibrium import Equilibrium
-from ._integrate import integrate
+from ._integrate import integrate, with_flat_state
 from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
@@ -227,8 +227,8 @@ def tip_partials(shooting_unknowns, parameters, problem_of, integrator: diffrax.
     def residual_and_pose(z):
         problem = problem_of(z[m:])
         # the flat state: faster under these directions (see `_integrate`)
-        states = integrate(integrator, initial_state(z[:m] / problem.moment_scale, problem), problem.constants,
-                           problem.grid, save_all=along is not None, flat_state=True)
+        states = integrate(with_flat_state(integrator), initial_state(z[:m] / problem.moment_scale, problem),
+                           problem.constants, problem.grid, save_all=along is not None)
         tip = states if along is None else jax.tree_util.tree_map(lambda x: x[-1], states)
         pose = (tip.position, _material_frame(quaternion_to_matrix(tip.quaternion), tip.tube_angles))
         extra = None if along is None else along(states, problem)

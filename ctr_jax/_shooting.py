@@ -30,7 +30,7 @@ from ._configuration import (
 from ._diagnostics import diagnose
 from ._energy import minimise_energy, moments_are_zero, project_onto_grid
 from ._equilibrium import Equilibrium
-from ._integrate import RK4, FlatState
+from ._integrate import RK4, with_flat_state
 from ._joints import Joints
 from ._loads import Loads
 from ._newton import ShootingBroyden, ShootingNewton, attach_implicit_derivative
@@ -137,9 +137,7 @@ class ShootingSolver(eqx.Module):
     def for_batches(self) -> ShootingSolver:
         """These settings for vmapped batches: the integrations carry the rod state as one vector
         (`_integrate.FlatState`; the same results, 2-3x faster there, slower in a single solve)."""
-        if isinstance(self.integrator, FlatState):
-            return self
-        return dataclasses.replace(self, integrator=FlatState(self.integrator))
+        return dataclasses.replace(self, integrator=with_flat_state(self.integrator))
 
     def root_finder(self, dtype) -> optx.AbstractRootFinder:
         rtol, atol = self.tolerances(dtype)

@@ -137,7 +137,7 @@ def test_flat_and_leaf_state_layouts_integrate_the_same_backbone():
     # choice, `_integrate`'s docstring): both must give the same states and the same forward derivatives
     import jax
 
-    from ctr_jax._integrate import integrate
+    from ctr_jax._integrate import FlatState, integrate
     from ctr_jax._problem import initial_state, shooting_problem
 
     robot = three_tube_robot()
@@ -147,8 +147,9 @@ def test_flat_and_leaf_state_layouts_integrate_the_same_backbone():
 
     def states(translation, flat_state):
         problem = shooting_problem(robot, ctr.Joints(translation, joints.rotation), loads, 24)
-        return integrate(ctr.RK4(), initial_state(unknowns, problem), problem.constants, problem.grid,
-                         save_all=True, flat_state=flat_state)
+        integrator = FlatState(ctr.RK4()) if flat_state else ctr.RK4()
+        return integrate(integrator, initial_state(unknowns, problem), problem.constants, problem.grid,
+                         save_all=True)
 
     leaf, flat = states(joints.translation, False), states(joints.translation, True)
     for a, b in zip(jax.tree_util.tree_leaves(leaf), jax.tree_util.tree_leaves(flat)):
