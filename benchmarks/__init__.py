@@ -1,0 +1,1 @@
+"""The asv (airspeed velocity) suite of ctr_jax: the headline sweep workloads of `workloads.py`."""
