@@ -262,6 +262,14 @@ def _potential_energy(robot: Robot, joints: Joints, loads: Loads, eq: Equilibriu
                  "potential_energy: eq's samples must run from s = 0 to the tip and include every "
                  "breakpoint (tube ends, precurvature starts, point-force positions) of this robot, "
                  "joints and loads")
+    return energy_of_samples(robot, joints, loads, eq, s)
+
+
+def energy_of_samples(robot: Robot, joints: Joints, loads: Loads, eq: Equilibrium, s=None):
+    """`potential_energy` without its run-time check of the samples (no host callback: for compiled
+    programs whose `eq` comes from a shooting grid, whose samples hold every breakpoint). `s`: the
+    samples' arc lengths (default `eq.arc_length`)."""
+    s = eq.arc_length if s is None else s
     data = _interval_data(robot, joints, loads, s)
     num_intervals = s.shape[0] - 1
     # data of the interval that each sample closes (sample 0: the first interval)

@@ -38,8 +38,8 @@ class Equilibrium(eqx.Module):
       converged, check switched off with `ShootingSolver(stability="off")`).
     - `margin` (dimensionless): the conjugate-point margin, min over s of det J(s) (positive:
       stable; NaN where the check is off). See `ctr.stability`.
-    - `stabilised` bool: the root found first was unstable (or not found) and this equilibrium was
-      reached by descending the energy from it (`ShootingSolver(stability="ensure")`, the default).
+    - `stabilised` bool: the root found first was unstable (or not found) and this stable equilibrium
+      replaced it (`ShootingSolver(stability="ensure")`, the default: see `ShootingSolver.stability`).
     """
 
     arc_length: Float[Array, " P"]

@@ -1,12 +1,13 @@
-"""The shooting solve: Newton (optimistix) on the base moments so that the tip conditions hold,
-a stability verdict on every root, and a descent to a stable equilibrium where the root is unstable.
+"""The shooting solve: Newton or Broyden (optimistix) on the base moments so that the tip conditions
+hold, a stability verdict on every root, and a stable equilibrium in place of an unstable root.
 
 The problem (unknowns, residual) is defined in `_problem.py`. A solve has three stages:
 1. search: a root finder (`ShootingNewton` or `ShootingBroyden`) from the guess, optionally after
    load ramping;
 2. physics: the conjugate-point test (`_stability.py`) on the root; with `stability="ensure"` an
-   unstable root (or a failed search) is replaced by descending the potential energy from it
-   (`_energy.py`) and polishing the minimum with the root finder;
+   unstable root is replaced by the stable root of lowest energy that searches from starts around it
+   find (along its unstable mode, tubes wound), and where they find none (or the search failed) by
+   descending the potential energy (`_energy.py`) and polishing the minimum with the root finder;
 3. derivatives: `attach_implicit_derivative` (`_newton.py`) gives the root the implicit function
    theorem's derivative at the root, however it was found.
 """
@@ -28,7 +29,7 @@ from ._configuration import (
     configuration_checks,
 )
 from ._diagnostics import diagnose
-from ._energy import minimise_energy, moments_are_zero, project_onto_grid
+from ._energy import energy_of_samples, minimise_energy, moments_are_zero, project_onto_grid
 from ._equilibrium import Equilibrium
 from ._integrate import RK4, with_flat_state
 from ._joints import Joints
@@ -47,8 +48,8 @@ from ._problem import (
     tip_residual,
 )
 from ._robot import Robot
-from ._segments import num_breakpoints
-from ._stability import conjugate_point_test
+from ._segments import distal_ends, num_breakpoints
+from ._stability import conjugate_point_test, jacobi_fields, unstable_mode
 from ._validation import error_if, is_concrete
 
 _DEFAULT_TOLERANCE = {jnp.dtype("float64"): 1e-8, jnp.dtype("float32"): 1e-4}
@@ -61,6 +62,14 @@ _DESCENT_TOLERANCE = {jnp.dtype("float64"): 1e-8, jnp.dtype("float32"): 1e-4}
 # descents took at most 23 steps (2026-12-21: 126 of 128 on the benchmark's 3-tube workload, 124 of 124
 # on comet_nylon at random joints); 30 instead of 60 cut that 3-tube descent pass from 21 to 12 s.
 _DESCENT_MAX_STEPS = 30
+# the searches from an unstable root start this far along its unstable mode, in units of 1 + |unknowns|
+# (max norm, scaled unknowns), both signs
+_MODE_STEPS = (0.1, 0.3)
+# and stop after this many iterations: most that converge take 9-15 (Broyden), and under jax.vmap the
+# searches that do not converge set the time of all
+_NEARBY_MAX_STEPS = 16
+# how an unstable root is replaced, in this order (`_descend_to_stable`)
+STABILISING_STAGES = ("nearby", "descent")
 
 
 class ShootingSolver(eqx.Module):
@@ -84,19 +93,21 @@ class ShootingSolver(eqx.Module):
       loops); a search from the default guess iterates with `cold_method`.
     - `cold_method`: the iteration of a search from the default guess (`ctr.solve` without `guess`,
       and every element of a `ctr.sweep` that is not continued from its neighbour, retries and
-      stabilising polish included). "newton" (default) makes the equilibrium found independent of
-      `method`: where a configuration has several stable equilibria, the iterations' paths from the
-      default guess can end on different ones (0.6% of the benchmark's 3-tube configurations for
-      Broyden against Newton: `experiments/broyden_vs_newton.py`; none with "newton"). "broyden" is
-      faster from cold (1.2x / 1.5x the equilibria per second of the benchmark's 2-tube / 3-tube cold
-      sweeps) without that guarantee.
+      stabilising polish included). One iteration for either `method`, so that the equilibrium found
+      from the default guess does not depend on `method`: where a configuration has several stable
+      equilibria, the two iterations' paths can end on different ones (0.6% of the benchmark's
+      3-tube configurations: `experiments/broyden_vs_newton.py`). "broyden" (default): one exact
+      Jacobian, then one integration per iteration; "newton": an exact Jacobian every iteration
+      (quadratic convergence, 1.5-2x the time of a cold sweep).
     - `load_steps`: K > 1 ramps the loads: solve at 1/K, 2/K, ... of every load, each solve starting
       from the previous one (for large loads that do not converge from the default guess).
     - `stability`: what is done about the elastic stability of the root found.
-      "ensure" (default): the conjugate-point test on every root; an unstable root, or a search
-      that failed, is replaced by the stable equilibrium reached by descending the potential energy
-      from it (from the torsionally rigid shape when the search failed), polished by shooting and
-      tested again (`Equilibrium.stabilised`). Needs loads with an energy (no tip or distributed
+      "ensure" (default): the conjugate-point test on every root; an unstable root is replaced by
+      the stable root of lowest potential energy among those that searches from starts around it
+      find (displaced along its unstable mode, both signs; one tube wound by +-90 or +-180 deg);
+      where they find none, or the search failed, by the stable equilibrium reached by descending
+      the potential energy from it (from the torsionally rigid shape when the search failed),
+      polished by shooting; tested again (`Equilibrium.stabilised`). Needs loads with an energy (no tip or distributed
       moment); otherwise the root is only tested. "check": the test only (`Equilibrium.stable`,
       `.margin`). "off": neither (`stable` False, `margin` NaN: stability not established).
     - `descent_nodes`: grid nodes of the energy descent of "ensure" (at least one element per
@@ -113,7 +124,7 @@ class ShootingSolver(eqx.Module):
     max_step: float = eqx.field(static=True, default=1.0)
     load_steps: int = eqx.field(static=True, default=1)
     method: Literal["newton", "broyden"] = eqx.field(static=True, default="newton")
-    cold_method: Literal["newton", "broyden"] = eqx.field(static=True, default="newton")
+    cold_method: Literal["newton", "broyden"] = eqx.field(static=True, default="broyden")
     stability: Literal["ensure", "check", "off"] = eqx.field(static=True, default="ensure")
     descent_nodes: int = eqx.field(static=True, default=17)
 
@@ -130,8 +141,8 @@ class ShootingSolver(eqx.Module):
             raise ValueError(f"ShootingSolver.descent_nodes: expected an int >= 3, got {self.descent_nodes!r}")
 
     def for_cold_search(self) -> ShootingSolver:
-        """These settings for a search from the default guess: `method` becomes `cold_method` (with the
-        default `cold_method`, the settings of a Newton solver: the same compiled programs)."""
+        """These settings for a search from the default guess: `method` becomes `cold_method` (settings
+        that differ only in `method` share the compiled cold programs)."""
         return self if self.method == self.cold_method else dataclasses.replace(self, method=self.cold_method)
 
     def for_batches(self) -> ShootingSolver:
@@ -209,46 +220,108 @@ def _search(problem, solver, unknowns0, options):
     return solution
 
 
-def _descend_to_stable(robot, joints, loads, problem, solver, root: _Root) -> _Root:
-    """Replace an unstable root, or a failed search, by the stable equilibrium that the energy
-    descent reaches from it (from the torsionally rigid shape after a failed search), polished by
-    the root finder and tested again. Kept only if it improves on `root` (stable; or converged where
-    `root` was not). Written as a loop of at most one pass, so that under `jax.vmap` it costs nothing
-    unless some element of the batch needs it (a `lax.cond` would run it for every element).
+def _energy_at(robot, joints, loads, problem, solver, root: _Root):
+    """The potential energy (J) of the conformation at `root`'s unknowns (loads without moments)."""
+    states = integrate_backbone(root.unknowns, problem, solver.integrator)
+    backbone = equilibrium_from_states(
+        states, problem, root.unknowns, jnp.zeros_like(root.unknowns), converged=root.converged,
+        result=root.result, num_steps=root.num_steps, stable=root.stable, margin=root.margin,
+        stabilised=root.stabilised, samples="backbone")
+    return energy_of_samples(robot, joints, loads, backbone)
 
-    Not merged with the first search into one loop of two passes (which would compile the search and
-    the test once, a fifth less StableHLO): with the descent nested in that loop, a vmapped solve of
-    1,000 elements that need no descent took 24x as long (8.2 s against 0.34 s, 2026-12-20)."""
+
+def _nearby_starts(robot, joints, problem, solver, root: _Root):
+    """Scaled starts (4 + 4 N, N + 2) around the unstable root `root`: displaced along its unstable mode
+    (`unstable_mode`) by +-`_MODE_STEPS` times (1 + |unknowns|) (max norm), and with one tube wound by
+    +-90 and +-180 deg more over its length (base torque +-GJ_i angle / l_i: neighbouring branches of a
+    soft robot's twist differ mainly there)."""
+    moments, angles = jacobi_fields(root.unknowns, problem, solver.integrator)
+    mode = unstable_mode(moments, angles)
+    size = jnp.asarray(_MODE_STEPS, root.unknowns.dtype)[:, None] * (1.0 + jnp.max(jnp.abs(root.unknowns)))
+    torque = jax.lax.stop_gradient(robot.torsional_stiffness / distal_ends(robot, joints)) / problem.moment_scale
+    winds = [root.unknowns.at[2 + i].add(sign * angle * torque[i])
+             for angle in (jnp.pi / 2, jnp.pi) for i in range(robot.num_tubes) for sign in (1.0, -1.0)]
+    return jnp.concatenate([root.unknowns + size * mode, root.unknowns - size * mode, jnp.stack(winds)])
+
+
+def _stable_root_nearby(robot, joints, loads, problem, solver, root: _Root) -> _Root:
+    """Searches (at most `_NEARBY_MAX_STEPS` iterations each) from the starts around the unstable root
+    `root` (`_nearby_starts`); of the stable roots found, the one of lowest potential energy (not stable
+    where none is; the searches' iterations are added to `root`'s)."""
+    nearby = dataclasses.replace(solver, max_newton_steps=min(solver.max_newton_steps, _NEARBY_MAX_STEPS),
+                                 load_steps=1)
+
+    def search_from(start):
+        found = _search(problem, nearby, start, None)
+        candidate = _tested_root(found.value, found.result, root.num_steps + found.stats["num_steps"], problem,
+                                 solver, stabilised=True)
+        return candidate, _energy_at(robot, joints, loads, problem, solver, candidate)
+
+    candidates, energy = jax.vmap(search_from)(_nearby_starts(robot, joints, problem, solver, root))
+    best = jnp.argmin(jnp.where(candidates.stable & jnp.isfinite(energy), energy, jnp.inf))
+    return jax.tree_util.tree_map(lambda x: x[best], candidates)
+
+
+def _energy_descent(robot, joints, loads, problem, solver, root: _Root) -> _Root:
+    """The root reached by polishing, with the root finder, the local minimum of the energy that the
+    descent reaches from `root` (from the torsionally rigid shape where `root` did not converge)."""
     num_segments = num_breakpoints(robot, loads) - 1
     nodes = max(solver.descent_nodes, num_segments + 1)
     tolerance = _DESCENT_TOLERANCE.get(jnp.dtype(root.unknowns.dtype), 1e-10)
+    states = integrate_backbone(root.unknowns, problem, solver.integrator)
+    backbone = equilibrium_from_states(
+        states, problem, root.unknowns, jnp.zeros_like(root.unknowns), converged=root.converged,
+        result=root.result, num_steps=root.num_steps, stable=jnp.array(False), margin=root.margin,
+        stabilised=jnp.array(False), samples="backbone")
+    start = jnp.where(root.converged, project_onto_grid(robot, joints, loads, nodes, backbone), 0.0)
+    start = jnp.where(jnp.all(jnp.isfinite(start)), start, 0.0)
+    minimum = minimise_energy(robot, joints, loads, nodes, start, jnp.logical_not(root.converged),
+                              rtol=tolerance, atol=tolerance, max_steps=_DESCENT_MAX_STEPS,
+                              escape_saddles=False)
+    guess = minimum.equilibrium.shooting_unknowns / problem.moment_scale
+    guess = jnp.where(jnp.all(jnp.isfinite(guess)), guess, root.unknowns)
+    polished = _search(problem, solver, guess, None)
+    return _tested_root(polished.value, polished.result, root.num_steps + polished.stats["num_steps"],
+                        problem, solver, stabilised=True)
 
-    def descend(carry):
-        root, _ = carry
-        states = integrate_backbone(root.unknowns, problem, solver.integrator)
-        backbone = equilibrium_from_states(
-            states, problem, root.unknowns, jnp.zeros_like(root.unknowns), converged=root.converged,
-            result=root.result, num_steps=root.num_steps, stable=jnp.array(False), margin=root.margin,
-            stabilised=jnp.array(False), samples="backbone")
-        start = jnp.where(root.converged, project_onto_grid(robot, joints, loads, nodes, backbone), 0.0)
-        start = jnp.where(jnp.all(jnp.isfinite(start)), start, 0.0)
-        minimum = minimise_energy(robot, joints, loads, nodes, start, jnp.logical_not(root.converged),
-                                  rtol=tolerance, atol=tolerance, max_steps=_DESCENT_MAX_STEPS,
-                                  escape_saddles=False)
-        guess = minimum.equilibrium.shooting_unknowns / problem.moment_scale
-        guess = jnp.where(jnp.all(jnp.isfinite(guess)), guess, root.unknowns)
-        polished = _search(problem, solver, guess, None)
-        new = _tested_root(polished.value, polished.result, root.num_steps + polished.stats["num_steps"],
-                           problem, solver, stabilised=True)
-        better = new.stable | (new.converged & jnp.logical_not(root.converged))
-        kept = jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), new, root)
-        return kept, jnp.array(True)
 
-    def needed(carry):
-        root, tried = carry
-        return jnp.logical_not(tried) & jnp.logical_not(root.stable) & moments_are_zero(loads)
+def _descend_to_stable(robot, joints, loads, problem, solver, root: _Root, stages=STABILISING_STAGES) -> _Root:
+    """Replace an unstable root, or a failed search, by a stable equilibrium reached from it: first the
+    searches from starts around the root (`_stable_root_nearby`: the stable root of lowest energy they
+    find); where they find none, or the search had failed, the energy descent (`_energy_descent`).
+    Kept only if it improves on `root` (stable; or converged where `root` was not). `stages`: a subset of
+    `STABILISING_STAGES` (`ctr.sweep` runs them as passes of their own). Each stage is a
+    loop of at most one pass, so that under `jax.vmap` it costs nothing unless some element of the
+    batch needs it (a `lax.cond` would run it for every element).
 
-    return jax.lax.while_loop(needed, descend, (root, jnp.array(False)))[0]
+    Not merged with the first search into one loop of two passes (which would compile the search and
+    the test once, a fifth less StableHLO): with the descent nested in that loop, a vmapped solve of
+    1,000 elements that need no descent took 24x as long."""
+
+    def once(needed, stage):
+        def body(carry):
+            return stage(carry[0]), jnp.array(True)
+
+        def condition(carry):
+            return jnp.logical_not(carry[1]) & needed(carry[0])
+
+        return lambda current: jax.lax.while_loop(condition, body, (current, jnp.array(False)))[0]
+
+    def along_mode(current):
+        found = _stable_root_nearby(robot, joints, loads, problem, solver, current)
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(found.stable, a, b), found, current)
+
+    def descent(current):
+        new = _energy_descent(robot, joints, loads, problem, solver, current)
+        better = new.stable | (new.converged & jnp.logical_not(current.converged))
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), new, current)
+
+    energy = moments_are_zero(loads)
+    if "nearby" in stages:
+        root = once(lambda r: energy & r.converged & jnp.logical_not(r.stable), along_mode)(root)
+    if "descent" in stages:
+        root = once(lambda r: energy & jnp.logical_not(r.stable), descent)(root)
+    return root
 
 
 def solve(
@@ -274,11 +347,13 @@ def solve(
       equilibrium was found (else see `converged` and `stable`).
 
     **Which equilibrium:** the root reached by the root finder from the guess (from the default
-    guess with `solver.cold_method`, Newton's iteration unless set otherwise), if it is stable;
-    else (default `stability="ensure"`) the local minimum of the potential energy reached by
-    descending from that root (from the torsionally rigid shape if the root finder failed), polished
-    by shooting. Where several stable equilibria exist, this is the one "downhill" of the root
-    found; along a path of joint values use a warm start (`guess=`, `ctr.sweep(...,
+    guess with `solver.cold_method`, Broyden's iteration unless set otherwise), if it is stable;
+    else (default `stability="ensure"`) the stable root of lowest potential energy that searches
+    from starts around that root find (displaced along its unstable mode, both signs, and with one
+    tube wound by +-90 or +-180 deg), and where they find none the local minimum of the energy
+    reached by descending from the root (from the torsionally rigid shape if the root finder
+    failed), polished by shooting. Where several stable equilibria exist, this is a neighbour of
+    the root found; along a path of joint values use a warm start (`guess=`, `ctr.sweep(...,
     continuation_axis=)`, `ctr.trace_path`) to follow the robot's actuation history instead.
 
     Works under `jax.jit`, `jax.vmap` (batch joints and/or loads) and forward/reverse autodiff
@@ -429,7 +504,8 @@ def solve_traced(robot, joints, loads, solver, guess, samples, throw, *, stabili
     of the scaled shooting map (`method="broyden"`; None for Newton). Without `guess` and `jacobian`
     the search iterates with `solver.cold_method` (`ShootingSolver.for_cold_search`).
 
-    `stabilise`: run the energy descent where the root is unstable (see `ShootingSolver.stability`).
+    `stabilise`: replace an unstable root by a stable equilibrium (see `ShootingSolver.stability`); True
+    runs every stage of `_descend_to_stable`, a tuple of `STABILISING_STAGES` only those.
     `jacobian` starts Broyden from it (where it is finite; else from the exact one); `step_cap`
     (traced int) stops this call's iterations early (`converged` False, `num_newton_steps` ==
     `step_cap`: continue from `shooting_unknowns`). `known_root=True` takes `guess` as the root
@@ -446,8 +522,9 @@ def solve_traced(robot, joints, loads, solver, guess, samples, throw, *, stabili
                                        requested_method=requested_method, jacobian=jacobian, step_cap=step_cap,
                                        known_root=known_root)
     if stabilise:
+        stages = STABILISING_STAGES if stabilise is True else stabilise
         root = _descend_to_stable(jax.lax.stop_gradient(robot), jax.lax.stop_gradient(joints),
-                                  jax.lax.stop_gradient(loads), fixed, solver, root)
+                                  jax.lax.stop_gradient(loads), fixed, solver, root, stages)
     limit = boundary_residual_limit(solver, root.unknowns.dtype) if solver.stability == "off" else None
     equilibrium = _equilibrium_at_root(problem, solver.integrator, root, samples, limit)
     if throw:

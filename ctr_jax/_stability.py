@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
+from . import _small_linalg as small_linalg
 from ._equilibrium import Equilibrium
 from ._joints import Joints
 from ._loads import Loads
@@ -86,6 +87,31 @@ def margin_of_jacobi_fields(moments, angles):
     positive = jnp.all(batched_is_positive_definite(symmetric))
     smallest = jnp.min(determinant[1:])
     return determinant, jnp.where(positive, smallest, -jnp.abs(smallest))
+
+
+def jacobi_fields(unknowns, problem: ShootingProblem, integrator: diffrax.AbstractERK):
+    """The derivatives of `jacobi_samples`' outputs with respect to the scaled shooting `unknowns`,
+    (M + 1, N + 2, N + 2) each (no derivative flows through them)."""
+    unknowns, problem = jax.lax.stop_gradient((unknowns, problem))
+    return jax.jacfwd(lambda x: jacobi_samples(integrate_backbone(x, problem, integrator), problem))(unknowns)
+
+
+def unstable_mode(moments, angles, iterations: int = 6):
+    """The direction (N + 2,) of the scaled shooting unknowns along which an unstable equilibrium loses
+    its stability, from its Jacobi fields (`jacobi_fields`): at the first sample s > 0 where the
+    conjugate-point test fails (det J(s) <= 0, or S(s) = Q(s)^T J(s) not positive definite), the
+    eigenvector of S(s) whose eigenvalue is nearest zero (it has just crossed it), by inverse iteration.
+    Scaled to a largest component of 1; its sign is arbitrary."""
+    crossing = jnp.einsum("pki,pkj->pij", angles, moments)
+    symmetric = 0.5 * (crossing + jnp.swapaxes(crossing, 1, 2))
+    holds = batched_is_positive_definite(symmetric) & (batched_det(moments) > 0)
+    first_failure = jnp.argmin(holds.at[0].set(True))  # 0 where the test holds everywhere
+    matrix = symmetric[first_failure]
+    mode = jnp.sin(1.0 + jnp.arange(matrix.shape[0], dtype=matrix.dtype) * 2.399963229728653)  # no symmetry
+    for _ in range(iterations):
+        mode = small_linalg.solve(matrix, mode)
+        mode = mode / jnp.max(jnp.abs(mode))
+    return mode
 
 
 class Stability(eqx.Module):

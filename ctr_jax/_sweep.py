@@ -34,7 +34,7 @@ from ._equilibrium import Equilibrium
 from ._joints import Joints
 from ._loads import Loads
 from ._robot import Robot
-from ._shooting import ShootingSolver, solve_traced
+from ._shooting import STABILISING_STAGES, ShootingSolver, solve_traced
 from ._validation import from_host, namespace
 
 
@@ -128,11 +128,12 @@ def _solve_batch_zero_guess(robot, joints, loads, solver, samples):
 
 
 @eqx.filter_jit
-def _stabilise_batch(robot, joints, loads, solver, samples, unknowns):
-    """vmap over a chunk: the energy descent from each root `unknowns` (N m; not converged ones from
-    the torsionally rigid shape) to a stable equilibrium (`ShootingSolver.stability == "ensure"`)."""
+def _stabilise_batch(robot, joints, loads, solver, samples, unknowns, stage):
+    """vmap over a chunk: one stage of the stabilisation (`STABILISING_STAGES`) from each root `unknowns`
+    (N m; not converged ones from the torsionally rigid shape) to a stable equilibrium
+    (`ShootingSolver.stability == "ensure"`)."""
     solver = solver.for_batches()
-    return jax.vmap(lambda j, lo, u: solve_traced(robot, j, lo, solver, u, samples, False, stabilise=True,
+    return jax.vmap(lambda j, lo, u: solve_traced(robot, j, lo, solver, u, samples, False, stabilise=(stage,),
                                                   known_root=True, checked=True)[0])(joints, loads, unknowns)
 
 
@@ -606,10 +607,13 @@ def _retry_zero_guess(robot, eq, start, joints, loads, solver, samples, chunk, s
 
 
 def _stabilise(robot, eq, start, joints, loads, solver, samples, chunk, sharding):
-    """The energy descent for the elements whose root is unstable or was not found."""
-    unstable = ~np.asarray(eq.stable)
-    unknowns = np.where(np.asarray(eq.converged)[:, None], np.asarray(eq.shooting_unknowns), np.nan)
-    eq, start = _retry(eq, start, joints, loads,
-                       lambda j, lo, u: _stabilise_batch(robot, j, lo, solver, samples, u), STABILISED,
-                       chunk, sharding, failed=unstable, extra=unknowns)
+    """The stabilisation of the elements whose root is unstable or was not found: each stage of
+    `STABILISING_STAGES` as a pass of its own over the elements still not stable (the cheap searches
+    near the root first; the energy descent, costly, only where they found no stable root)."""
+    for stage in STABILISING_STAGES:
+        unstable = ~np.asarray(eq.stable)
+        unknowns = np.where(np.asarray(eq.converged)[:, None], np.asarray(eq.shooting_unknowns), np.nan)
+        eq, start = _retry(eq, start, joints, loads,
+                           lambda j, lo, u, stage=stage: _stabilise_batch(robot, j, lo, solver, samples, u, stage),
+                           STABILISED, chunk, sharding, failed=unstable, extra=unknowns)
     return eq, start

@@ -1,9 +1,8 @@
 """ShootingSolver(method="broyden"): the same equilibria and derivatives as Newton's method.
 
-`BROYDEN` iterates with Broyden's method from the default guess too (`cold_method="broyden"`), so that
-these tests test its iteration; by default a search from the default guess is Newton's (tested last)."""
-
-import dataclasses
+`NEWTON` iterates with Newton's method from the default guess too (`cold_method="newton"`), so that these
+tests compare the two iterations; by default a search from the default guess is Broyden's, whatever
+`method` says (tested last)."""
 
 import jax.numpy as jnp
 import numpy as np
@@ -12,7 +11,7 @@ import pytest
 import ctr_jax as ctr
 from helpers import REFERENCE, joints_deg, reference_robot, three_tube_robot
 
-NEWTON = ctr.ShootingSolver(num_steps=32)
+NEWTON = ctr.ShootingSolver(num_steps=32, cold_method="newton")
 BROYDEN = ctr.ShootingSolver(num_steps=32, method="broyden", cold_method="broyden")
 
 
@@ -59,20 +58,23 @@ def test_broyden_continuation_reuses_the_neighbours_jacobian_and_agrees():
     loads = ctr.Loads(tip_force=jnp.array([[0.0, 0.0, 0.0], [1.0, -1.5, 0.5]]))
     no_retry = {"retry_with_load_steps": 0, "retry_from_zero_guess": False, "progress": False}
     # the search is tested here (stability="check": no energy descent compiled into the line)
-    broyden, newton = (ctr.ShootingSolver(num_steps=32, method=m, stability="check") for m in ("broyden", "newton"))
+    broyden, newton = (ctr.ShootingSolver(num_steps=32, method=m, cold_method=m, stability="check")
+                       for m in ("broyden", "newton"))
     warm = ctr.sweep(robot, joints, loads, solver=broyden, continuation_axis=0, **no_retry)
     cold = ctr.sweep(robot, joints, loads, solver=newton, **no_retry)
     assert bool(np.all(warm.converged)) and np.all(warm.start[1:] == ctr.NEIGHBOUR)
     np.testing.assert_allclose(warm.equilibrium.tip_position, cold.equilibrium.tip_position, rtol=0, atol=1e-10)
     # without a continuation axis every search starts from the default guess: with the default
-    # cold_method they are Newton's, the same equilibria and iterations as with method="newton"
-    cold_default = ctr.sweep(robot, joints, loads, solver=broyden, **no_retry)
-    np.testing.assert_array_equal(cold_default.equilibrium.tip_position, cold.equilibrium.tip_position)
-    np.testing.assert_array_equal(cold_default.equilibrium.num_newton_steps, cold.equilibrium.num_newton_steps)
+    # cold_method both settings iterate Broyden's, the same equilibria and iterations
+    default_newton, default_broyden = (ctr.ShootingSolver(num_steps=32, method=m, stability="check")
+                                       for m in ("newton", "broyden"))
+    cold_default = ctr.sweep(robot, joints, loads, solver=default_newton, **no_retry)
+    cold_broyden = ctr.sweep(robot, joints, loads, solver=default_broyden, **no_retry)
+    np.testing.assert_array_equal(cold_default.equilibrium.tip_position, cold_broyden.equilibrium.tip_position)
+    np.testing.assert_array_equal(cold_default.equilibrium.num_newton_steps,
+                                  cold_broyden.equilibrium.num_newton_steps)
     # the neighbour's solution and Jacobian save iterations over a cold Broyden start (4.7 against 6.0
     # measured), besides the exact Jacobian that the cold start forms first
-    cold_broyden = ctr.sweep(robot, joints, loads, solver=dataclasses.replace(broyden, cold_method="broyden"),
-                             **no_retry)
     warm_steps = np.mean(warm.equilibrium.num_newton_steps[1:])
     assert warm_steps < np.mean(cold_broyden.equilibrium.num_newton_steps[1:]) - 0.75, warm_steps
 
@@ -116,7 +118,7 @@ def test_a_search_from_the_default_guess_does_not_depend_on_the_method():
     """Configurations of the benchmark's 3-tube workload (`experiments/broyden_vs_newton.py`, elements 5,
     262 and 612 of its 4,000) with several stable equilibria: Broyden's iteration from the default guess
     (`cold_method="broyden"`) and Newton's end on different stable ones (measured: tips 32, 18 and 43 mm
-    apart); with the default `cold_method` a Broyden solver's search from the default guess is Newton's,
+    apart); with the default `cold_method` a Newton solver's search from the default guess is Broyden's,
     so both settings return the same equilibrium (the same compiled program), stable."""
     robot = three_tube_robot()
     cases = [  # translations (m), rotations (rad), tip force (N)
@@ -130,16 +132,16 @@ def test_a_search_from_the_default_guess_does_not_depend_on_the_method():
          [1.2291240909297763, -0.4660618192291961, 2.687335109465705],
          [-0.25386008907852803, 0.2860087735247766, -0.0144419681402967]),
     ]
-    default_broyden = ctr.ShootingSolver(num_steps=32, method="broyden")
+    default_newton = ctr.ShootingSolver(num_steps=32)  # method "newton", cold_method "broyden"
     apart = []
     for translation, rotation, force in cases:
         joints = ctr.Joints(jnp.asarray(translation), jnp.asarray(rotation))
         loads = ctr.Loads(tip_force=jnp.asarray(force))
-        newton = ctr.solve(robot, joints, loads, solver=NEWTON, samples="tip")
-        broyden = ctr.solve(robot, joints, loads, solver=default_broyden, samples="tip")
-        raw = ctr.solve(robot, joints, loads, solver=BROYDEN, samples="tip")
-        assert bool(newton.converged) and bool(newton.stable) and bool(raw.converged) and bool(raw.stable)
-        np.testing.assert_array_equal(broyden.tip_position, newton.tip_position)
-        assert bool(broyden.stable) and int(broyden.num_newton_steps) == int(newton.num_newton_steps)
-        apart.append(float(np.linalg.norm(np.asarray(raw.tip_position - newton.tip_position))))
+        newton = ctr.solve(robot, joints, loads, solver=default_newton, samples="tip")
+        broyden = ctr.solve(robot, joints, loads, solver=BROYDEN, samples="tip")
+        raw = ctr.solve(robot, joints, loads, solver=NEWTON, samples="tip")  # Newton's iteration from cold
+        assert bool(broyden.converged) and bool(broyden.stable) and bool(raw.converged) and bool(raw.stable)
+        np.testing.assert_array_equal(newton.tip_position, broyden.tip_position)
+        assert bool(newton.stable) and int(newton.num_newton_steps) == int(broyden.num_newton_steps)
+        apart.append(float(np.linalg.norm(np.asarray(raw.tip_position - broyden.tip_position))))
     assert max(apart) > 1e-3, apart  # the cases are multistable: the rule matters

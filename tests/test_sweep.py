@@ -125,9 +125,10 @@ def test_elements_the_default_guess_misses_are_retried_from_the_zero_guess():
     translation = jnp.asarray([0.04 + 0.05 - 0.14, 0.04 + 0.05 - 0.22])  # flush ends, 90 mm exposed
     rotation = jnp.stack([jnp.zeros(3), jnp.asarray([0.0, 0.5, -0.5])], axis=1)
     joints = ctr.Joints(jnp.broadcast_to(translation, (3, 2)), rotation)
-    # not even the load-ramping retry finds these two (default on); the retries are tested here, so the
-    # descent to a stable equilibrium (the last pass of a default sweep) is left out
-    search_only = ctr.ShootingSolver(num_steps=SOLVER.num_steps, stability="check")
+    # not even the load-ramping retry finds these two from Newton's iteration (Broyden's, the default
+    # cold_method, finds them); the retries are tested here, so the descent to a stable equilibrium (the
+    # last pass of a default sweep) is left out
+    search_only = ctr.ShootingSolver(num_steps=SOLVER.num_steps, stability="check", cold_method="newton")
     without = ctr.sweep(robot, joints, solver=search_only, retry_from_zero_guess=False, progress=False)
     missed = ~np.asarray(without.converged)
     np.testing.assert_array_equal(missed, [False, True, True])  # the planar one converges from either guess
@@ -376,7 +377,9 @@ def test_the_sweep_programs_carry_no_run_time_checks():
     unknowns = jnp.zeros((2, 4))
     programs = {
         "_solve_batch": _sweep._solve_batch.lower(robot, joints, loads, SOLVER, "tip"),
-        "_stabilise_batch": _sweep._stabilise_batch.lower(robot, joints, loads, SOLVER, "tip", unknowns),
+        **{f"_stabilise_batch {stage}": _sweep._stabilise_batch.lower(robot, joints, loads, SOLVER, "tip",
+                                                                      unknowns, stage)
+           for stage in _sweep.STABILISING_STAGES},
         "_solve_slots": _sweep._solve_slots.lower(robot, joints, loads, SOLVER, "tip", unknowns,
                                                   jnp.full((2, 4, 4), jnp.nan), jnp.full(2, 8)),
     }
