@@ -7,10 +7,13 @@ only ratios from one run count).
     python experiments/physical_sweeps.py --baseline /tmp/ctr-abf1fb7  # the same workloads there too
     python experiments/physical_sweeps.py --workloads table1 three_tube --stability off check ensure
 
-Per workload and stability setting: the first call (compile + one run) and the steady state (the fastest
-of `--repeats` calls after it), equilibria per second, the share converged and stable, how many were
-stabilised. With `--baseline`, the ratio of the throughputs and how many answers moved: tips of elements
-converged in both that differ by more than 1e-9 m (and by more than 1 um).
+With a baseline, each workload runs there first and here right after it (the machine's speed drifts
+within minutes too). Per workload and stability setting: the first call (compile + one run) and the
+steady state (the fastest of `--repeats` calls after it), equilibria per second, the share converged and
+stable, how many were stabilised. With `--baseline`, the ratio of the throughputs and how many answers
+moved: tips of elements converged in both that differ by more than 1e-9 m (and by more than 1 um), and of
+those the ones this checkout did not stabilise (start codes other than STABILISED: the same equilibrium
+is expected there).
 """
 
 from __future__ import annotations
@@ -68,6 +71,7 @@ def measure(repo: str, names, stabilities, repeats: int, out: str) -> None:
             key = f"{name}/{stability}"
             tips[key + "/tip"] = np.asarray(eq.tip_position).reshape(-1, 3)
             tips[key + "/converged"] = np.asarray(eq.converged).reshape(-1)
+            tips[key + "/stabilised"] = start_codes == 4
             print(json.dumps(rows[-1]), flush=True)
             del first
     np.savez(out + ".npz", **tips)
@@ -97,24 +101,33 @@ def main() -> None:
         return
     import numpy as np
 
-    head_rows, head_tips = run_in_process(ROOT, args.workloads, args.stability, args.repeats)
     if args.baseline is None:
+        run_in_process(ROOT, args.workloads, args.stability, args.repeats)
         return
-    base_rows, base_tips = run_in_process(pathlib.Path(args.baseline).resolve(), args.workloads, ["ensure"],
-                                          args.repeats)
+    # workload by workload, the baseline then this checkout, so that both see the machine of the same minutes
+    head_rows, base_rows, head, ref = [], [], {}, {}
+    for name in args.workloads:
+        rows, tips = run_in_process(pathlib.Path(args.baseline).resolve(), [name], ["ensure"], args.repeats)
+        base_rows += rows
+        ref.update(np.load(tips))
+        rows, tips = run_in_process(ROOT, [name], args.stability, args.repeats)
+        head_rows += rows
+        head.update(np.load(tips))
     base = {row["workload"]: row for row in base_rows}
-    head, ref = np.load(head_tips), np.load(base_tips)
     print(f"\n{'workload':14s} {'stability':9s} {'baseline/s':>11s} {'this/s':>9s} {'ratio':>6s} "
-          f"{'first call (base, this)':>24s} {'stable':>7s} {'moved >1e-9 m':>14s} {'>1 um':>6s}")
+          f"{'first call (base, this)':>24s} {'stable':>7s} {'moved >1e-9 m':>14s} {'>1 um':>6s} "
+          f"{'not stabilised, moved >1e-9 m':>30s}")
     for row in head_rows:
         other = base[row["workload"]]
         key = f"{row['workload']}/{row['stability']}"
         both = head[key + "/converged"] & ref[f"{row['workload']}/ensure/converged"]
         apart = np.linalg.norm(head[key + "/tip"] - ref[f"{row['workload']}/ensure/tip"], axis=1)[both]
+        kept = ~head[key + "/stabilised"][both]
         stable = "-" if row["stable"] is None else f"{row['stable']:.2%}"
         print(f"{row['workload']:14s} {row['stability']:9s} {other['per_s']:11,.0f} {row['per_s']:9,.0f} "
               f"{row['per_s'] / other['per_s']:6.2f} {other['first_call_s']:11.1f} s {row['first_call_s']:8.1f} s "
-              f"{stable:>7s} {int(np.sum(apart > 1e-9)):14d} {int(np.sum(apart > 1e-6)):6d}")
+              f"{stable:>7s} {int(np.sum(apart > 1e-9)):14d} {int(np.sum(apart > 1e-6)):6d} "
+              f"{int(np.sum(kept & (apart > 1e-9))):30d}")
 
 
 if __name__ == "__main__":
