@@ -6,6 +6,7 @@ only ratios from one run count).
     git worktree add /tmp/ctr-abf1fb7 abf1fb7
     python experiments/physical_sweeps.py --baseline /tmp/ctr-abf1fb7  # the same workloads there too
     python experiments/physical_sweeps.py --workloads table1 three_tube --stability off check ensure
+    python experiments/physical_sweeps.py --baseline /tmp/ctr-abf1fb7 --devices 2   # both cores (sharded)
 
 With a baseline, each workload runs there first and here right after it (the machine's speed drifts
 within minutes too). Per workload and stability setting: the first call (compile + one run) and the
@@ -29,7 +30,7 @@ import tempfile
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
-def measure(repo: str, names, stabilities, repeats: int, out: str) -> None:
+def measure(repo: str, names, stabilities, repeats: int, out: str, devices: int) -> None:
     """In this process: import ctr_jax from `repo`, run the workloads, write figures and tips to `out`."""
     sys.path.insert(0, repo)
     sys.path.insert(0, str(ROOT / "benchmarks"))
@@ -38,6 +39,8 @@ def measure(repo: str, names, stabilities, repeats: int, out: str) -> None:
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    if devices > 1:  # one XLA CPU device per core, each chunk sharded over them
+        jax.config.update("jax_num_cpu_devices", devices)
     import jax.numpy as jnp
     import numpy as np
     import workloads
@@ -49,6 +52,8 @@ def measure(repo: str, names, stabilities, repeats: int, out: str) -> None:
     for name in names:
         for stability in stabilities:
             work = workloads.WORKLOADS[name](ctr, jnp, stability=stability)
+            if devices > 1:
+                work.options["devices"] = jax.devices()
             start = time.perf_counter()
             first = jax.block_until_ready(work.run(ctr))
             first_seconds = time.perf_counter() - start
@@ -78,11 +83,12 @@ def measure(repo: str, names, stabilities, repeats: int, out: str) -> None:
     pathlib.Path(out + ".json").write_text(json.dumps(rows))
 
 
-def run_in_process(repo, names, stabilities, repeats):
+def run_in_process(repo, names, stabilities, repeats, devices=1):
     out = tempfile.mktemp(prefix="physical_sweeps_")
     env = dict(os.environ, PYTHONPATH="")
     subprocess.run([sys.executable, __file__, "--measure", str(repo), "--out", out, "--repeats", str(repeats),
-                    "--workloads", *names, "--stability", *stabilities], check=True, env=env, cwd=repo)
+                    "--devices", str(devices), "--workloads", *names, "--stability", *stabilities],
+                   check=True, env=env, cwd=repo)
     return json.loads(pathlib.Path(out + ".json").read_text()), out + ".npz"
 
 
@@ -93,24 +99,27 @@ def main() -> None:
                         help="stability settings to run (a version without the setting runs its only one)")
     parser.add_argument("--baseline", default=None, help="a checkout (git worktree) to run the same workloads on")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--devices", type=int, default=1,
+                        help="CPU devices (jax_num_cpu_devices) to shard each chunk over (ctr.sweep's devices=)")
     parser.add_argument("--measure", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--out", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.measure:
-        measure(args.measure, args.workloads, args.stability, args.repeats, args.out)
+        measure(args.measure, args.workloads, args.stability, args.repeats, args.out, args.devices)
         return
     import numpy as np
 
     if args.baseline is None:
-        run_in_process(ROOT, args.workloads, args.stability, args.repeats)
+        run_in_process(ROOT, args.workloads, args.stability, args.repeats, args.devices)
         return
     # workload by workload, the baseline then this checkout, so that both see the machine of the same minutes
     head_rows, base_rows, head, ref = [], [], {}, {}
     for name in args.workloads:
-        rows, tips = run_in_process(pathlib.Path(args.baseline).resolve(), [name], ["ensure"], args.repeats)
+        rows, tips = run_in_process(pathlib.Path(args.baseline).resolve(), [name], ["ensure"], args.repeats,
+                                    args.devices)
         base_rows += rows
         ref.update(np.load(tips))
-        rows, tips = run_in_process(ROOT, [name], args.stability, args.repeats)
+        rows, tips = run_in_process(ROOT, [name], args.stability, args.repeats, args.devices)
         head_rows += rows
         head.update(np.load(tips))
     base = {row["workload"]: row for row in base_rows}
