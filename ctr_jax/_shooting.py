@@ -532,12 +532,18 @@ def solve_traced(robot, joints, loads, solver, guess, samples, throw, *, stabili
     return equilibrium, final_jacobian
 
 
+def stability_margin(shooting_unknowns, converged, robot, joints, loads, solver: ShootingSolver) -> jax.Array:
+    """The conjugate-point margin of the root `shooting_unknowns` (N m) of this problem (on `solver`'s
+    steps, whatever its `stability` says); NaN where not `converged`."""
+    problem = jax.lax.stop_gradient(shooting_problem(robot, joints, loads, solver.num_steps))
+    margin = conjugate_point_test(shooting_unknowns / problem.moment_scale, problem, solver.integrator)[1]
+    return jnp.where(converged, margin, jnp.nan)
+
+
 def with_stability_test(eq: Equilibrium, robot, joints, loads, solver: ShootingSolver) -> Equilibrium:
     """`eq`, an equilibrium of this problem found without the stability test, with `stable` and
     `margin` from the conjugate-point test (on `solver`'s steps, whatever its `stability` says)."""
-    problem = jax.lax.stop_gradient(shooting_problem(robot, joints, loads, solver.num_steps))
-    margin = conjugate_point_test(eq.shooting_unknowns / problem.moment_scale, problem, solver.integrator)[1]
-    margin = jnp.where(eq.converged, margin, jnp.nan)
+    margin = stability_margin(eq.shooting_unknowns, eq.converged, robot, joints, loads, solver)
     return eqx.tree_at(lambda e: (e.stable, e.margin), eq, (is_stable(eq.converged, margin), margin))
 
 

@@ -33,8 +33,9 @@ from ._energy import moments_are_zero
 from ._equilibrium import Equilibrium
 from ._joints import Joints
 from ._loads import Loads
+from ._problem import is_stable
 from ._robot import Robot
-from ._shooting import STABILISING_STAGES, ShootingSolver, solve_traced
+from ._shooting import STABILISING_STAGES, ShootingSolver, solve_traced, stability_margin
 from ._validation import from_host, namespace
 
 
@@ -151,6 +152,25 @@ def _solve_slots(robot, joints, loads, solver, samples, guess, jacobian, step_ca
         return eq, (final if broyden else jac)
 
     return jax.vmap(one)(joints, loads, guess, jacobian, step_cap)
+
+
+@eqx.filter_jit
+def _margin_batch(robot, joints, loads, solver, unknowns, converged):
+    """vmap over a chunk: the conjugate-point margin of each root `unknowns` (N m; NaN where not
+    `converged`)."""
+    solver = solver.for_batches()
+    return jax.vmap(lambda j, lo, u, c: stability_margin(u, c, robot, j, lo, solver))(joints, loads, unknowns,
+                                                                                      converged)
+
+
+def _test_stability(robot, eq, joints, loads, solver, chunk, sharding):
+    """`eq` (found with the stability test off) with every root's stability verdict, each root tested
+    once (a search in refilling slots that tested inside would test every slot after every call)."""
+    margin = chunked(lambda j, lo, u, c: _margin_batch(robot, j, lo, solver, u, c),
+                     (joints, loads, np.asarray(eq.shooting_unknowns), np.asarray(eq.converged)),
+                     joints.translation.shape[0], chunk, sharding, lambda n: None)
+    stable = np.asarray(is_stable(np.asarray(eq.converged), margin))
+    return eqx.tree_at(lambda e: (e.stable, e.margin), eq, (stable, margin))
 
 
 @eqx.filter_jit
@@ -348,8 +368,12 @@ def sweep(
     # depend on `solver.method`
     cold = solver.for_cold_search()
 
+    # the cold pass searches with the test off (the same programs as an unchecked sweep); every root is
+    # then tested once
+    search = dataclasses.replace(cold, stability="off")
+
     def solve_batch(j, lo):
-        return _solve_batch(robot, j, lo, cold, samples)
+        return _solve_batch(robot, j, lo, search, samples)
 
     bar, task = progress_bar(progress and jax.process_index() == 0, total)  # one bar per job
     with bar:
@@ -359,8 +383,10 @@ def sweep(
                 eq = chunked(solve_batch, (flat_joints, flat_loads), total, chunk, sharding,
                               lambda n: bar.advance(task, n))
             else:
-                eq = _refilling(robot, cold, samples, flat_joints, flat_loads, total, chunk, sharding, per_call,
+                eq = _refilling(robot, search, samples, flat_joints, flat_loads, total, chunk, sharding, per_call,
                                 lambda n: bar.advance(task, n))
+            if cold.stability != "off":
+                eq = _test_stability(robot, eq, flat_joints, flat_loads, cold, chunk, sharding)
             start = np.full(total, COLD)
         else:
             eq, start = _continuation(robot, solver, samples, flat_joints, flat_loads, batch_shape,
