@@ -88,9 +88,10 @@ def residual_is_small(residual, limit) -> jax.Array:
     return jnp.all(jnp.isfinite(residual)) & (jnp.max(jnp.abs(residual)) <= limit)
 
 
-def is_stable(converged, margin) -> jax.Array:
-    """The stability verdict of a root: converged, with a finite, positive conjugate-point margin."""
-    return converged & jnp.isfinite(margin) & (margin > 0)
+def is_stable(converged, margin, xp=jnp) -> jax.Array:
+    """The stability verdict of a root: converged, with a finite, positive conjugate-point margin
+    (`xp=numpy` for host arrays: no JAX program)."""
+    return converged & xp.isfinite(margin) & (margin > 0)
 
 
 def shooting_residual(unknowns, args):

@@ -169,7 +169,7 @@ def _test_stability(robot, eq, joints, loads, solver, chunk, sharding):
     margin = chunked(lambda j, lo, u, c: _margin_batch(robot, j, lo, solver, u, c),
                      (joints, loads, np.asarray(eq.shooting_unknowns), np.asarray(eq.converged)),
                      joints.translation.shape[0], chunk, sharding, lambda n: None)
-    stable = np.asarray(is_stable(np.asarray(eq.converged), margin))
+    stable = is_stable(np.asarray(eq.converged), margin, xp=np)
     return eqx.tree_at(lambda e: (e.stable, e.margin), eq, (stable, margin))
 
 
