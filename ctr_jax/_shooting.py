@@ -220,14 +220,18 @@ def _search(problem, solver, unknowns0, options):
     return solution
 
 
-def _energy_at(robot, joints, loads, problem, solver, root: _Root):
-    """The potential energy (J) of the conformation at `root`'s unknowns (loads without moments)."""
+def _backbone_at(problem, solver, root: _Root) -> Equilibrium:
+    """The conformation at `root`'s unknowns, sampled along the backbone (no derivatives, no residual)."""
     states = integrate_backbone(root.unknowns, problem, solver.integrator)
-    backbone = equilibrium_from_states(
+    return equilibrium_from_states(
         states, problem, root.unknowns, jnp.zeros_like(root.unknowns), converged=root.converged,
         result=root.result, num_steps=root.num_steps, stable=root.stable, margin=root.margin,
         stabilised=root.stabilised, samples="backbone")
-    return energy_of_samples(robot, joints, loads, backbone)
+
+
+def _energy_at(robot, joints, loads, problem, solver, root: _Root):
+    """The potential energy (J) of the conformation at `root`'s unknowns (loads without moments)."""
+    return energy_of_samples(robot, joints, loads, _backbone_at(problem, solver, root))
 
 
 def _nearby_starts(robot, joints, problem, solver, root: _Root):
@@ -268,11 +272,7 @@ def _energy_descent(robot, joints, loads, problem, solver, root: _Root) -> _Root
     num_segments = num_breakpoints(robot, loads) - 1
     nodes = max(solver.descent_nodes, num_segments + 1)
     tolerance = _DESCENT_TOLERANCE.get(jnp.dtype(root.unknowns.dtype), 1e-10)
-    states = integrate_backbone(root.unknowns, problem, solver.integrator)
-    backbone = equilibrium_from_states(
-        states, problem, root.unknowns, jnp.zeros_like(root.unknowns), converged=root.converged,
-        result=root.result, num_steps=root.num_steps, stable=jnp.array(False), margin=root.margin,
-        stabilised=jnp.array(False), samples="backbone")
+    backbone = _backbone_at(problem, solver, root)
     start = jnp.where(root.converged, project_onto_grid(robot, joints, loads, nodes, backbone), 0.0)
     start = jnp.where(jnp.all(jnp.isfinite(start)), start, 0.0)
     minimum = minimise_energy(robot, joints, loads, nodes, start, jnp.logical_not(root.converged),
