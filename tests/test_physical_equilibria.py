@@ -46,6 +46,31 @@ def test_default_solve_replaces_the_straight_saddle_by_a_bent_minimum():
     assert bool(plain.stable) and not bool(plain.stabilised)
 
 
+def test_unstable_mode_is_the_eigenvector_that_crossed_zero_at_the_first_conjugate_point():
+    """At the straight saddle of the half turn: `unstable_mode` (inverse iteration) is, against NumPy's
+    eigendecomposition, the eigenvector of S(s) = Q^T J at the first sample where the test fails whose
+    eigenvalue is nearest zero, and that sample is where S(s) first has a negative eigenvalue."""
+    from ctr_jax._problem import shooting_problem
+    from ctr_jax._stability import jacobi_fields, unstable_mode
+
+    settings = solver(64, stability="check")
+    eq = ctr.solve(reference_robot(), HALF_TURN, solver=settings)
+    problem = shooting_problem(reference_robot(), HALF_TURN, ctr.Loads(), settings.num_steps)
+    moments, angles = jacobi_fields(eq.shooting_unknowns / problem.moment_scale, problem, settings.integrator)
+    mode = np.asarray(unstable_mode(moments, angles))
+    crossing = np.einsum("pki,pkj->pij", np.asarray(angles), np.asarray(moments))
+    symmetric = 0.5 * (crossing + np.swapaxes(crossing, 1, 2))
+    eigenvalues, vectors = np.linalg.eigh(symmetric)
+    fails = (eigenvalues[:, 0] <= 0) | (np.linalg.det(np.asarray(moments)) <= 0)
+    fails[0] = False
+    first = int(np.argmax(fails))
+    assert fails.any() and first > 0
+    nearest = np.argmin(np.abs(eigenvalues[first]))
+    expected = vectors[first][:, nearest]
+    cosine = abs(float(mode @ expected)) / np.linalg.norm(mode)
+    assert cosine > 1 - 1e-8, cosine
+
+
 def test_switching_the_check_off_never_reads_as_stable():
     eq = ctr.solve(reference_robot(), joints_deg((0, 0), (-30, 30)), solver=solver(64, stability="off"))
     assert bool(eq.converged) and not bool(eq.stable) and np.isnan(float(eq.margin))
@@ -176,3 +201,9 @@ def test_soft_robot_sweep_finds_unstable_roots_and_ends_on_stable_equilibria():
     minima = jax.jit(jax.vmap(lambda j, eq: ctr.solve_energy(robot, j, num_nodes=33, guess=eq)))(picked, eqs)
     moved = np.linalg.norm(np.asarray(minima.equilibrium.tip_position - eqs.tip_position), axis=1)
     assert np.all(np.asarray(minima.converged & minima.stable)) and np.all(moved < 5e-4)
+    # the sweep stabilises in passes of its own (the searches near the root, then the descent for what
+    # is left); a single ctr.solve runs both stages in one program: the same equilibrium
+    for k in np.flatnonzero(result.start == ctr.STABILISED)[:2]:
+        single = ctr.solve(robot, ctr.Joints(joints.translation[k], joints.rotation[k]), solver=settings)
+        assert bool(single.stable) and bool(single.stabilised)
+        np.testing.assert_allclose(single.tip_position, result.equilibrium.tip_position[k], rtol=0, atol=1e-9)
