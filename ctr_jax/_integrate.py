@@ -11,12 +11,10 @@ so each step starts with a fresh evaluation of the vector field (no FSAL reuse a
 An integrator wrapped in `FlatState` carries the state as one vector (`RodState.flat`) instead of its
 six leaves: the same numbers, and different XLA programs. On the CPU, where the integration is bound by
 the number of kernels XLA launches, the flat state is faster under forward mode with directions of the
-joints or loads (the step grid then carries tangents: the derivative pass `_problem.tip_partials` of a
-warm 3-tube solve 141 -> 93 us, one core; a vmapped batch of 512 cold `ctr.solve_with_jacobian` calls
-6.3 -> 2.3 s), and in vmapped batches (2,048 cold `ctr.solve`s, 8 steps, 2 cores: 2-3x faster), but
-slower in a single solve's Newton Jacobian, whose only directions are the unknowns' (52 -> 70 us; a warm
-2-tube `ctr.solve` 71 -> 95 us). So it is chosen per use (measured 2026-12-24): the derivative pass and
-the batched programs carry the flat state (`with_flat_state`), a single `ctr.solve` the leaves.
+joints or loads (the step grid then carries tangents) and in vmapped batches, but slower in a single
+solve's Newton Jacobian, whose only directions are the unknowns' (`experiments/state_layout.py` measures
+both). So it is chosen per use: the derivative pass and the batched programs carry the flat state
+(`with_flat_state`), a single `ctr.solve` the leaves.
 """
 
 from __future__ import annotations

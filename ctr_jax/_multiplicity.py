@@ -15,9 +15,8 @@ from ._energy import moments_are_zero, potential_energy_traced
 from ._equilibrium import Equilibrium
 from ._joints import Joints
 from ._loads import Loads
-from ._problem import rigid_guess, shooting_problem
+from ._problem import rigid_guess, shooting_problem, wound_unknowns
 from ._robot import Robot
-from ._segments import distal_ends
 from ._shooting import ShootingSolver, solve_traced
 
 _CHECK_ONLY = ShootingSolver(stability="check")
@@ -52,15 +51,11 @@ def _starts(robot, joints, loads, solver, num_starts, key):
     the rigid guess of growing size (in units of the reference moment)."""
     problem = jax.lax.stop_gradient(shooting_problem(robot, joints, loads, solver.num_steps))
     rigid = rigid_guess(problem)
-    n = robot.num_tubes
-    ends = jax.lax.stop_gradient(distal_ends(robot, joints))
-    torque = robot.torsional_stiffness / ends / problem.moment_scale  # (N,) scaled torque per radian
-    winds = [rigid.at[2 + i].add(sign * angle * torque[i])
-             for angle in (jnp.pi / 2, jnp.pi) for i in range(n) for sign in (1.0, -1.0)]
-    count = max(num_starts - 2 - len(winds), 1)
+    winds = wound_unknowns(rigid, robot, joints, problem)
+    count = max(num_starts - 2 - winds.shape[0], 1)
     size = jnp.linspace(0.25, 3.0, count)[:, None]
     noise = jax.random.normal(key, (count, rigid.shape[0]), rigid.dtype)
-    starts = jnp.concatenate([rigid[None], jnp.zeros_like(rigid)[None], jnp.stack(winds), rigid[None] + size * noise])
+    starts = jnp.concatenate([rigid[None], jnp.zeros_like(rigid)[None], winds, rigid[None] + size * noise])
     return starts[:num_starts] * problem.moment_scale
 
 

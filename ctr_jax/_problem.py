@@ -119,6 +119,14 @@ def scale_loads(problem: ShootingProblem, fraction) -> ShootingProblem:
                        (grid, constants, fraction * problem.tip_moment))
 
 
+def wound_unknowns(unknowns, robot: Robot, joints: Joints, problem: ShootingProblem):
+    """The scaled `unknowns` with one tube wound by +-90 and +-180 deg more over its length (base torque
+    +-GJ_i angle / l_i), (4 N, N + 2): other branches of the twist differ from a root mainly there."""
+    torque = jax.lax.stop_gradient(robot.torsional_stiffness / distal_ends(robot, joints)) / problem.moment_scale
+    return jnp.stack([unknowns.at[2 + i].add(sign * angle * torque[i])
+                      for angle in (jnp.pi / 2, jnp.pi) for i in range(robot.num_tubes) for sign in (1.0, -1.0)])
+
+
 def rigid_guess(problem: ShootingProblem):
     """Scaled base moments of the torsionally rigid, straight-line estimate of the equilibrium.
 

@@ -46,9 +46,10 @@ from ._problem import (
     shooting_problem,
     shooting_residual,
     tip_residual,
+    wound_unknowns,
 )
 from ._robot import Robot
-from ._segments import distal_ends, num_breakpoints
+from ._segments import num_breakpoints
 from ._stability import conjugate_point_test, jacobi_fields, unstable_mode
 from ._validation import error_if, is_concrete
 
@@ -58,9 +59,8 @@ _RESIDUAL_FACTOR = 100.0
 # the energy descent of the stabilisation stops at this Newton step on its dimensionless unknowns
 _DESCENT_TOLERANCE = {jnp.dtype("float64"): 1e-8, jnp.dtype("float32"): 1e-4}
 # and after this many minimiser steps. Under jax.vmap a batch of descents runs as long as its slowest
-# element, so the limit is what a descent that does not converge costs the whole batch: converged
-# descents took at most 23 steps (2026-12-21: 126 of 128 on the benchmark's 3-tube workload, 124 of 124
-# on comet_nylon at random joints); 30 instead of 60 cut that 3-tube descent pass from 21 to 12 s.
+# element, so the limit is what a descent that does not converge costs the whole batch (converged
+# descents take far fewer on the benchmark's 3-tube workload and on comet_nylon at random joints).
 _DESCENT_MAX_STEPS = 30
 # the searches from an unstable root start this far along its unstable mode, in units of 1 + |unknowns|
 # (max norm, scaled unknowns), both signs
@@ -242,10 +242,8 @@ def _nearby_starts(robot, joints, problem, solver, root: _Root):
     moments, angles = jacobi_fields(root.unknowns, problem, solver.integrator)
     mode = unstable_mode(moments, angles)
     size = jnp.asarray(_MODE_STEPS, root.unknowns.dtype)[:, None] * (1.0 + jnp.max(jnp.abs(root.unknowns)))
-    torque = jax.lax.stop_gradient(robot.torsional_stiffness / distal_ends(robot, joints)) / problem.moment_scale
-    winds = [root.unknowns.at[2 + i].add(sign * angle * torque[i])
-             for angle in (jnp.pi / 2, jnp.pi) for i in range(robot.num_tubes) for sign in (1.0, -1.0)]
-    return jnp.concatenate([root.unknowns + size * mode, root.unknowns - size * mode, jnp.stack(winds)])
+    return jnp.concatenate([root.unknowns + size * mode, root.unknowns - size * mode,
+                            wound_unknowns(root.unknowns, robot, joints, problem)])
 
 
 def _stable_root_nearby(robot, joints, loads, problem, solver, root: _Root) -> _Root:

@@ -82,11 +82,15 @@ def margin_of_jacobi_fields(moments, angles):
     """det J(s) (M + 1,) and the margin (see `conjugate_point_test`) from the derivatives of
     `jacobi_samples`' outputs with respect to the scaled shooting unknowns, (M + 1, N + 2, N + 2) each."""
     determinant = batched_det(moments)
-    crossing = jnp.einsum("pki,pkj->pij", angles[1:], moments[1:])
-    symmetric = 0.5 * (crossing + jnp.swapaxes(crossing, 1, 2))
-    positive = jnp.all(batched_is_positive_definite(symmetric))
+    positive = jnp.all(batched_is_positive_definite(_symmetric_crossing(moments[1:], angles[1:])))
     smallest = jnp.min(determinant[1:])
     return determinant, jnp.where(positive, smallest, -jnp.abs(smallest))
+
+
+def _symmetric_crossing(moments, angles):
+    """S(s) = Q(s)^T J(s), symmetrised, at every sample of the Jacobi fields (see `conjugate_point_test`)."""
+    crossing = jnp.einsum("pki,pkj->pij", angles, moments)
+    return 0.5 * (crossing + jnp.swapaxes(crossing, 1, 2))
 
 
 def jacobi_fields(unknowns, problem: ShootingProblem, integrator: diffrax.AbstractERK):
@@ -102,8 +106,7 @@ def unstable_mode(moments, angles, iterations: int = 6):
     conjugate-point test fails (det J(s) <= 0, or S(s) = Q(s)^T J(s) not positive definite), the
     eigenvector of S(s) whose eigenvalue is nearest zero (it has just crossed it), by inverse iteration.
     Scaled to a largest component of 1; its sign is arbitrary."""
-    crossing = jnp.einsum("pki,pkj->pij", angles, moments)
-    symmetric = 0.5 * (crossing + jnp.swapaxes(crossing, 1, 2))
+    symmetric = _symmetric_crossing(moments, angles)
     holds = batched_is_positive_definite(symmetric) & (batched_det(moments) > 0)
     first_failure = jnp.argmin(holds.at[0].set(True))  # 0 where the test holds everywhere
     matrix = symmetric[first_failure]
