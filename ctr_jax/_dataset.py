@@ -8,9 +8,12 @@ columns in world), `tube` (outermost first), `unknown` (shooting unknowns). Unit
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from ._equilibrium import Equilibrium
+if TYPE_CHECKING:  # annotations only: `Equilibrium.to_xarray` imports this module
+    from ._equilibrium import Equilibrium
 
 # field: (dimensions after the batch ones, attributes)
 _FIELDS = {

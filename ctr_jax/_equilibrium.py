@@ -6,6 +6,8 @@ import equinox as eqx
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
+from ._dataset import equilibrium_dataset
+
 
 class Equilibrium(eqx.Module):
     """An equilibrium conformation, world frame, SI units.
@@ -69,6 +71,4 @@ class Equilibrium(eqx.Module):
         """This equilibrium as an `xarray.Dataset` in the library's one layout (units as attributes;
         `.to_netcdf(path)` saves it). `batch_dims`: names of the leading batch dimensions, if any
         (default `batch_0`, ...)."""
-        from ._dataset import equilibrium_dataset
-
         return equilibrium_dataset(self, batch_dims)

@@ -30,9 +30,9 @@ import numpy as np  # noqa: E402
 import optimistix as optx  # noqa: E402
 
 import ctr_jax as ctr  # noqa: E402
-from ctr_jax._integrate import RK4  # noqa: E402
-from ctr_jax._newton import ShootingBroyden, ShootingNewton  # noqa: E402
-from ctr_jax._problem import rigid_guess, shooting_problem, shooting_residual  # noqa: E402
+from ctr_jax._rod._integrate import RK4  # noqa: E402
+from ctr_jax._rod._problem import rigid_guess, shooting_problem, shooting_residual  # noqa: E402
+from ctr_jax._shooting._root_finders import ShootingBroyden, ShootingNewton  # noqa: E402
 
 TOL, MAX_STEP, NUM_STEPS = 1e-6, 0.3, 24
 

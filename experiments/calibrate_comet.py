@@ -10,7 +10,7 @@ What it does (details and the figures measured: experiments/calibrate_comet.md):
   shared by the three nylon tubes, the middle tube's base-rotation offset, the tip tool's distance
   beyond the tip along the tangent, the direction of gravity in the robot frame) plus one
   registration per session on the October sessions and the in-plane sessions of November
-  (`ctr_jax._calibration.calibrate`);
+  (`ctr_jax._inverse._calibration.calibrate`);
 - every equilibrium is followed along the recorded sequence of configurations (continuation with a
   few intermediate joint values between consecutive configurations, from the zero guess at q = 0 at
   the start of every session), which picks the branch the robot reached where it has several;
@@ -43,7 +43,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import ctr_jax as ctr  # noqa: E402
-from ctr_jax._calibration import calibrate, rigid_registration  # noqa: E402
+from ctr_jax._inverse._calibration import calibrate, rigid_registration  # noqa: E402
 from ctr_jax.datasets import CometSession, comet_joints, load_comet_dataset  # noqa: E402
 
 HOLDOUT = ("2Tube_rotation/2023-11-20_03-33-12", "3Tube_rotation/2023-11-20_01-51-26")

@@ -25,7 +25,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import ctr_jax as ctr  # noqa: E402
-from ctr_jax._joint_limits import feasible_joints  # noqa: E402
+from ctr_jax._inverse._joint_limits import feasible_joints  # noqa: E402
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
 from helpers import three_tube_robot  # noqa: E402

@@ -26,7 +26,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import ctr_jax as ctr  # noqa: E402
-from ctr_jax._joint_limits import feasible_joints  # noqa: E402
+from ctr_jax._inverse._joint_limits import feasible_joints  # noqa: E402
 
 
 def batch_rows(robot, solver, count):

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import ctr_jax as ctr
-from ctr_jax import _energy
+from ctr_jax._energy import _energy
 
 REFERENCE_EI = 0.0202
 REFERENCE_GJ = 0.0156
@@ -116,7 +116,7 @@ def fold_angle_deg(ratio: float) -> float:
 
 def random_feasible(robot, count, seed, limits=None):
     """The feasible joint set of `robot` under `limits` and `count` random points of it, (count, 2N)."""
-    from ctr_jax._joint_limits import feasible_joints
+    from ctr_jax._inverse._joint_limits import feasible_joints
 
     feasible = feasible_joints(robot, limits)
     u = np.random.default_rng(seed).uniform(size=(count, 2 * robot.num_tubes))

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import ctr_jax as ctr
-from ctr_jax._calibration import _parse_fit, calibrate, predict_tip_positions, rigid_registration
+from ctr_jax._inverse._calibration import _parse_fit, calibrate, predict_tip_positions, rigid_registration
 from ctr_jax.datasets import comet_joints, load_comet_dataset, load_comet_session
 from helpers import reference_robot, tube_specs
 
@@ -303,7 +303,7 @@ def test_residual_jacobian_of_the_fit_matches_finite_differences():
     """The custom JVP of the model tips (implicit derivatives at the fit's roots) and the registration
     chain rule, against central differences of the residual, with the parameters that enter differently:
     registration, gravity_direction, tip_mass, curved_length, torsion_ratio, curvature, translation_offset."""
-    from ctr_jax import _calibration as calibration
+    from ctr_jax._inverse import _calibration as calibration
 
     robot = ctr.Robot(nylon_robot((12.5, 20.0, 25.0)).tubes[:2])
     rng = np.random.default_rng(5)

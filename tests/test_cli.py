@@ -11,8 +11,8 @@ import pytest
 import xarray as xr
 from typer.testing import CliRunner
 
-from ctr_jax._cli import app
-from ctr_jax._robot_file import load_robot, parse_robot_toml
+from ctr_jax._cli._app import app
+from ctr_jax._io._robot_file import load_robot, parse_robot_toml
 
 try:  # click < 8.2 mixes stderr into stdout unless told otherwise
     runner = CliRunner(mix_stderr=False)
@@ -257,7 +257,7 @@ def test_sweep_marks_invalid_joints_and_solves_the_rest(tmp_path):
 def test_solve_that_does_not_converge_exits_3(monkeypatch):
     import equinox as eqx
 
-    import ctr_jax._shooting as shooting
+    import ctr_jax._shooting._solve as shooting
 
     real_solve = shooting.solve
 
@@ -287,7 +287,7 @@ def exposed_weight(content, joint_set):
     (["--loads", "gravity", "--gravity"], "load set 'gravity' and --gravity (applied once)"),
 ])
 def test_gravity_is_applied_once_and_reported(args, source):
-    from ctr_jax._robot_file import load_robot_file
+    from ctr_jax._io._robot_file import load_robot_file
 
     result = invoke("solve", "nitinol3", "--joints", "home", "--num-steps", 16, *args, "--json")
     assert result.exit_code == 0, result.output
@@ -339,7 +339,7 @@ def test_solve_that_fails_says_the_likely_cause(tmp_path):
 
 
 def test_unsupported_figure_type_is_reported_before_solving(monkeypatch):
-    import ctr_jax._shooting as shooting
+    import ctr_jax._shooting._solve as shooting
 
     def no_solve(*args, **kwargs):
         raise AssertionError("solved before checking the output file names")
@@ -401,7 +401,7 @@ def test_the_command_line_keeps_its_compiled_programs(tmp_path):
     assert json.loads(runs[1].stdout)["tip_position"] == json.loads(runs[0].stdout)["tip_position"]
 
     # CTR_JAX_CACHE_DIR moves the cache, CTR_JAX_CACHE_DIR=off turns it off
-    check = ("import jax, ctr_jax._cli as cli; folder = cli._enable_compilation_cache(); "
+    check = ("import jax, ctr_jax._cli._app as cli; folder = cli._enable_compilation_cache(); "
              "print(folder, jax.config.jax_compilation_cache_dir)")
     elsewhere = tmp_path / "elsewhere"
     for setting, expected in ((str(elsewhere), f"{elsewhere} {elsewhere}"), ("off", "None None")):

@@ -137,8 +137,8 @@ def test_flat_and_leaf_state_layouts_integrate_the_same_backbone():
     # choice, `_integrate`'s docstring): both must give the same states and the same forward derivatives
     import jax
 
-    from ctr_jax._integrate import FlatState, integrate
-    from ctr_jax._problem import initial_state, shooting_problem
+    from ctr_jax._rod._integrate import FlatState, integrate
+    from ctr_jax._rod._problem import initial_state, shooting_problem
 
     robot = three_tube_robot()
     joints = joints_deg((0.0, -0.02, -0.045), (0, 60, -50))

@@ -11,7 +11,7 @@ import optimistix as optx
 import pytest
 
 import ctr_jax as ctr
-from ctr_jax._energy import (
+from ctr_jax._energy._energy import (
     _discrete_energy,
     _discretisation,
     _project,

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import ctr_jax as ctr
-from ctr_jax._joint_limits import feasible_joints
+from ctr_jax._inverse._joint_limits import feasible_joints
 from helpers import as_joints, random_feasible, three_tube_robot
 
 SOLVER = ctr.ShootingSolver(num_steps=16)

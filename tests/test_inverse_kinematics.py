@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import ctr_jax as ctr
-from ctr_jax._joint_limits import feasible_joints
+from ctr_jax._inverse._joint_limits import feasible_joints
 from helpers import as_joints, random_feasible, reference_robot, three_tube_robot
 
 SOLVER = ctr.ShootingSolver(num_steps=32)
@@ -20,7 +20,7 @@ TOLERANCE = 1e-6  # m: the IK's default position tolerance
 def test_constrained_step_holds_what_it_would_cross_on_the_boundary():
     """The real-time step's constraint handling (hold_crossed=True): no constraint violated, the
     crossed ones met exactly, and the step is the damped least-squares optimum on that face (KKT)."""
-    from ctr_jax._inverse_kinematics import constrained_step
+    from ctr_jax._inverse._inverse_kinematics import constrained_step
 
     robot = three_tube_robot()
     limits = ctr.JointLimits(rotation_min=-1.0, rotation_max=1.0)
@@ -183,7 +183,7 @@ def test_ik_step_equilibrium_and_jacobian_are_the_solvers():
     and tip Jacobian at the input joints are `ctr.solve`'s and `ctr.jacobian`'s (to the tolerance), the
     stability verdict is the conjugate-point test's, with "ensure" an unstable root (the straight
     saddle at a half turn) is replaced by the stable bent equilibrium, and it is not differentiable."""
-    from ctr_jax._inverse_kinematics import _control_solve
+    from ctr_jax._inverse._inverse_kinematics import _control_solve
 
     robot = reference_robot()
     loads = ctr.Loads(tip_force=jnp.array([0.1, -0.2, 0.0]))
@@ -231,7 +231,7 @@ def test_ik_step_equilibrium_and_jacobian_are_the_solvers():
 
 def test_constrained_step_is_finite_under_jit_without_rotation_bounds():
     """Unbounded rotations have an infinite bound; no 0 * inf may reach the held rows (it did under jit)."""
-    from ctr_jax._inverse_kinematics import constrained_step
+    from ctr_jax._inverse._inverse_kinematics import constrained_step
 
     robot = reference_robot()
     feasible = feasible_joints(robot, None)

@@ -10,7 +10,7 @@ class NoScipy(importlib.abc.MetaPathFinder):
         if name == "scipy" or name.startswith("scipy."):
             raise ImportError(f"{name} is blocked by the test")
 sys.meta_path.insert(0, NoScipy())
-import ctr_jax, ctr_jax._cli, ctr_jax._plot, ctr_jax.datasets
+import ctr_jax, ctr_jax._cli._app, ctr_jax._io._plot, ctr_jax.datasets
 assert "scipy" not in sys.modules
 print("imported")
 """

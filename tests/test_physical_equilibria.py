@@ -50,8 +50,8 @@ def test_unstable_mode_is_the_eigenvector_that_crossed_zero_at_the_first_conjuga
     """At the straight saddle of the half turn: `unstable_mode` (inverse iteration) is, against NumPy's
     eigendecomposition, the eigenvector of S(s) = Q^T J at the first sample where the test fails whose
     eigenvalue is nearest zero, and that sample is where S(s) first has a negative eigenvalue."""
-    from ctr_jax._problem import shooting_problem
-    from ctr_jax._stability import jacobi_fields, unstable_mode
+    from ctr_jax._rod._problem import shooting_problem
+    from ctr_jax._shooting._conjugate_point import jacobi_fields, unstable_mode
 
     settings = solver(64, stability="check")
     eq = ctr.solve(reference_robot(), HALF_TURN, solver=settings)
@@ -160,7 +160,7 @@ def test_snap_risk_map_counts_two_stable_shapes_only_inside_the_fold_band(tmp_pa
     import xarray as xr
     from typer.testing import CliRunner
 
-    from ctr_jax._cli import app
+    from ctr_jax._cli._app import app
 
     path, figure, data = tmp_path / "twin.toml", tmp_path / "risk.png", tmp_path / "risk.nc"
     ctr.save_robot(robot, path)

@@ -10,7 +10,7 @@ import pytest  # noqa: E402
 import xarray as xr  # noqa: E402
 
 import ctr_jax as ctr  # noqa: E402
-from ctr_jax._plot import (  # noqa: E402
+from ctr_jax._io._plot import (  # noqa: E402
     plot_backbone,
     plot_sweep,
     plot_tube_profiles,
@@ -18,7 +18,7 @@ from ctr_jax._plot import (  # noqa: E402
     save_figure,
     unbatch,
 )
-from ctr_jax._robot_file import load_robot_file  # noqa: E402
+from ctr_jax._io._robot_file import load_robot_file  # noqa: E402
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 

@@ -10,8 +10,8 @@ import pytest
 import rich.console
 
 import ctr_jax as ctr
-import ctr_jax._robot_file as robot_file
-from ctr_jax._robot_file import (
+import ctr_jax._io._robot_file as robot_file
+from ctr_jax._io._robot_file import (
     RobotFileError,
     list_presets,
     load_robot,

@@ -41,7 +41,7 @@ def test_implicit_derivative_is_the_implicit_function_theorem_forward_and_revers
     a non-finite derivative, not an error."""
     import jax.numpy as jnp
 
-    from ctr_jax._newton import attach_implicit_derivative
+    from ctr_jax._shooting._root_finders import attach_implicit_derivative
 
     rng = np.random.default_rng(2)
     a0, a1 = rng.normal(size=(2, 4, 4))

@@ -41,7 +41,7 @@ def test_sweep_broadcasts_and_equals_single_solves():
 
 
 def test_batches_smaller_than_a_chunk_are_padded_to_a_power_of_two():
-    from ctr_jax._sweep import batch_size
+    from ctr_jax._batch._batching import batch_size
 
     assert [batch_size(n, 1024) for n in (1, 3, 8, 9, 21, 32, 33, 600, 1024, 5000)] == [
         8, 8, 8, 16, 32, 32, 64, 1024, 1024, 1024]
@@ -76,7 +76,7 @@ def test_continuation_stabilises_in_line_only_where_a_line_needs_it():
     """With stability="ensure" every line is first followed with the test only, and the lines with an
     element that is not stable are followed again with the energy descent in the line: the result
     must be that of stabilising every line (`_follow_lines` with "ensure"), element by element."""
-    from ctr_jax import _sweep
+    from ctr_jax._batch import _sweep
 
     robot = reference_robot()
     # line 0 starts at the half turn (0 / 180 deg), where the root from the default guess is the straight,
@@ -228,7 +228,7 @@ def test_a_block_without_valid_joints_is_written_as_points_not_solved(tmp_path):
 
 
 def test_grid_blocks_tile_the_grid_and_keep_continuation_lines_whole():
-    from ctr_jax._grid_files import grid_blocks
+    from ctr_jax._batch._grid_files import grid_blocks
 
     shape = (3, 4, 5)
     for block_size in (1, 4, 5, 12, 20, 45, 60, 1000):
@@ -247,7 +247,7 @@ def test_grid_blocks_tile_the_grid_and_keep_continuation_lines_whole():
 
 
 def test_grid_axes_by_tube_name_or_component_letter_and_their_errors():
-    from ctr_jax._grid import grid_fields, parse_axis
+    from ctr_jax._batch._grid import grid_fields, parse_axis
 
     names = ("outer", "inner")
     assert parse_axis("rotation_deg[inner]", names) == parse_axis("rotation_deg[1]", names)
@@ -369,7 +369,7 @@ def test_equilibrium_and_sweep_save_in_the_one_dataset_layout(tmp_path):
 def test_the_sweep_programs_carry_no_run_time_checks():
     """The sweep checks every element before solving (`valid`), so its compiled programs carry no
     `eqx.error_if` host callbacks (which would keep them out of JAX's persistent compilation cache)."""
-    from ctr_jax import _sweep
+    from ctr_jax._batch import _sweep
 
     robot = reference_robot()
     joints = ctr.Joints(jnp.zeros((2, 2)), jnp.zeros((2, 2)))

@@ -16,13 +16,13 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._equilibrium import Equilibrium
-from ._joints import Joints
-from ._loads import Loads, with_tip_wrench
-from ._problem import shooting_problem, tip_pose_derivatives
-from ._robot import Robot
-from ._rotation import skew_vee
-from ._shooting import ShootingSolver, solve
+from .._equilibrium import Equilibrium
+from .._joints import Joints
+from .._loads import Loads, with_tip_wrench
+from .._robot import Robot
+from .._rod._problem import shooting_problem, tip_pose_derivatives
+from .._rotation import skew_vee
+from ._solve import ShootingSolver, solve
 
 
 def rotation_vector_rates(rotation, rotation_rates):

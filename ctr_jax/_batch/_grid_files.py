@@ -17,6 +17,8 @@ from collections.abc import Mapping
 import jax
 import numpy as np
 
+from ._batching import progress_bar
+
 _PATTERN = "block-*.nc"
 _DEFAULT_BLOCK_SIZE = 1 << 18  # elements: ~100 MB of tip-sampled results per block in float64
 _BLOCK_ATTRS = ("block_index", "block_count", "block_start", "written_by_process", "seconds")
@@ -65,8 +67,6 @@ def sweep_grid_to_files(axes: Mapping[str, np.ndarray], folder, *, block_size, p
     if process == 0:
         folder.mkdir(parents=True, exist_ok=True)
     _barrier("ctr_jax sweep_grid: output created")
-
-    from ._sweep import progress_bar
 
     bar, task = progress_bar(progress and process == 0, math.prod(shape))
     with bar:

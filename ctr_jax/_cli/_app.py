@@ -200,10 +200,10 @@ class _Setup:
                  gravity, num_steps, *, check_joints=True):
         import jax.numpy as jnp
 
-        import ctr_jax._robot_file as files
+        import ctr_jax._io._robot_file as files
         from ctr_jax._joints import Joints
         from ctr_jax._loads import STANDARD_GRAVITY, Loads, gravity_force
-        from ctr_jax._shooting import ShootingSolver
+        from ctr_jax._shooting._solve import ShootingSolver
 
         self.file = files.load_robot_file(robot_source)
         robot = self.file.robot
@@ -342,7 +342,7 @@ def solve(
     """
     import numpy as np
 
-    from ctr_jax._shooting import solve as solve_equilibrium
+    from ctr_jax._shooting._solve import solve as solve_equilibrium
 
     for path, option in ((plot, "--plot"), (plot_profiles, "--plot-profiles")):
         _check_figure_path(path, option)  # before the solve, not after it
@@ -354,7 +354,7 @@ def solve(
     else:
         _print_solve(setup, result)
     if plot is not None or plot_profiles is not None:
-        from ctr_jax._plot import plot_backbone, plot_tube_profiles, save_figure
+        from ctr_jax._io._plot import plot_backbone, plot_tube_profiles, save_figure
 
         label = _load_label(setup.loads, setup.gravity)
         if plot is not None:
@@ -413,7 +413,7 @@ def ik(
     """
     import numpy as np
 
-    from ctr_jax._inverse_kinematics import inverse_kinematics
+    from ctr_jax._inverse._inverse_kinematics import inverse_kinematics
 
     position = _numbers(target, "--target", 3, " X,Y,Z in m")
     setup = _Setup(robot, joints, translation, rotation_deg, loads, tip_force, tip_moment, gravity, num_steps)
@@ -595,7 +595,7 @@ class GridAxis:
     def __init__(self, spec: str, tube_names: Sequence[str]):
         import numpy as np
 
-        from ctr_jax._grid import parse_axis
+        from ctr_jax._batch._grid import parse_axis
 
         match = re.fullmatch(r"\s*(\w+)\s*\[\s*([\w-]+)\s*\]\s*=\s*(.+?)\s*", spec)
         if not match:
@@ -638,11 +638,11 @@ def sweep_dataset(setup: _Setup, axes: Sequence[GridAxis], *, chunk_size: int = 
     import jax.numpy as jnp
     import numpy as np
 
+    from ctr_jax._batch._grid import grid_fields, sweep_grid
+    from ctr_jax._batch._grid_files import open_sweep
     from ctr_jax._configuration import first_broken_rule
-    from ctr_jax._grid import grid_fields, sweep_grid
-    from ctr_jax._grid_files import open_sweep
+    from ctr_jax._io._robot_file import robot_to_toml
     from ctr_jax._joints import Joints
-    from ctr_jax._robot_file import robot_to_toml
 
     named = {axis.key: axis.values for axis in axes}
     if len(named) != len(axes):
@@ -799,8 +799,8 @@ def snap_risk(
     """
     import numpy as np
 
-    from ctr_jax._multiplicity import snap_risk_map
-    from ctr_jax._plot import plot_snap_risk, save_figure
+    from ctr_jax._batch._multiplicity import snap_risk_map
+    from ctr_jax._io._plot import plot_snap_risk, save_figure
 
     _check_figure_path(out, "--out")
     if data is not None and data.suffix.lower() not in (".nc", ".nc4", ".netcdf"):
@@ -859,10 +859,10 @@ def plot_command(
     _check_figure_path(out, "--out")
     import xarray as xr
 
-    from ctr_jax._plot import plot_sweep, save_figure
+    from ctr_jax._io._plot import plot_sweep, save_figure
 
     if results.is_dir():
-        from ctr_jax._grid_files import open_sweep
+        from ctr_jax._batch._grid_files import open_sweep
 
         try:
             dataset = open_sweep(results).load()
@@ -914,9 +914,9 @@ def demo(
     from rich.console import Console
     from rich.table import Table
 
+    from ctr_jax._batch._sweep import sweep as sweep_equilibria
+    from ctr_jax._io._plot import plot_backbone, plot_sweep, plot_tube_profiles, save_figure, unbatch
     from ctr_jax._loads import Loads
-    from ctr_jax._plot import plot_backbone, plot_sweep, plot_tube_profiles, save_figure, unbatch
-    from ctr_jax._sweep import sweep as sweep_equilibria
 
     if grid_size < 2:
         raise CLIError(f"--grid-size: must be >= 2, got {grid_size}")
@@ -989,7 +989,7 @@ def presets(
                    ] = None,
 ) -> None:
     """List the robot presets shipped with ctr_jax, print one, or copy it to a file to edit."""
-    import ctr_jax._robot_file as files
+    import ctr_jax._io._robot_file as files
 
     if name is None:
         if out is not None:
@@ -1016,7 +1016,7 @@ def info(robot: RobotArg) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    import ctr_jax._robot_file as files
+    import ctr_jax._io._robot_file as files
     from ctr_jax._diagnostics import diagnose
     from ctr_jax._robot import describe_precurvature
 

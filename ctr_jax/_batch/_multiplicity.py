@@ -10,14 +10,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._configuration import apply_checks, check_shapes, configuration_checks, configuration_flags
-from ._energy import moments_are_zero, potential_energy_traced
-from ._equilibrium import Equilibrium
-from ._joints import Joints
-from ._loads import Loads
-from ._problem import rigid_guess, shooting_problem, wound_unknowns
-from ._robot import Robot
-from ._shooting import ShootingSolver, solve_traced
+from .._configuration import apply_checks, check_shapes, configuration_checks, configuration_flags
+from .._energy._energy import moments_are_zero, potential_energy_traced
+from .._equilibrium import Equilibrium
+from .._joints import Joints
+from .._loads import Loads
+from .._robot import Robot
+from .._rod._problem import rigid_guess, shooting_problem, wound_unknowns
+from .._shooting._solve import ShootingSolver, solve_traced
+from ._batching import progress_bar
+from ._grid import grid_fields
 
 _CHECK_ONLY = ShootingSolver(stability="check")
 
@@ -151,8 +153,6 @@ def count_stable_equilibria(
     call per chunk: `chunk_size * num_starts` solves side by side). Configurations whose joints break
     the nesting rules are not solved and get -1. **Returns:** an int array of the batch shape.
     """
-    from ._sweep import progress_bar
-
     loads = Loads() if loads is None else loads
     if not isinstance(chunk_size, int) or chunk_size < 1:
         raise ValueError(f"count_stable_equilibria.chunk_size: expected an int >= 1, got {chunk_size!r}")
@@ -201,7 +201,6 @@ def snap_risk_map(
     Plot it with `ctr.plot_snap_risk`."""
     import xarray as xr
 
-    from ._grid import grid_fields
 
     if any(name.startswith("tip_") for name in axes):
         raise ValueError("snap_risk_map.axes: only joint axes (translation[i], rotation[i], rotation_deg[i]); "

@@ -22,8 +22,15 @@ import jax
 import jax.numpy as jnp
 import optimistix as optx
 
-from . import _small_linalg as small_linalg
-from ._problem import ShootingProblem, TipPartials, residual_is_small, rigid_guess, shooting_residual, tip_partials
+from .. import _small_linalg as small_linalg
+from .._rod._problem import (
+    ShootingProblem,
+    TipPartials,
+    residual_is_small,
+    rigid_guess,
+    shooting_residual,
+    tip_partials,
+)
 
 
 class ControlRoot(eqx.Module):

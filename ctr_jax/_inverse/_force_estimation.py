@@ -26,14 +26,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
-from ._derivatives import rotation_vector_rates, wrench_derivatives
-from ._equilibrium import Equilibrium
-from ._joints import Joints
-from ._loads import Loads, with_tip_wrench
-from ._robot import Robot
-from ._rotation import skew_vee
-from ._shooting import ShootingSolver, solve_traced, with_stability_test
-from ._sweep import (
+from .._batch._batching import (
     batch_sharding,
     batch_size,
     blank_invalid,
@@ -43,9 +36,16 @@ from ._sweep import (
     joint_batch_shape,
     load_batch_shape,
     multiple_of,
-    sweep,
 )
-from ._validation import as_float_array, require_rotations
+from .._batch._sweep import sweep
+from .._equilibrium import Equilibrium
+from .._joints import Joints
+from .._loads import Loads, with_tip_wrench
+from .._robot import Robot
+from .._rotation import skew_vee
+from .._shooting._derivatives import rotation_vector_rates, wrench_derivatives
+from .._shooting._solve import ShootingSolver, solve_traced, with_stability_test
+from .._validation import as_float_array, require_rotations
 
 # a measurement whose trial solve failed gets this whitened residual per component (LM rejects the step)
 _FAILED_RESIDUAL = 1e6

@@ -18,15 +18,15 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from . import _small_linalg as small_linalg
-from ._equilibrium import Equilibrium
+from .. import _small_linalg as small_linalg
+from .._equilibrium import Equilibrium
+from .._joints import Joints
+from .._loads import Loads
+from .._robot import Robot
+from .._rotation import quaternion_to_matrix, rotation_z
+from .._segments import StepGrid, distal_ends, step_grid
 from ._integrate import integrate, with_flat_state
-from ._joints import Joints
-from ._loads import Loads
-from ._robot import Robot
-from ._rod import RodConstants, RodState, bending_curvature
-from ._rotation import quaternion_to_matrix, rotation_z
-from ._segments import StepGrid, distal_ends, step_grid
+from ._vector_field import RodConstants, RodState, bending_curvature
 
 
 class ShootingProblem(eqx.Module):

@@ -14,26 +14,20 @@ deg, at L kappa sqrt(EI / GJ) = pi / 2; for a straight cantilever under a compre
 at P = pi^2 EI / (4 L^2)). Its size is not a distance to instability in any physical unit; compare
 it along a path or a design parameter.
 
-`ctr.solve` runs this test on every equilibrium it returns (`Equilibrium.stable`, `.margin`); the
-function `stability` here also returns det J(s) along the robot.
+`ctr.solve` runs this test on every equilibrium it returns (`Equilibrium.stable`, `.margin`);
+`ctr.stability` (`_stability.py`) also returns det J(s) along the robot.
 """
 
 from __future__ import annotations
 
 import diffrax
-import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float
 
-from . import _small_linalg as small_linalg
-from ._equilibrium import Equilibrium
-from ._joints import Joints
-from ._loads import Loads
-from ._problem import ShootingProblem, integrate_backbone, is_stable, shooting_problem, tip_residual
-from ._robot import Robot
-from ._rotation import quaternion_to_matrix, skew_vee
-from ._small_linalg import batched_det, batched_is_positive_definite
+from .. import _small_linalg as small_linalg
+from .._rod._problem import ShootingProblem, integrate_backbone, tip_residual
+from .._rotation import quaternion_to_matrix, skew_vee
+from .._small_linalg import batched_det, batched_is_positive_definite
 
 
 def conjugate_point_test(unknowns, problem: ShootingProblem, integrator: diffrax.AbstractERK):
@@ -117,51 +111,3 @@ def unstable_mode(moments, angles, iterations: int = 6):
     return mode
 
 
-class Stability(eqx.Module):
-    """Result of `stability`.
-
-    - `stable` bool: converged and det J(s) > 0 at every sample. `margin`: min over s of det J(s).
-    - `arc_length` (P,) m and `determinant` (P,): det J(s) at s = 0 and after every integration step.
-    - `equilibrium`: the equilibrium that was tested.
-    """
-
-    stable: Bool[Array, ""]
-    margin: Float[Array, ""]
-    arc_length: Float[Array, " P"]
-    determinant: Float[Array, " P"]
-    equilibrium: Equilibrium
-
-
-def stability(
-    robot: Robot,
-    joints: Joints,
-    loads: Loads | None = None,
-    *,
-    solver=None,
-    equilibrium: Equilibrium | None = None,
-) -> Stability:
-    """Stability of the equilibrium of `robot` at `joints` under `loads` (or of `equilibrium`, a
-    solution of the same problem, e.g. one found by continuation), with det J(s) along the robot.
-    `solver`: a `ShootingSolver` (default settings if None); its steps are the samples of det J.
-    Batch with `jax.vmap`."""
-    from ._shooting import ShootingSolver, solve  # the solve itself uses this module's test
-
-    solver = ShootingSolver() if solver is None else solver
-    loads = Loads() if loads is None else loads
-    if equilibrium is None:
-        equilibrium = solve(robot, joints, loads, solver=solver)
-    return _stability(robot, joints, loads, solver, equilibrium)
-
-
-@eqx.filter_jit
-def _stability(robot, joints, loads, solver, equilibrium) -> Stability:
-    problem = shooting_problem(robot, joints, loads, solver.num_steps)
-    determinant, margin, _ = conjugate_point_test(equilibrium.shooting_unknowns / problem.moment_scale, problem,
-                                               solver.integrator)
-    return Stability(
-        stable=is_stable(equilibrium.converged, margin),
-        margin=margin,
-        arc_length=jnp.concatenate([problem.grid.start[:1], problem.grid.start + problem.grid.size]),
-        determinant=determinant,
-        equilibrium=equilibrium,
-    )

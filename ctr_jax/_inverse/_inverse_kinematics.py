@@ -36,27 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from ._configuration import apply_checks, configuration_checks
-from ._control import ControlRoot, solve_with_tip_partials
-from ._derivatives import joint_derivatives, pose_rows, rotation_vector_rates
-from ._equilibrium import Equilibrium
-from ._joint_limits import FeasibleJoints, JointLimits, feasible_joints
-from ._joints import Joints
-from ._loads import Loads
-from ._problem import (
-    equilibrium_from_states,
-    implicit_tip_derivatives,
-    initial_state,
-    is_stable,
-    shooting_problem,
-    tip_partials,
-)
-from ._robot import Robot
-from ._rotation import skew_vee
-from ._shooting import ShootingSolver, boundary_residual_limit, solve_traced
-from ._small_linalg import solve as small_solve
-from ._stability import jacobi_samples, margin_of_jacobi_fields
-from ._sweep import (
+from .._batch._batching import (
     batch_sharding,
     batch_size,
     blank_invalid,
@@ -65,11 +45,31 @@ from ._sweep import (
     load_batch_shape,
     multiple_of,
     put_on,
-    sweep,
     take_elements,
     to_host,
 )
-from ._validation import as_float_array, require_rotations
+from .._batch._sweep import sweep
+from .._configuration import apply_checks, configuration_checks
+from .._equilibrium import Equilibrium
+from .._joints import Joints
+from .._loads import Loads
+from .._robot import Robot
+from .._rod._problem import (
+    equilibrium_from_states,
+    implicit_tip_derivatives,
+    initial_state,
+    is_stable,
+    shooting_problem,
+    tip_partials,
+)
+from .._rotation import skew_vee
+from .._shooting._conjugate_point import jacobi_samples, margin_of_jacobi_fields
+from .._shooting._control import ControlRoot, solve_with_tip_partials
+from .._shooting._derivatives import joint_derivatives, pose_rows, rotation_vector_rates
+from .._shooting._solve import ShootingSolver, boundary_residual_limit, solve_traced
+from .._small_linalg import solve as small_solve
+from .._validation import as_float_array, require_rotations
+from ._joint_limits import FeasibleJoints, JointLimits, feasible_joints
 
 # the penalty on an active constraint's row, relative to the largest curvature of the step's problem
 _ACTIVE_PENALTY = 1e8

@@ -19,7 +19,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._rotation import quaternion_derivative_bishop, tangent_and_inverse_rotation
+from .._rotation import quaternion_derivative_bishop, tangent_and_inverse_rotation
 
 
 class RodState(eqx.Module):

@@ -10,9 +10,10 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ._joints import Joints
-from ._loads import Loads
-from ._robot import Robot
+from .._joints import Joints
+from .._loads import Loads
+from .._robot import Robot
+from ._grid_files import sweep_grid_to_files
 from ._sweep import NoValidElementError, blank_sweep, sweep
 
 _AXIS = re.compile(r"^\s*(translation|rotation|rotation_deg|tip_force|tip_moment)\s*\[\s*([\w-]+)\s*\]\s*$")
@@ -112,8 +113,6 @@ def sweep_grid(
 
     loads = Loads() if loads is None else loads
     if output is not None:
-        from ._grid_files import sweep_grid_to_files
-
         for name in axes:
             if np.size(axes[name]) == 0:
                 raise ValueError(f"sweep_grid: axes: {name!r} has no values")

@@ -18,11 +18,11 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._equilibrium import Equilibrium
-from ._joints import Joints
-from ._loads import Loads
-from ._robot import Robot
-from ._shooting import ShootingSolver, solve
+from .._equilibrium import Equilibrium
+from .._joints import Joints
+from .._loads import Loads
+from .._robot import Robot
+from .._shooting._solve import ShootingSolver, solve
 
 
 class Snap(eqx.Module):

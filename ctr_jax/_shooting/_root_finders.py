@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import Array, Bool, Int, PyTree, Scalar
 
-from . import _small_linalg as small_linalg
+from .. import _small_linalg as small_linalg
 
 
 class _NewtonState(eqx.Module):

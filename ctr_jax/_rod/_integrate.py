@@ -28,8 +28,8 @@ import jax
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._rod import RodConstants, RodState, rod_vector_field
-from ._segments import StepGrid
+from .._segments import StepGrid
+from ._vector_field import RodConstants, RodState, rod_vector_field
 
 _rk4_tableau = diffrax.ButcherTableau(
     c=np.array([0.5, 0.5, 1.0]),

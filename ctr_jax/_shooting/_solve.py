@@ -4,7 +4,7 @@ hold, a stability verdict on every root, and a stable equilibrium in place of an
 The problem (unknowns, residual) is defined in `_problem.py`. A solve has three stages:
 1. search: a root finder (`ShootingNewton` or `ShootingBroyden`) from the guess, optionally after
    load ramping;
-2. physics: the conjugate-point test (`_stability.py`) on the root; with `stability="ensure"` an
+2. physics: the conjugate-point test (`_conjugate_point.py`) on the root; with `stability="ensure"` an
    unstable root is replaced by the stable root of lowest energy that searches from starts around it
    find (along its unstable mode, tubes wound), and where they find none (or the search failed) by
    descending the potential energy (`_energy.py`) and polishing the minimum with the root finder;
@@ -23,19 +23,19 @@ import jax
 import jax.numpy as jnp
 import optimistix as optx
 
-from ._configuration import (
+from .._configuration import (
     apply_checks,
     check_shapes,
     configuration_checks,
 )
-from ._diagnostics import diagnose
-from ._energy import energy_of_samples, minimise_energy, moments_are_zero, project_onto_grid
-from ._equilibrium import Equilibrium
-from ._integrate import RK4, with_flat_state
-from ._joints import Joints
-from ._loads import Loads
-from ._newton import ShootingBroyden, ShootingNewton, attach_implicit_derivative
-from ._problem import (
+from .._diagnostics import diagnose
+from .._energy._energy import energy_of_samples, minimise_energy, moments_are_zero, project_onto_grid
+from .._equilibrium import Equilibrium
+from .._joints import Joints
+from .._loads import Loads
+from .._robot import Robot
+from .._rod._integrate import RK4, with_flat_state
+from .._rod._problem import (
     ShootingProblem,
     equilibrium_from_states,
     integrate_backbone,
@@ -48,10 +48,10 @@ from ._problem import (
     tip_residual,
     wound_unknowns,
 )
-from ._robot import Robot
-from ._segments import num_breakpoints
-from ._stability import conjugate_point_test, jacobi_fields, unstable_mode
-from ._validation import error_if, is_concrete
+from .._segments import num_breakpoints
+from .._validation import error_if, is_concrete
+from ._conjugate_point import conjugate_point_test, jacobi_fields, unstable_mode
+from ._root_finders import ShootingBroyden, ShootingNewton, attach_implicit_derivative
 
 _DEFAULT_TOLERANCE = {jnp.dtype("float64"): 1e-8, jnp.dtype("float32"): 1e-4}
 # `converged` also requires the returned boundary residual (scaled) below this multiple of atol.

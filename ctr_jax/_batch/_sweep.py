@@ -28,15 +28,32 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ._configuration import configuration_flags
-from ._energy import moments_are_zero
-from ._equilibrium import Equilibrium
-from ._joints import Joints
-from ._loads import Loads
-from ._problem import is_stable
-from ._robot import Robot
-from ._shooting import STABILISING_STAGES, ShootingSolver, solve_traced, stability_margin
-from ._validation import from_host, namespace
+from .._configuration import configuration_flags
+from .._dataset import START_DESCRIPTION, equilibrium_dataset
+from .._energy._energy import moments_are_zero
+from .._equilibrium import Equilibrium
+from .._joints import Joints
+from .._loads import Loads
+from .._robot import Robot
+from .._rod._problem import is_stable
+from .._shooting._solve import STABILISING_STAGES, ShootingSolver, solve_traced, stability_margin
+from .._validation import from_host
+from ._batching import (
+    batch_sharding,
+    batch_size,
+    blank_invalid,
+    chunked,
+    default_chunk_size,
+    flatten_joints,
+    flatten_loads,
+    joint_batch_shape,
+    load_batch_shape,
+    multiple_of,
+    progress_bar,
+    put_on,
+    take_elements,
+    to_host,
+)
 
 
 class Start(enum.IntEnum):
@@ -55,10 +72,6 @@ COLD, NEIGHBOUR, RAMPED, ZERO_GUESS, STABILISED = (Start.COLD, Start.NEIGHBOUR, 
 # iterations per compiled call of a cold sweep: most equilibria of the benchmark robots converge
 # within these (Newton: 2-tube 3-4, 3-tube 92% <= 8; Broyden: 2-tube <= 7, 3-tube 92% <= 12)
 _STEPS_PER_CALL = {"newton": 8, "broyden": 12}
-
-_LOAD_EVENT_NDIM = {"tip_force": 1, "tip_moment": 1, "point_force_positions": 1, "point_forces": 2,
-                    "distributed_force": 1, "distributed_moment": 1, "tube_distributed_force": 2}
-
 
 class Sweep(eqx.Module):
     """Result of `sweep`: arrays with the broadcast batch shape S in front.
@@ -99,8 +112,6 @@ class Sweep(eqx.Module):
         """The sweep as an `xarray.Dataset` in the library's one layout (the `Equilibrium` variables
         plus `start` and `valid`; units as attributes; `.to_netcdf(path)` or `.to_zarr(path)` saves
         it). `dims`: names of the batch dimensions (default `batch_0`, ...); `coords`: their values."""
-        from ._dataset import START_DESCRIPTION, equilibrium_dataset
-
         data = equilibrium_dataset(self.equilibrium, dims, coords, {"seconds": self.seconds})
         batch = list(data["converged"].dims)
         data["start"] = (batch, np.asarray(self.start), {"description": START_DESCRIPTION})
@@ -179,121 +190,6 @@ def _valid_batch(robot, joints, loads):
     return jax.vmap(lambda j, lo: jnp.all(configuration_flags(robot, j, lo)))(joints, loads)
 
 
-def joint_batch_shape(joints: Joints) -> tuple[int, ...]:
-    return tuple(joints.translation.shape[:-1])
-
-
-def load_batch_shape(loads: Loads) -> tuple[int, ...]:
-    shapes = set()
-    for name, event in _LOAD_EVENT_NDIM.items():
-        value = getattr(loads, name)
-        if value is not None:
-            shapes.add(tuple(value.shape[: value.ndim - event]))
-    try:
-        return tuple(np.broadcast_shapes(*shapes))
-    except ValueError as error:
-        raise ValueError(f"Loads: the batch dimensions of the fields do not broadcast: {sorted(shapes)}") from error
-
-
-def _flatten(value, batch_shape, event_ndim):
-    """`value` broadcast to `batch_shape` + its event shape, batch flattened; concrete values as NumPy
-    arrays (the batch stays on the host and goes to the devices chunk by chunk)."""
-    xp = namespace(value)
-    value = xp.asarray(value)
-    event = value.shape[value.ndim - event_ndim:]
-    return xp.broadcast_to(value, batch_shape + event).reshape((math.prod(batch_shape),) + event)
-
-
-def flatten_joints(joints: Joints, batch_shape) -> Joints:
-    return jax.tree_util.tree_map(lambda x: _flatten(x, batch_shape, 1), joints)
-
-
-def flatten_loads(loads: Loads, batch_shape) -> Loads:
-    fields = {name: (None if getattr(loads, name) is None
-                     else _flatten(getattr(loads, name), batch_shape, event))
-              for name, event in _LOAD_EVENT_NDIM.items()}
-    return eqx.tree_at(lambda tree: tuple(getattr(tree, n) for n in fields), loads, tuple(fields.values()),
-                       is_leaf=lambda x: x is None)
-
-
-def take_elements(tree, index):
-    return jax.tree_util.tree_map(lambda x: x[index], tree)
-
-
-def batch_sharding(devices):
-    """The batch sharding over `devices`; None: this process's default device, or, in a job of several
-    processes (`jax.distributed.initialize()`), every device of every process."""
-    if devices is None:
-        if jax.process_count() == 1:
-            return None, 1
-        devices = jax.devices()
-    mesh = devices if isinstance(devices, Mesh) else Mesh(np.asarray(list(devices)), ("batch",))
-    return NamedSharding(mesh, PartitionSpec(mesh.axis_names[0])), mesh.devices.size
-
-
-def put_on(args, sharding):
-    """A chunk's inputs placed on the devices of `sharding` (None: unchanged). In a job of several
-    processes every process holds the same inputs (it called the sweep with the same arguments) and
-    builds only the shards of its own devices from them (`jax.make_array_from_callback`: no
-    communication; `jax.device_put` would first compare the whole chunk across processes)."""
-    if sharding is None:
-        return args
-    if sharding.is_fully_addressable:
-        return jax.device_put(args, sharding)
-
-    def place(x):
-        x = np.asarray(x)
-        return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
-
-    return jax.tree_util.tree_map(place, args)
-
-
-def to_host(x) -> np.ndarray:
-    """`x` as a numpy array on this process; an array sharded over the devices of several processes is
-    gathered from all of them (so every process gets the whole chunk's results)."""
-    if isinstance(x, jax.Array) and not x.is_fully_addressable:
-        from jax.experimental import multihost_utils
-
-        return np.asarray(multihost_utils.process_allgather(x, tiled=True))
-    return np.asarray(x)
-
-
-def batch_size(total: int, limit: int) -> int:
-    """Elements per compiled call for a batch of `total`: `total` rounded up to a power of two (at
-    least 8), at most `limit`. The calls are padded (with copies of the last element), so batches of
-    nearby sizes share one compiled program: compiling a new shape costs seconds to minutes, padding
-    at most doubles the run time of a batch smaller than `limit`."""
-    return min(limit, max(8, 1 << (max(total, 1) - 1).bit_length()))
-
-
-def multiple_of(size: int, num_devices: int) -> int:
-    """`size` rounded up so that a batch of it shards evenly over `num_devices`."""
-    return num_devices * math.ceil(size / num_devices)
-
-
-def _default_chunk_size(devices) -> int:
-    if isinstance(devices, Mesh):
-        platform = devices.devices.flat[0].platform
-    else:
-        platform = (list(devices)[0] if devices else jax.devices()[0]).platform
-    return 1024 if platform == "cpu" else 65536
-
-
-def progress_bar(enabled: bool, total: int):
-    """A rich progress bar on stderr (stdout stays free for results)."""
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-    class _Rate(TextColumn):
-        def render(self, task):
-            speed = task.finished_speed or task.speed
-            return super().render(task) if speed is None else f"{speed:,.0f} equilibria/s"
-
-    progress = Progress(TextColumn("ctr.sweep"), BarColumn(), MofNCompleteColumn(), _Rate(""),
-                        TimeRemainingColumn(), console=Console(stderr=True), disable=not enabled, transient=False)
-    return progress, progress.add_task("solve", total=total)
-
-
 def sweep(
     robot: Robot,
     joints: Joints,
@@ -361,7 +257,7 @@ def sweep(
         stand_in = np.where(valid, np.arange(total), np.flatnonzero(valid)[0])
         flat_joints, flat_loads = take_elements((flat_joints, flat_loads), stand_in)
     sharding, num_devices = batch_sharding(devices)
-    chunk = multiple_of(batch_size(total, chunk_size or _default_chunk_size(devices)), num_devices)
+    chunk = multiple_of(batch_size(total, chunk_size or default_chunk_size(devices)), num_devices)
 
     # everything but the continuation lines searches as from the default guess (the retries' fixed
     # starts and the stabilising polish included): with `cold_method`, so that these elements do not
@@ -424,31 +320,6 @@ def blank_sweep(robot: Robot, joints: Joints, loads: Loads, solver: ShootingSolv
     eq = jax.tree_util.tree_map(lambda x: from_host(x.reshape(batch_shape + x.shape[1:])),
                                 blank_invalid(eq, np.ones(total, bool)))
     return Sweep(equilibrium=eq, start=np.full(batch_shape, COLD), valid=np.zeros(batch_shape, bool), seconds=0.0)
-
-
-def blank_invalid(eq, invalid: np.ndarray):
-    """NaN (floats), False (flags) for the invalid elements (any pytree of batch-leading arrays)."""
-    def blank(x):
-        x = np.array(x)
-        if np.issubdtype(x.dtype, np.floating):
-            x[invalid] = np.nan
-        elif x.dtype == bool:
-            x[invalid] = False
-        return x
-    return jax.tree_util.tree_map(blank, eq)
-
-
-def chunked(fn, inputs, total, chunk, sharding, advance):
-    """Apply the batched `fn` to `inputs` (leading axis `total`) chunk by chunk; numpy outputs."""
-    pieces = []
-    for begin in range(0, total, chunk):
-        index = np.minimum(np.arange(begin, begin + chunk), total - 1)  # pad with the last element
-        args = put_on(take_elements(inputs, index), sharding)
-        out = jax.block_until_ready(fn(*args))
-        count = min(chunk, total - begin)
-        pieces.append(jax.tree_util.tree_map(lambda x: to_host(x)[:count], out))
-        advance(count)
-    return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *pieces)
 
 
 def _refilling(robot, solver, samples, joints, loads, total, chunk, sharding, per_call, advance):

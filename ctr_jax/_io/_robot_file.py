@@ -60,9 +60,10 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from ._joints import Joints
-from ._loads import STANDARD_GRAVITY, Loads, gravity_force
-from ._robot import Robot, Tube
+from .._configuration import configuration_checks  # the solver's own rules, so they cannot drift apart
+from .._joints import Joints
+from .._loads import STANDARD_GRAVITY, Loads, gravity_force
+from .._robot import Robot, Tube
 
 __all__ = ["RobotFile", "RobotFileError", "list_presets", "load_robot", "load_robot_file", "preset_path",
            "robot_to_toml", "save_robot"]
@@ -414,7 +415,6 @@ def _joint_set(table, robot: Robot, where: str, key: str) -> Joints:
 def check_configuration(robot: Robot, joints: Joints, loads: Loads, context: str) -> None:
     """Raise `RobotFileError("<context>: <rule>")` if joints and loads break a rule `ctr.solve` checks
     (nesting order, tube ends, point-force positions); concrete values only."""
-    from ._configuration import configuration_checks  # the solver's own rules, so they cannot drift apart
 
     for condition, message in configuration_checks(robot, joints, loads):
         if not bool(condition):

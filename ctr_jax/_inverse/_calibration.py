@@ -33,14 +33,14 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
-from ._configuration import configuration_flags, first_broken_rule
-from ._joints import Joints
-from ._loads import Loads
-from ._problem import shooting_problem, tip_pose_derivatives
-from ._robot import Robot
-from ._rotation import rotation_from_vector
-from ._shooting import ShootingSolver, solve_traced
-from ._sweep import flatten_loads
+from .._batch._batching import flatten_loads
+from .._configuration import configuration_flags, first_broken_rule
+from .._joints import Joints
+from .._loads import Loads
+from .._robot import Robot
+from .._rod._problem import shooting_problem, tip_pose_derivatives
+from .._rotation import rotation_from_vector
+from .._shooting._solve import ShootingSolver, solve_traced
 
 #: Robot parameters `calibrate` can fit, per tube (`"name"`: every tube, `"name[i]"`: tube i only,
 #: `"name[i,j]"`: one parameter shared by tubes i and j).

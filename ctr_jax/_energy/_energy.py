@@ -41,14 +41,14 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
-from ._configuration import apply_checks, check_shapes, configuration_checks
-from ._equilibrium import Equilibrium
-from ._joints import Joints
-from ._loads import Loads
-from ._robot import Robot
-from ._rod import bending_curvature
-from ._rotation import rotation_z
-from ._segments import (
+from .._configuration import apply_checks, check_shapes, configuration_checks
+from .._equilibrium import Equilibrium
+from .._joints import Joints
+from .._loads import Loads
+from .._robot import Robot
+from .._rod._vector_field import bending_curvature
+from .._rotation import rotation_z
+from .._segments import (
     StepGrid,
     breakpoints,
     distal_ends,
@@ -57,7 +57,7 @@ from ._segments import (
     precurvatures_at,
     step_grid,
 )
-from ._validation import error_if
+from .._validation import error_if
 
 # -------------------------------------------------------------------------------------------------
 # small helpers

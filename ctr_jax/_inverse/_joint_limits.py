@@ -17,9 +17,9 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._configuration import NESTING_TOLERANCE
-from ._robot import Robot
-from ._validation import is_concrete
+from .._configuration import NESTING_TOLERANCE
+from .._robot import Robot
+from .._validation import is_concrete
 
 # a tube's distal end stays at least this fraction of its length beyond s = 0 (ctr.solve needs > 0)
 _END_FRACTION = 1e-3

@@ -15,9 +15,9 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from ._equilibrium import Equilibrium
-from ._loads import Loads
-from ._robot import Robot
+from .._equilibrium import Equilibrium
+from .._loads import Loads
+from .._robot import Robot
 
 __all__ = ["plot_backbone", "plot_snap_risk", "plot_sweep", "plot_tube_profiles", "plot_workspace", "save_figure",
            "unbatch"]
