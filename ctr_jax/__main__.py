@@ -1,3 +1,3 @@
-from ._cli._app import main
+from ._cli import main
 
 main()

@@ -37,7 +37,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import ctr_jax as ctr  # noqa: E402
-from ctr_jax._energy._energy import potential_energy, solve_energy  # noqa: E402
+from ctr_jax._energy._minimise import solve_energy  # noqa: E402
+from ctr_jax._energy._potential import potential_energy  # noqa: E402
 
 EI, GJ, KAPPA, LENGTH = 0.0202, 0.0156, 1 / 0.060, 0.084
 ALPHA = (-30.0, 30.0)  # deg, outer / inner

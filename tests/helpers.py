@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import ctr_jax as ctr
-from ctr_jax._energy import _energy
+from ctr_jax._energy import _minimise
 
 REFERENCE_EI = 0.0202
 REFERENCE_GJ = 0.0156
@@ -81,9 +81,9 @@ def hessian_min_eigenvalue(robot, joints, loads, eq, num_nodes=33):
 
 @eqx.filter_jit
 def _hessian_min_eigenvalue(robot, joints, loads, eq, num_nodes):
-    problem = _energy._discretisation(robot, joints, loads, num_nodes)
-    y = _energy._project(eq, problem)
-    hessian = jax.hessian(_energy._scaled_energy)(y, problem)
+    problem = _minimise._discretisation(robot, joints, loads, num_nodes)
+    y = _minimise._project(eq, problem)
+    hessian = jax.hessian(_minimise._scaled_energy)(y, problem)
     return jnp.linalg.eigvalsh(hessian)[0] * problem.energy_scale
 
 

@@ -11,14 +11,8 @@ import optimistix as optx
 import pytest
 
 import ctr_jax as ctr
-from ctr_jax._energy._energy import (
-    _discrete_energy,
-    _discretisation,
-    _project,
-    _rigid_guess,
-    potential_energy,
-    solve_energy,
-)
+from ctr_jax._energy._minimise import _discrete_energy, _discretisation, _project, _rigid_guess, solve_energy
+from ctr_jax._energy._potential import potential_energy
 from helpers import (
     REFERENCE_EI,
     REFERENCE_KAPPA,

@@ -183,7 +183,7 @@ def test_ik_step_equilibrium_and_jacobian_are_the_solvers():
     and tip Jacobian at the input joints are `ctr.solve`'s and `ctr.jacobian`'s (to the tolerance), the
     stability verdict is the conjugate-point test's, with "ensure" an unstable root (the straight
     saddle at a half turn) is replaced by the stable bent equilibrium, and it is not differentiable."""
-    from ctr_jax._inverse._inverse_kinematics import _control_solve
+    from ctr_jax._inverse._ik_step import _control_solve
 
     robot = reference_robot()
     loads = ctr.Loads(tip_force=jnp.array([0.1, -0.2, 0.0]))

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._configuration import apply_checks, check_shapes, configuration_checks, configuration_flags
-from .._energy._energy import moments_are_zero, potential_energy_traced
+from .._energy._potential import moments_are_zero, potential_energy_traced
 from .._equilibrium import Equilibrium
 from .._joints import Joints
 from .._loads import Loads

@@ -30,7 +30,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .._configuration import configuration_flags
 from .._dataset import START_DESCRIPTION, equilibrium_dataset
-from .._energy._energy import moments_are_zero
+from .._energy._potential import moments_are_zero
 from .._equilibrium import Equilibrium
 from .._joints import Joints
 from .._loads import Loads

@@ -1,0 +1,3 @@
+"""The `ctr-jax` command line (typer)."""
+
+from ._app import main as main

@@ -30,7 +30,6 @@ import math
 from typing import Literal
 
 import equinox as eqx
-import equinox.internal as eqxi
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -49,27 +48,17 @@ from .._batch._batching import (
     to_host,
 )
 from .._batch._sweep import sweep
-from .._configuration import apply_checks, configuration_checks
 from .._equilibrium import Equilibrium
 from .._joints import Joints
 from .._loads import Loads
 from .._robot import Robot
-from .._rod._problem import (
-    equilibrium_from_states,
-    implicit_tip_derivatives,
-    initial_state,
-    is_stable,
-    shooting_problem,
-    tip_partials,
-)
 from .._rotation import skew_vee
-from .._shooting._conjugate_point import jacobi_samples, margin_of_jacobi_fields
-from .._shooting._control import ControlRoot, solve_with_tip_partials
-from .._shooting._derivatives import joint_derivatives, pose_rows, rotation_vector_rates
-from .._shooting._solve import ShootingSolver, boundary_residual_limit, solve_traced
+from .._shooting._derivatives import joint_derivatives, rotation_vector_rates
+from .._shooting._solve import ShootingSolver, solve_traced
 from .._small_linalg import solve as small_solve
 from .._validation import as_float_array, require_rotations
 from ._joint_limits import FeasibleJoints, JointLimits, feasible_joints
+from ._seed_table import SeedTable, ik_seed_table, nearest_seeds
 
 # the penalty on an active constraint's row, relative to the largest curvature of the step's problem
 _ACTIVE_PENALTY = 1e8
@@ -143,7 +132,7 @@ class _Settings(eqx.Module):
     max_steps: int = eqx.field(static=True)
 
 
-def _residual(position, rotation, d_position, d_rotation, target_position, target_rotation, length,
+def pose_residual(position, rotation, d_position, d_rotation, target_position, target_rotation, length,
               orientation_weight, scale):
     """Scaled residual r (3 or 6,): position error in units of `length` (m), orientation error
     (rotation vector, rad) times `orientation_weight` / `length` (m per rad / m); and its Jacobian
@@ -186,13 +175,13 @@ def _evaluate(robot, loads, q, unknowns, fallback_q, target, settings):
     root = jnp.where(ok, found.shooting_unknowns, unknowns)
     used = jnp.where(ok, q, fallback_q)
     position, rotation, d_position, d_rotation = joint_derivatives(robot, used, loads, root, settings.search_solver)
-    residual, jacobian = _residual(position, rotation, d_position, d_rotation, target.position,
+    residual, jacobian = pose_residual(position, rotation, d_position, d_rotation, target.position,
                                    target.rotation, settings.length, settings.orientation_weight, settings.scale)
     ok = ok & jnp.all(jnp.isfinite(residual)) & jnp.all(jnp.isfinite(jacobian))
     return ok, root, residual, jnp.where(jnp.isfinite(jacobian), jacobian, 0.0)
 
 
-def _angle_between(rotation, other):
+def angle_between(rotation, other):
     """Angle (rad) of the rotation taking frame `other` to frame `rotation`."""
     cosine = 0.5 * (jnp.trace(rotation @ other.T) - 1.0)
     return jnp.arccos(jnp.clip(cosine, -1.0, 1.0))
@@ -370,7 +359,7 @@ def _finish_one(robot, loads, target: _Target, q, unknowns, num_steps, settings:
     if target.rotation is None:
         orientation_error = jnp.full((), jnp.nan, q.dtype)
     else:
-        orientation_error = _angle_between(eq.tip_rotation, target.rotation)
+        orientation_error = angle_between(eq.tip_rotation, target.rotation)
     stable = eq.stable & (eq.margin > settings.min_margin)
     within = _within(position_error, None if target.rotation is None else orientation_error, settings)
     converged = within & eq.converged & stable & jnp.all(jnp.isfinite(target.unknowns))
@@ -428,67 +417,6 @@ def _levenberg_marquardt(robot, loads, target: _Target, count: int, settings: _S
         state.done[finished] = True
     return chunked(lambda lo, t, qi, u, k: _finish_batch(robot, lo, t, qi, u, k, settings),
                    (loads, target, q, unknowns, num_steps), count, slots, sharding, lambda _: None)
-
-
-class SeedTable(eqx.Module):
-    """Stable equilibria of quasi-random feasible joints (`ctr.ik_seed_table`): the starts of
-    `ctr.inverse_kinematics` for targets without a guess (nearest entries in tip space).
-
-    - `joints` (T, 2N): (beta, alpha), m and rad; `tip_position` (T, 3) m and `tip_rotation`
-      (T, 3, 3), world frame; `unknowns` (T, N + 2) N m: the shooting unknowns of the equilibria;
-    - `loads`: the loads they were solved under (unbatched). Only stable entries are kept.
-    """
-
-    joints: Float[Array, "T 2N"]
-    tip_position: Float[Array, "T 3"]
-    tip_rotation: Float[Array, "T 3 3"]
-    unknowns: Float[Array, "T M"]
-    loads: Loads
-
-
-def ik_seed_table(robot: Robot, loads: Loads | None = None, *, limits: JointLimits | None = None, count: int = 512,
-                  solver: ShootingSolver = ShootingSolver(), seed: int = 0, chunk_size: int | None = None,
-                  progress: bool = False, devices=None) -> SeedTable:
-    """Sweep `count` random feasible joint values (within `limits`; rotations uniform in [-pi, pi]
-    where unbounded) under `loads` (unbatched) and keep the stable equilibria as IK starts
-    (`chunk_size`, `progress`, `devices`: as `ctr.sweep`)."""
-    loads = Loads() if loads is None else loads
-    if load_batch_shape(loads) != ():
-        raise ValueError("ik_seed_table: loads must be unbatched (one load case per table)")
-    if count < 1:
-        raise ValueError(f"ik_seed_table: count must be >= 1, got {count}")
-    feasible = feasible_joints(robot, limits)
-    n = robot.num_tubes
-    unit = np.random.default_rng(seed).uniform(size=(count, 2 * n))
-    q = feasible.from_unit_box(jnp.asarray(unit, jnp.result_type(float)))
-    result = sweep(robot, Joints(q[:, :n], q[:, n:]), loads, solver=solver, samples="tip", chunk_size=chunk_size,
-                   progress=progress, devices=devices)
-    keep = np.flatnonzero(np.asarray(result.stable) & np.asarray(result.valid))
-    if keep.size == 0:
-        raise ValueError("ik_seed_table: no stable equilibrium among the sampled joints (more count, other loads?)")
-    eq = result.equilibrium
-    return SeedTable(joints=q[keep], tip_position=jnp.asarray(eq.tip_position)[keep],
-                     tip_rotation=jnp.asarray(eq.tip_rotation)[keep], unknowns=jnp.asarray(eq.shooting_unknowns)[keep],
-                     loads=loads)
-
-
-def _nearest(table: SeedTable, positions, rotations, orientation_weight: float, count: int) -> np.ndarray:
-    """Indices (B, count) of the table entries nearest each target (tip distance, plus the weighted
-    orientation distance when orientations are given), nearest first."""
-    tips = np.asarray(table.tip_position)
-    frames = np.asarray(table.tip_rotation).reshape(-1, 9)
-    count = min(count, tips.shape[0])
-    out = []
-    for start in range(0, positions.shape[0], 4096):
-        p = positions[start:start + 4096]
-        d = np.sum((p[:, None, :] - tips[None]) ** 2, axis=-1)
-        if rotations is not None:
-            r = rotations[start:start + 4096].reshape(-1, 9)
-            d = d + 0.5 * orientation_weight**2 * np.sum((r[:, None, :] - frames[None]) ** 2, axis=-1)
-        order = np.argpartition(d, count - 1, axis=1)[:, :count] if count < d.shape[1] else np.argsort(d, axis=1)
-        order = np.take_along_axis(order, np.argsort(np.take_along_axis(d, order, axis=1), axis=1), axis=1)
-        out.append(order)
-    return np.concatenate(out)
 
 
 def _target_array(value, name: str, event_shape):
@@ -629,7 +557,7 @@ def inverse_kinematics(
         table = SeedTable(joints=table.joints[inside], tip_position=table.tip_position[inside],
                           tip_rotation=table.tip_rotation[inside], unknowns=table.unknowns[inside], loads=table.loads)
         same_loads = load_batch_shape(loads) == () and _same_loads(loads, table.loads)
-        nearest = _nearest(table, positions, rotations, float(settings.orientation_weight),
+        nearest = nearest_seeds(table, positions, rotations, float(settings.orientation_weight),
                            max_attempts - len(starts))
         for k in range(nearest.shape[1]):
             q = table.joints[nearest[:, k]]
@@ -699,173 +627,3 @@ def _merge(best, new, index, total):
         return old
 
     return jax.tree_util.tree_map(put, best, new)
-
-
-class IKStep(eqx.Module):
-    """Result of `ctr.ik_step`.
-
-    - `joints`: the next joint command (within the limits and nesting rules).
-    - `equilibrium`: the equilibrium at the *input* joints (tip samples): pass it as the next call's
-      `guess`. Its `converged` and (unless the solver's stability is "off") `stable` flags hold.
-    - `position_error` m and `orientation_error` rad (NaN without an orientation target): the
-      distance of that equilibrium's tip from the target, before the step.
-    """
-
-    joints: Joints
-    equilibrium: Equilibrium
-    position_error: Float[Array, ""]
-    orientation_error: Float[Array, ""]
-
-
-def solve_with_jacobian(
-    robot: Robot,
-    joints: Joints,
-    loads: Loads | None = None,
-    *,
-    guess: Equilibrium | Array | None = None,
-    solver: ShootingSolver = ShootingSolver(),
-) -> tuple[Equilibrium, Float[Array, "6 2N"]]:
-    """The equilibrium at `joints` and its tip Jacobian, warm from `guess`, for control loops with their
-    own control law: the solve of `ctr.ik_step` without its step.
-
-    **Returns:** `(equilibrium, jacobian)`: the `Equilibrium` (tip samples; pass it, or its
-    `shooting_unknowns`, as the next call's `guess`; `converged` and, unless the solver's stability is
-    "off", `stable` hold as in `ctr.solve`, "ensure" included) and the tip Jacobian (6, 2N) as
-    `ctr.jacobian` defines it (columns delta beta_1..N (m), delta alpha_1..N (rad); rows delta p (m),
-    delta phi (rad), world frame; loads fixed in the world frame; NaN where not converged).
-
-    Newton passes that carry the joints' directions (`ctr.ik_step`'s solve): a warm call integrates
-    the backbone twice, where `ctr.solve` followed by `ctr.jacobian` solves twice. The price: the root
-    is within the solver's tolerance (the last Newton step is not taken), and no derivatives flow
-    through it (differentiate `ctr.solve` or `ctr.jacobian` instead). Unbatched and jittable
-    (`jax.jit` with static `solver`; in a control loop build `Loads` inside the jitted function, as for
-    `ctr.ik_step`); batch with `jax.vmap`.
-    """
-    loads = Loads() if loads is None else loads
-    eq, d_position, d_rotation = _control_solve(robot, joints, loads, guess, solver)
-    return eq, pose_rows(eq, (eq.tip_position, eq.tip_rotation, d_position, d_rotation))
-
-
-def _control_solve(robot: Robot, joints: Joints, loads: Loads, guess, solver: ShootingSolver):
-    """The equilibrium at `joints` (checked here; tip samples; warm from `guess`, an `Equilibrium` or its
-    shooting unknowns, N m) and its tip position and
-    rotation derivatives (3, 2N), (3, 3, 2N) with respect to q = (translations, rotations): Newton
-    passes that carry the joint directions (`_control.py`), the conjugate-point test unless stability
-    is "off"; with "ensure", where that root is not a stable equilibrium, `ctr.solve`'s search and
-    descent from it, and the derivative pass at the result. Not differentiable."""
-    n = robot.num_tubes
-    if isinstance(guess, Equilibrium):
-        guess = guess.shooting_unknowns
-    joints = apply_checks(configuration_checks(robot, joints, loads), joints)
-    robot, joints, loads = eqxi.nondifferentiable(
-        (robot, joints, loads), msg="ctr.ik_step is not differentiable with respect to the robot, joints or "
-                                    "loads (differentiate ctr.solve or ctr.jacobian instead)")
-
-    def problem_of(x):
-        return shooting_problem(robot, Joints(x[:n], x[n:]), loads, solver.num_steps)
-
-    q = jnp.concatenate([joints.translation, joints.rotation])
-    # the conjugate-point test from the Jacobi fields that the accepted iterate's pass carries anyway
-    along = None if solver.stability == "off" else jacobi_samples
-    root = solve_with_tip_partials(problem_of, q, guess, solver, boundary_residual_limit(solver, q.dtype), along)
-    problem = root.problem
-    if along is None:
-        margin = jnp.full((), jnp.nan, q.dtype)
-    else:
-        m = root.unknowns.shape[0]
-        moments, angles = (d[..., :m] * problem.moment_scale for d in root.partials.d_along)  # scaled unknowns
-        margin = jnp.where(root.converged, margin_of_jacobi_fields(moments, angles)[1], jnp.nan)
-    stabilised = jnp.array(False)
-    if solver.stability == "ensure":
-        def stabilise(carry):
-            root, _, _, q, loads, _ = carry
-            # XLA hoists what depends only on values the loop does not change (the robot, the joints, the
-            # loads: the descent's setup, ~100 kernels in an XLA profile) out of the loop, where it runs on
-            # every call, also when the loop does not; the barrier ties them to the iterate, which changes
-            arrays, static = eqx.partition(robot, eqx.is_array)
-            root, arrays, q, loads = jax.lax.optimization_barrier((root, arrays, q, loads))
-            joints = Joints(q[:n], q[n:])
-            found = solve_traced(eqx.combine(arrays, static), joints, loads, solver, root.unknowns, "tip", False,
-                                 stabilise=True, checked=True)[0]
-            unknowns = jnp.where(jnp.all(jnp.isfinite(found.shooting_unknowns)), found.shooting_unknowns, 0.0)
-            partials = tip_partials(unknowns, q, problem_of, solver.integrator, along)
-            new = ControlRoot(unknowns=unknowns, partials=partials, converged=found.converged, result=found.result,
-                              num_steps=root.num_steps + found.num_newton_steps.astype(root.num_steps.dtype),
-                              problem=root.problem)
-            return new, found.margin, found.stabilised, q, loads, jnp.array(True)
-
-        def needed(carry):
-            root, margin, _, _, _, tried = carry
-            return jnp.logical_not(tried) & jnp.logical_not(is_stable(root.converged, margin))
-
-        root, margin, stabilised, *_ = jax.lax.while_loop(
-            needed, stabilise, (root, margin, stabilised, q, loads, jnp.array(False)))
-    _, _, d_position, d_rotation = implicit_tip_derivatives(root.partials)
-    scaled = root.unknowns / problem.moment_scale
-    base = initial_state(scaled, problem)
-    states = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), base, root.partials.tip)
-    eq = equilibrium_from_states(states, problem, scaled, root.partials.residual, converged=root.converged,
-                                 result=root.result, num_steps=root.num_steps, stable=is_stable(root.converged, margin),
-                                 margin=margin, stabilised=stabilised, samples="tip")
-    return eq, d_position, d_rotation
-
-
-def ik_step(
-    robot: Robot,
-    joints: Joints,
-    target_position,
-    loads: Loads | None = None,
-    *,
-    guess: Equilibrium | Array | None = None,
-    target_orientation=None,
-    limits: JointLimits | None = None,
-    damping: float = 1e-4,
-    gain: float = 1.0,
-    max_step: float = 0.1,
-    orientation_weight: float | None = None,
-    solver: ShootingSolver = ShootingSolver(),
-) -> IKStep:
-    """One resolved-rate (damped least-squares) step towards a tip target under load, for control loops.
-
-    Solves the equilibrium at `joints` warm from `guess` (the previous call's `equilibrium`, or its
-    shooting unknowns), takes the tip Jacobian there (exact, implicit) and returns the joints of one
-    damped least-squares step towards `target_position` (m, world; `target_orientation` optional),
-    with every joint limit the step would cross held on its boundary (the other joints make up for
-    it). `damping` is relative to the largest diagonal entry of J^T J (scaled joints: translations
-    in units of the longest tube length, rotations in rad); `gain` scales the step; `max_step` caps
-    its largest scaled component.
-
-    Unbatched and jittable (`jax.jit(ctr.ik_step)` with static `solver`): no Python in the hot
-    path, no recompilation between calls with the same shapes; batch with `jax.vmap`. In a control
-    loop, pass the arrays that change (joints, target, tip force, the previous shooting unknowns) and
-    build `Joints` and `Loads` inside the jitted function: the loads that stay zero are then constants
-    that XLA removes (a `Loads` argument measured about 2x the latency; README, "Real-time steps").
-    """
-    loads = Loads() if loads is None else loads
-    n = robot.num_tubes
-    dtype = jnp.result_type(float)
-    feasible = feasible_joints(robot, limits)
-    length = jnp.max(robot.lengths)
-    scale = jnp.concatenate([jnp.full(n, length, dtype), jnp.ones(n, dtype)])
-    weight = length if orientation_weight is None else jnp.asarray(orientation_weight, dtype)
-    position = jnp.asarray(target_position, dtype)
-    rotation = None if target_orientation is None else jnp.asarray(target_orientation, dtype)
-    if position.shape != (3,) or (rotation is not None and rotation.shape != (3, 3)):
-        raise ValueError("ik_step: target_position must have shape (3,) and target_orientation (3, 3) "
-                         "(batch with jax.vmap)")
-    eq, d_position, d_rotation = _control_solve(robot, joints, loads, guess, solver)
-    q = jnp.concatenate([joints.translation, joints.rotation])
-    residual, jacobian = _residual(eq.tip_position, eq.tip_rotation, d_position, d_rotation, position, rotation,
-                                   length, weight, scale)
-    jacobian = jnp.where(jnp.isfinite(jacobian), jacobian, 0.0)
-    lam = damping * jnp.maximum(jnp.max(jnp.sum(jacobian**2, axis=0)), jnp.finfo(dtype).tiny)
-    d = constrained_step(jacobian, residual, lam, None, q, feasible, scale, hold_crossed=True)
-    d = gain * d * jnp.minimum(1.0, max_step / jnp.maximum(jnp.max(jnp.abs(d)), jnp.finfo(dtype).tiny))
-    ok = eq.converged & jnp.all(jnp.isfinite(d))
-    q_new = jnp.where(ok, feasible.clamp(q + d * scale), q)
-    if rotation is None:
-        orientation_error = jnp.full((), jnp.nan, dtype)
-    else:
-        orientation_error = _angle_between(eq.tip_rotation, rotation)
-    return IKStep(joints=Joints(q_new[:n], q_new[n:]), equilibrium=eq,
-                  position_error=jnp.linalg.norm(eq.tip_position - position), orientation_error=orientation_error)

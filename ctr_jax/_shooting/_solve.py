@@ -29,7 +29,8 @@ from .._configuration import (
     configuration_checks,
 )
 from .._diagnostics import diagnose
-from .._energy._energy import energy_of_samples, minimise_energy, moments_are_zero, project_onto_grid
+from .._energy._minimise import minimise_energy, project_onto_grid
+from .._energy._potential import energy_of_samples, moments_are_zero
 from .._equilibrium import Equilibrium
 from .._joints import Joints
 from .._loads import Loads
