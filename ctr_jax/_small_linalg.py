@@ -4,7 +4,7 @@ tubes), in plain JAX operations unrolled over the static size instead of LAPACK 
 Why: on CPU, jaxlib 0.10's batched LAPACK kernels (what `jnp.linalg.solve`, `det` and `cholesky`
 become under `jax.vmap`) split the batch into tasks for XLA's intra-op thread pool from inside a
 worker of that pool and block until they are done; when every worker does so at once, the program
-deadlocks at 0% CPU (see the README's "Known issues"). Here there is no custom call, so nothing can
+deadlocks, idle (the documentation's FAQ describes the symptom). Here there is no custom call, so nothing can
 wait on the pool; for matrices this small the unrolled code is also cheap. Used by the Newton steps,
 the stability test and the implicit derivatives (`_newton.attach_implicit_derivative`).
 """

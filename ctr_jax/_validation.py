@@ -2,8 +2,8 @@
 
 Every message names the object, the field and the rule, so that a bad robot file or a bad joint
 vector is found without reading the solver. Eager checks compute in NumPy (`on_host`): each JAX
-operation on a concrete array is a small program that JAX compiles on first use (some 20 ms each:
-building a robot and checking its joints took a second of a fresh process that way).
+operation on a concrete array is a small program that JAX compiles on first use, which costs far
+more than the check itself.
 """
 
 from __future__ import annotations

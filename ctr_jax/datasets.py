@@ -53,7 +53,7 @@ class CometSession:
     indices in the file, counting configurations from 0).
 
     **Fields** (K = configurations kept):
-    - `name`: `"<folder>/<file stem>"`, e.g. `"3Tube_rotation/2023-11-20_01-51-26"`.
+    - `name`: `"<folder>/<file stem>"`, e.g. `"3Tube_rotation/<date>_<time>"`.
     - `num_tubes`: 2 or 3 (2 when the inner tube is absent: the folder name starts with `2Tube`, or,
       for other names, rho3 = rho2 and theta3 = 0 in every configuration).
     - `rho` (K, 3) m: lab translations rho_1..3 (tube 1 = outer), as commanded.

@@ -70,7 +70,7 @@ COLD, NEIGHBOUR, RAMPED, ZERO_GUESS, STABILISED = (Start.COLD, Start.NEIGHBOUR, 
                                                    Start.STABILISED)
 
 # iterations per compiled call of a cold sweep: most equilibria of the benchmark robots converge
-# within these (Newton: 2-tube 3-4, 3-tube 92% <= 8; Broyden: 2-tube <= 7, 3-tube 92% <= 12)
+# within these (`experiments/benchmark.py`)
 _STEPS_PER_CALL = {"newton": 8, "broyden": 12}
 
 class Sweep(eqx.Module):
@@ -211,7 +211,7 @@ def sweep(
     - `joints`: arrays of shape S_j + (N,); `loads`: fields of shape S_l + (event shape); the batch
       shapes broadcast to S.
     - `chunk_size`: equilibria solved side by side per compiled call (default 1024 on CPU, where
-      larger chunks measured slower, and 65536 on accelerators); bounds memory. A smaller batch B
+      larger chunks run slower, and 65536 on accelerators); bounds memory. A smaller batch B
       runs as one call of B rounded up to a power of two (at least 8, padded): batches of nearby
       sizes share one compilation. With continuation it counts lines (each line runs sequentially
       inside the call).
@@ -227,8 +227,8 @@ def sweep(
       ramping stages (0 disables the retry).
     - `retry_from_zero_guess`: elements that still did not converge are solved again from the zero
       guess (no base moments). For soft tubes with long transmissions, where the default (torsionally
-      rigid) guess can be far from the equilibrium, this finds one for many of them (measured figures:
-      `experiments/stability_cost.py`); where several equilibria exist it may be another one than a
+      rigid) guess can be far from the equilibrium, this finds one for many of them
+      (`experiments/stability_cost.py` counts them); where several equilibria exist it may be another one than a
       continuation would follow.
     - `samples`: "tip" (default; light) or "backbone".
     - `steps_per_call`: cold sweeps run at most this many Newton (Broyden) iterations per compiled

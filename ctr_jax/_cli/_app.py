@@ -9,6 +9,9 @@ The process runs JAX in float64 (`jax_enable_x64`). Inputs and JSON outputs are 
 N m); the human-readable output shows mm and degrees. Bad input ends with a one-line `Error: ...` on
 stderr and exit code 1 (2 for command-line usage errors); an equilibrium that did not converge gives
 exit code 3 after its output.
+
+One module for every command: they share the typer app, the robot/joints/loads setup, the input
+parsers and the error boundary (`_cli_errors`), and each command is a short section on top of them.
 """
 
 from __future__ import annotations
@@ -115,7 +118,7 @@ def _enable_compilation_cache() -> Path | None:
         return None  # a read-only home: run without the cache
     if not configured:
         jax.config.update("jax_compilation_cache_dir", str(folder))
-    # cache every program: the small eager ones of reading a robot file add up to ~0.5 s
+    # cache every program: the small eager ones of reading a robot file add up to a noticeable start-up
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     if "EQX_ON_ERROR" not in os.environ:

@@ -300,8 +300,8 @@ def solve_energy(
     (h_e: element size, L: tip arc length); a perturbation of norm 1 is then a curvature or torsion
     change of RMS 1/L over the robot, and Hessian eigenvalues are in joules and independent of the
     grid as it is refined. Each element must bend by less than 1.5 rad (else `converged` is False).
-    Cost: the Hessian has (2 + N) M + N rows; one solve compiles in ~10 s and runs in ~0.1-1 s on a
-    laptop-class CPU for M = 64, so this is a reference and analysis tool, not the fast path.
+    Cost: the Hessian has (2 + N) M + N rows, formed and eigen-decomposed every step, so this is a
+    reference and analysis tool, not the fast path.
 
     **Returns:** an `EnergySolution`. Its `equilibrium` has the fields of `ctr.solve`'s, sampled at
     the nodes: `positions`, `rotations` (Bishop frame, exact for the discrete curve), `tube_angles`;
@@ -449,7 +449,7 @@ class SaddleFreeNewton(optx.AbstractMinimiser):
     convergence there is quadratic. It stops, without stepping, once |d| < atol + rtol |y|
     (max norms); the state then holds the value, gradient and smallest Hessian eigenvalue at the
     returned point. One Hessian evaluation per step serves both the step and the stability verdict
-    (with BFGS followed by a Newton polish, the solve compiled ~25% longer and needed more steps).
+    (BFGS followed by a Newton polish compiles longer and needs more steps).
     """
 
     rtol: float

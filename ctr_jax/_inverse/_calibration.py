@@ -18,6 +18,10 @@ Parameters are kept physical: curvature scales, bending stiffnesses, torsion rat
 lengths and rotation gains are fitted as logarithms (of their ratio to the starting value). Units: SI
 (m, rad, N m^2, 1/m, kg); internally lengths are scaled to mm and the tip mass to grams so that the
 iteration is well conditioned.
+
+One module for one least-squares problem: the parameter names and their transforms, the residual,
+the fit and the covariance summary share the private problem and data records; split, they would
+pass those between modules.
 """
 
 from __future__ import annotations

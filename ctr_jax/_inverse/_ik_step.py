@@ -169,7 +169,7 @@ def ik_step(
     path, no recompilation between calls with the same shapes; batch with `jax.vmap`. In a control
     loop, pass the arrays that change (joints, target, tip force, the previous shooting unknowns) and
     build `Joints` and `Loads` inside the jitted function: the loads that stay zero are then constants
-    that XLA removes (a `Loads` argument measured about 2x the latency; README, "Real-time steps").
+    that XLA removes (a `Loads` argument would add to the latency).
     """
     loads = Loads() if loads is None else loads
     n = robot.num_tubes

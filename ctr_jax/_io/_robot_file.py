@@ -42,6 +42,9 @@ gravity = true                 # the tubes' weight along -z, or [gx, gy, gz] in 
 Every problem is reported as a `RobotFileError` (a `ValueError`) that names the file, the key and the
 rule, e.g. `robot.toml: tubes[1].curvature: must be a number (got 'abc')`; the library's own
 `ValueError`s about the tubes, joints and loads are wrapped the same way.
+
+One module for one file format: reading, validating (with the solver's own rules) and writing it
+share the schema tables.
 """
 
 from __future__ import annotations

@@ -3,9 +3,9 @@
 The tableau comes from a diffrax solver (default: classic RK4, defined here as a diffrax solver;
 any `diffrax.AbstractERK` such as `diffrax.Tsit5()` or `diffrax.Bosh3()` works). We do not call
 `diffrax.diffeqsolve` or the solver's own `step`: `diffeqsolve` runs a `while_loop` (costly under
-`jax.vmap`), and the generic `step` loops over stages with buffers, which measured 2.4x slower than
-unrolled stages under forward-mode autodiff in a batch of 2,000 (measured on the development
-machine). Our grid has a static number of steps with every segment breakpoint on a step boundary,
+`jax.vmap`), and the generic `step` loops over stages with buffers, which is slower than
+unrolled stages under forward-mode autodiff in a batch (`experiments/state_layout.py` times layouts). Our grid has a static number of steps with every
+segment breakpoint on a step boundary,
 so each step starts with a fresh evaluation of the vector field (no FSAL reuse across a jump).
 
 An integrator wrapped in `FlatState` carries the state as one vector (`RodState.flat`) instead of its
@@ -86,8 +86,8 @@ def _jitted_step(integrator_type, field):
     `jax.jit` function per tableau and layout. The solvers trace the integration many times over
     (Newton, its Jacobian, the stability test, vmap); JAX reuses a jitted function's traced program,
     and its jvp and vmap transforms, between traces with the same shapes instead of tracing the vector
-    field again: first calls 20-30% faster (tracing of a force estimate 24 -> 11 s), the compiled
-    program and its results unchanged (XLA inlines the call).
+    field again: shorter first calls, the compiled program and its results unchanged (XLA inlines
+    the call).
     """
     return jax.jit(functools.partial(runge_kutta_step, integrator_type.tableau, field))
 

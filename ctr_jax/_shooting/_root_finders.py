@@ -2,7 +2,7 @@
 
 `optx.Newton` forms its Jacobian through `jax.linearize` and a lineax operator; for our small dense
 systems (N + 2 unknowns) a forward-mode `jax.jacfwd` (one primal pass plus N + 2 tangents, batched)
-and an LU solve measured about 1.4x cheaper under `jax.vmap`. Being an `optx.AbstractRootFinder`,
+and an LU solve are cheaper under `jax.vmap`. Being an `optx.AbstractRootFinder`,
 it runs inside `optx.root_find`, so result codes and step statistics work as for optimistix's own
 solvers; derivatives come from `attach_implicit_derivative` at the root found.
 
@@ -104,7 +104,7 @@ class ShootingBroyden(optx.AbstractRootFinder):
     """Broyden's ("good") quasi-Newton method, started from an exact forward-mode Jacobian.
 
     Each iteration costs one residual evaluation (an integration) instead of Newton's integration
-    with N + 2 tangents (about 7 residuals measured under `jax.vmap`), at the price of superlinear
+    with N + 2 tangents (several residuals' worth under `jax.vmap`), at the price of superlinear
     instead of quadratic convergence. `options={"jacobian": J}` starts from a given Jacobian (the
     neighbour's, along a continuation) and skips even the first exact one. Same step limit and
     stopping rule as `ShootingNewton`; the final approximation is `state.jacobian`.

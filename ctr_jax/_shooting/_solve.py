@@ -96,10 +96,10 @@ class ShootingSolver(eqx.Module):
       and every element of a `ctr.sweep` that is not continued from its neighbour, retries and
       stabilising polish included). One iteration for either `method`, so that the equilibrium found
       from the default guess does not depend on `method`: where a configuration has several stable
-      equilibria, the two iterations' paths can end on different ones (0.6% of the benchmark's
-      3-tube configurations: `experiments/broyden_vs_newton.py`). "broyden" (default): one exact
+      equilibria, the two iterations' paths can end on different ones (`experiments/broyden_vs_newton.py`
+      counts them). "broyden" (default): one exact
       Jacobian, then one integration per iteration; "newton": an exact Jacobian every iteration
-      (quadratic convergence, 1.5-2x the time of a cold sweep).
+      (quadratic convergence, but N + 2 tangents per iteration: slower in a cold sweep).
     - `load_steps`: K > 1 ramps the loads: solve at 1/K, 2/K, ... of every load, each solve starting
       from the previous one (for large loads that do not converge from the default guess).
     - `stability`: what is done about the elastic stability of the root found.
@@ -113,8 +113,7 @@ class ShootingSolver(eqx.Module):
       `.margin`). "off": neither (`stable` False, `margin` NaN: stability not established).
     - `descent_nodes`: grid nodes of the energy descent of "ensure" (at least one element per
       segment is added where needed). Its minimum only seeds the shooting polish, so a coarse grid
-      does: 17 nodes measured 102 of 102 unstable or failed roots of the `comet_nylon` preset
-      polished to a stable equilibrium.
+      does.
     """
 
     num_steps: int = eqx.field(static=True, default=32)
@@ -148,7 +147,7 @@ class ShootingSolver(eqx.Module):
 
     def for_batches(self) -> ShootingSolver:
         """These settings for vmapped batches: the integrations carry the rod state as one vector
-        (`_integrate.FlatState`; the same results, 2-3x faster there, slower in a single solve)."""
+        (`_integrate.FlatState`; the same results, faster there, slower in a single solve)."""
         return dataclasses.replace(self, integrator=with_flat_state(self.integrator))
 
     def root_finder(self, dtype) -> optx.AbstractRootFinder:
@@ -294,8 +293,8 @@ def _descend_to_stable(robot, joints, loads, problem, solver, root: _Root, stage
     batch needs it (a `lax.cond` would run it for every element).
 
     Not merged with the first search into one loop of two passes (which would compile the search and
-    the test once, a fifth less StableHLO): with the descent nested in that loop, a vmapped solve of
-    1,000 elements that need no descent took 24x as long."""
+    the test once): with the descent nested in that loop, a vmapped solve whose elements need no
+    descent runs many times as long."""
 
     def once(needed, stage):
         def body(carry):
