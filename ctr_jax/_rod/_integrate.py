@@ -3,10 +3,10 @@
 The tableau comes from a diffrax solver (default: classic RK4, defined here as a diffrax solver;
 any `diffrax.AbstractERK` such as `diffrax.Tsit5()` or `diffrax.Bosh3()` works). We do not call
 `diffrax.diffeqsolve` or the solver's own `step`: `diffeqsolve` runs a `while_loop` (costly under
-`jax.vmap`), and the generic `step` loops over stages with buffers, which is slower than
-unrolled stages under forward-mode autodiff in a batch (`experiments/state_layout.py` times layouts). Our grid has a static number of steps with every
-segment breakpoint on a step boundary,
-so each step starts with a fresh evaluation of the vector field (no FSAL reuse across a jump).
+`jax.vmap`), and the generic `step` loops over stages with buffers, which is slower than unrolled
+stages under forward-mode autodiff in a batch. Our grid has a static number of steps with every
+segment breakpoint on a step boundary, so each step starts with a fresh evaluation of the vector
+field (no FSAL reuse across a jump).
 
 An integrator wrapped in `FlatState` carries the state as one vector (`RodState.flat`) instead of its
 six leaves: the same numbers, and different XLA programs. On the CPU, where the integration is bound by
