@@ -38,6 +38,10 @@ class GridAxis(eqx.Module):
     long_name: str = eqx.field(static=True)
 
 
+
+class AxisSweptTwiceError(ValueError):
+    """`sweep_grid` axes that set the same joint or load component twice (e.g. a rotation in rad and in deg)."""
+
 def parse_axis(name: str, tube_names=None) -> GridAxis:
     """`'rotation_deg[1]'`, `'rotation_deg[inner]'` (a tube name), `'tip_force[y]'` or `'tip_force[1]'`
     -> a `GridAxis`; raises ValueError naming the rule. `tube_names`: the robot's (outermost first);
@@ -166,7 +170,7 @@ def grid_fields(robot: Robot, axes: Mapping[str, np.ndarray], joints: Joints | N
     targets = [("rotation" if a.field == "rotation_deg" else a.field, a.index) for a in grid_axes]
     for name, target in zip(axes, targets):
         if targets.count(target) > 1:
-            raise ValueError(f"grid axis {name!r}: {target[0]}[{target[1]}] is swept twice")
+            raise AxisSweptTwiceError(f"grid axis {name!r}: {target[0]}[{target[1]}] is swept twice")
     shape = tuple(v.size for v in values)
     fields = {
         "translation": np.broadcast_to(np.asarray(joints.translation), shape + (n,)).copy(),

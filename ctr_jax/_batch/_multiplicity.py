@@ -17,7 +17,7 @@ from .._joints import Joints
 from .._loads import Loads
 from .._robot import Robot
 from .._rod._problem import rigid_guess, shooting_problem, wound_unknowns
-from .._shooting._solve import ShootingSolver, solve_traced
+from .._shooting._solve import ShootingSolver, search_from_guess
 from ._batching import progress_bar
 from ._grid import grid_fields
 
@@ -63,8 +63,8 @@ def _starts(robot, joints, loads, solver, num_starts, key):
 
 def _solve_from_starts_traced(robot, joints, loads, solver, num_starts, key):
     starts = _starts(robot, joints, loads, solver, num_starts, key)
-    eqs = jax.vmap(lambda u: solve_traced(robot, joints, loads, solver, u, "backbone", False, stabilise=False,
-                                          checked=True)[0])(starts)
+    eqs = jax.vmap(lambda u: search_from_guess(robot, joints, loads, solver, u, "backbone", stabilise=False,
+                                               checked=True))(starts)
     energy = jax.vmap(lambda eq: potential_energy_traced(robot, joints, loads, eq))(eqs)
     return eqs, jnp.where(moments_are_zero(loads), energy, jnp.nan)
 

@@ -36,7 +36,14 @@ from .._joints import Joints
 from .._loads import Loads
 from .._robot import Robot
 from .._rod._problem import is_stable
-from .._shooting._solve import STABILISING_STAGES, ShootingSolver, solve_traced, stability_margin
+from .._shooting._solve import (
+    STABILISING_STAGES,
+    ShootingSolver,
+    equilibrium_at_known_root,
+    search_and_jacobian,
+    search_from_guess,
+    stability_margin,
+)
 from .._validation import from_host
 from ._batching import (
     batch_sharding,
@@ -126,8 +133,8 @@ def _solve_batch(robot, joints, loads, solver, samples):
     """vmap of the solve over a chunk, not stabilised (a later pass does that for the elements that need
     it); module-level so that repeated sweeps reuse the compilation."""
     solver = solver.for_batches()
-    return jax.vmap(lambda j, lo: solve_traced(robot, j, lo, solver, None, samples, False, stabilise=False,
-                                               checked=True)[0])(joints, loads)
+    return jax.vmap(lambda j, lo: search_from_guess(robot, j, lo, solver, None, samples, stabilise=False,
+                                                    checked=True))(joints, loads)
 
 
 @eqx.filter_jit
@@ -135,8 +142,8 @@ def _solve_batch_zero_guess(robot, joints, loads, solver, samples):
     """vmap of the solve over a chunk, every solve started from the zero guess (no base moments)."""
     zero = jnp.zeros(robot.num_tubes + 2, joints.translation.dtype)
     solver = solver.for_batches()
-    return jax.vmap(lambda j, lo: solve_traced(robot, j, lo, solver, zero, samples, False, stabilise=False,
-                                               checked=True)[0])(joints, loads)
+    return jax.vmap(lambda j, lo: search_from_guess(robot, j, lo, solver, zero, samples, stabilise=False,
+                                                    checked=True))(joints, loads)
 
 
 @eqx.filter_jit
@@ -145,8 +152,10 @@ def _stabilise_batch(robot, joints, loads, solver, samples, unknowns, stage):
     (N m; not converged ones from the torsionally rigid shape) to a stable equilibrium
     (`ShootingSolver.stability == "ensure"`)."""
     solver = solver.for_batches()
-    return jax.vmap(lambda j, lo, u: solve_traced(robot, j, lo, solver, u, samples, False, stabilise=(stage,),
-                                                  known_root=True, checked=True)[0])(joints, loads, unknowns)
+    def one(j, lo, u):
+        return equilibrium_at_known_root(robot, j, lo, solver, u, samples, stabilise=(stage,), checked=True)
+
+    return jax.vmap(one)(joints, loads, unknowns)
 
 
 @eqx.filter_jit
@@ -158,8 +167,8 @@ def _solve_slots(robot, joints, loads, solver, samples, guess, jacobian, step_ca
     solver = solver.for_batches()
 
     def one(j, lo, g, jac, cap):
-        eq, final = solve_traced(robot, j, lo, solver, g, samples, False, stabilise=False,
-                                 jacobian=jac if broyden else None, step_cap=cap, checked=True)
+        eq, final = search_and_jacobian(robot, j, lo, solver, g, samples, jacobian=jac if broyden else None,
+                                        step_cap=cap, checked=True)
         return eq, (final if broyden else jac)
 
     return jax.vmap(one)(joints, loads, guess, jacobian, step_cap)
@@ -377,8 +386,8 @@ def _follow_lines(robot, joints, loads, solver, samples):
 
     def solve_one(j, lo, guess=None, jacobian=None):
         # stabilised in the line, so that the next element continues from the stable branch
-        eq, final = solve_traced(robot, j, lo, solver, guess, samples, False,
-                                 stabilise=solver.stability == "ensure", jacobian=jacobian, checked=True)
+        eq, final = search_and_jacobian(robot, j, lo, solver, guess, samples,
+                                        stabilise=solver.stability == "ensure", jacobian=jacobian, checked=True)
         return eq, (final if broyden else jnp.zeros((0, 0), eq.shooting_unknowns.dtype))
 
     def step(carry, inputs):

@@ -641,8 +641,9 @@ def sweep_dataset(setup: _Setup, axes: Sequence[GridAxis], *, chunk_size: int = 
     import jax.numpy as jnp
     import numpy as np
 
-    from ctr_jax._batch._grid import grid_fields, sweep_grid
+    from ctr_jax._batch._grid import AxisSweptTwiceError, grid_fields, sweep_grid
     from ctr_jax._batch._grid_files import open_sweep
+    from ctr_jax._batch._sweep import NoValidElementError
     from ctr_jax._configuration import first_broken_rule
     from ctr_jax._io._robot_file import robot_to_toml
     from ctr_jax._joints import Joints
@@ -680,11 +681,9 @@ def sweep_dataset(setup: _Setup, axes: Sequence[GridAxis], *, chunk_size: int = 
         dataset = sweep_grid(setup.robot, named, joints=setup.joints, loads=setup.loads, solver=setup.solver,
                              chunk_size=chunk_size, progress=show_progress, attrs=attributes, output=folder,
                              block_size=block_size)
-    except ValueError as error:
-        if "swept twice" in str(error):  # the same tube's rotation in rad and in deg
-            raise CLIError(f"--grid: {str(error).split(': ', 1)[1]}") from None
-        if "no element of the batch passes" not in str(error):
-            raise
+    except AxisSweptTwiceError as error:  # the same tube's rotation in rad and in deg
+        raise CLIError(f"--grid: {str(error).split(': ', 1)[1]}") from None
+    except NoValidElementError:
         raise CLIError(f"no grid point has valid joints: {rule_broken_at(0)}") from None
     except FileExistsError as error:
         raise CLIError(f"--out: {str(error).split(': ', 1)[1]}") from None

@@ -44,7 +44,7 @@ from .._loads import Loads
 from .._robot import Robot
 from .._rod._problem import shooting_problem, tip_pose_derivatives
 from .._rotation import rotation_from_vector
-from .._shooting._solve import ShootingSolver, solve_traced
+from .._shooting._solve import ShootingSolver, search_from_guess
 
 #: Robot parameters `calibrate` can fit, per tube (`"name"`: every tube, `"name[i]"`: tube i only,
 #: `"name[i,j]"`: one parameter shared by tubes i and j).
@@ -357,8 +357,8 @@ def _tip_positions_impl(z, problem: _Problem):
         robot, joints, loads, guess, excluded, tool = _measurement_inputs(z, problem, group.num_tubes, joints,
                                                                           loads, guess, excluded)
         # checked=True: the joints are valid (or excluded and replaced by valid ones) by construction
-        eq = solve_traced(robot, joints, loads, problem.solver, guess, "tip", False,
-                          stabilise=problem.solver.stability == "ensure", checked=True)[0]
+        eq = search_from_guess(robot, joints, loads, problem.solver, guess, "tip",
+                               stabilise=problem.solver.stability == "ensure", checked=True)
         # a prediction is the robot's shape only if it is stable (with the default "ensure" the
         # solve has descended to a stable equilibrium where it could; what is left is a failure)
         ok = eq.converged & ~excluded & (eq.stable if problem.solver.stability == "ensure" else True)

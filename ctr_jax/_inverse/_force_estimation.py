@@ -44,7 +44,7 @@ from .._loads import Loads, with_tip_wrench
 from .._robot import Robot
 from .._rotation import skew_vee
 from .._shooting._derivatives import rotation_vector_rates, wrench_derivatives
-from .._shooting._solve import ShootingSolver, solve_traced, with_stability_test
+from .._shooting._solve import ShootingSolver, equilibrium_at_known_root, search_from_guess, with_stability_test
 from .._validation import as_float_array, require_rotations
 
 # a measurement whose trial solve failed gets this whitened residual per component (LM rejects the step)
@@ -128,8 +128,8 @@ def _search_root(robot, joints, loads, wrench, base_wrench, guess, solver) -> tu
     `base_wrench`), no derivatives. Returns it, whether the search converged, and a root (N m) with
     the wrench it belongs to for implicit derivatives: where the search failed, `guess` under
     `base_wrench` (a true root, so that the derivatives stay finite; the caller masks them)."""
-    found = solve_traced(robot, joints, with_tip_wrench(loads, wrench), solver, guess, "tip", False,
-                         stabilise=False, checked=True)[0]
+    found = search_from_guess(robot, joints, with_tip_wrench(loads, wrench), solver, guess, "tip",
+                              stabilise=False, checked=True)
     ok = found.converged & jnp.all(jnp.isfinite(found.shooting_unknowns))
     return found, ok, jnp.where(ok, found.shooting_unknowns, guess), jnp.where(ok, wrench, base_wrench)
 
@@ -204,8 +204,8 @@ def _estimate_one(robot: Robot, joints: Joints, loads: Loads, measurement: _Meas
 
     # the equilibrium at the estimate, its stability, and d(tip pose) / d(wrench) there
     _, ok, root, used = _search_root(robot, joints, loads, estimate, model.prior_mean, guess, model.search_solver)
-    eq = solve_traced(robot, joints, with_tip_wrench(loads, used), model.search_solver, root, "tip", False,
-                      stabilise=False, known_root=True, checked=True)[0]
+    eq = equilibrium_at_known_root(robot, joints, with_tip_wrench(loads, used), model.search_solver, root,
+                                   "tip", checked=True)
     eq = with_stability_test(eq, robot, joints, with_tip_wrench(loads, used), model.search_solver)
     _, rotation, d_position, d_rotation = wrench_derivatives(robot, joints, loads, root, used, model.search_solver)
     d_phi = rotation_vector_rates(rotation, d_rotation)

@@ -26,7 +26,7 @@ from .._rod._problem import (
 from .._shooting._conjugate_point import jacobi_samples, margin_of_jacobi_fields
 from .._shooting._control import ControlRoot, solve_with_tip_partials
 from .._shooting._derivatives import pose_rows
-from .._shooting._solve import ShootingSolver, boundary_residual_limit, solve_traced
+from .._shooting._solve import ShootingSolver, boundary_residual_limit, search_from_guess
 from ._inverse_kinematics import angle_between, constrained_step, pose_residual
 from ._joint_limits import JointLimits, feasible_joints
 
@@ -115,8 +115,8 @@ def _control_solve(robot: Robot, joints: Joints, loads: Loads, guess, solver: Sh
             arrays, static = eqx.partition(robot, eqx.is_array)
             root, arrays, q, loads = jax.lax.optimization_barrier((root, arrays, q, loads))
             joints = Joints(q[:n], q[n:])
-            found = solve_traced(eqx.combine(arrays, static), joints, loads, solver, root.unknowns, "tip", False,
-                                 stabilise=True, checked=True)[0]
+            found = search_from_guess(eqx.combine(arrays, static), joints, loads, solver, root.unknowns, "tip",
+                                      stabilise=True, checked=True)
             unknowns = jnp.where(jnp.all(jnp.isfinite(found.shooting_unknowns)), found.shooting_unknowns, 0.0)
             partials = tip_partials(unknowns, q, problem_of, solver.integrator, along)
             new = ControlRoot(unknowns=unknowns, partials=partials, converged=found.converged, result=found.result,

@@ -54,7 +54,7 @@ from .._loads import Loads
 from .._robot import Robot
 from .._rotation import skew_vee
 from .._shooting._derivatives import joint_derivatives, rotation_vector_rates
-from .._shooting._solve import ShootingSolver, solve_traced
+from .._shooting._solve import ShootingSolver, equilibrium_at_known_root, search_from_guess
 from .._small_linalg import solve as small_solve
 from .._validation import as_float_array, require_rotations
 from ._joint_limits import FeasibleJoints, JointLimits, feasible_joints
@@ -169,8 +169,8 @@ class _State(eqx.Module):
 def _evaluate(robot, loads, q, unknowns, fallback_q, target, settings):
     """Warm solve at joints q from `unknowns`; where it fails, at `fallback_q` (a known root)."""
     n = robot.num_tubes
-    found = solve_traced(robot, Joints(q[:n], q[n:]), loads, settings.search_solver, unknowns, "tip", False,
-                         stabilise=False, checked=True)[0]
+    found = search_from_guess(robot, Joints(q[:n], q[n:]), loads, settings.search_solver, unknowns, "tip",
+                              stabilise=False, checked=True)
     ok = found.converged & jnp.all(jnp.isfinite(found.shooting_unknowns))
     root = jnp.where(ok, found.shooting_unknowns, unknowns)
     used = jnp.where(ok, q, fallback_q)
@@ -346,8 +346,8 @@ def _advance_batch(robot, loads, target, state, settings, iterations):
 def _finish_one(robot, loads, target: _Target, q, unknowns, num_steps, settings: _Settings):
     """The answer of one attempt: the stability-tested equilibrium at the final joints, the errors."""
     n = robot.num_tubes
-    eq = solve_traced(robot, Joints(q[:n], q[n:]), loads, settings.check_solver, unknowns,
-                      settings.samples, False, stabilise=False, known_root=True, checked=True)[0]
+    eq = equilibrium_at_known_root(robot, Joints(q[:n], q[n:]), loads, settings.check_solver, unknowns,
+                                   settings.samples, checked=True)
     # unbounded rotations: the equivalent angle (whole turns) nearest the start, the same shape
     feasible = settings.feasible
     free = jnp.isinf(feasible.rotation_lower) & jnp.isinf(feasible.rotation_upper)

@@ -422,7 +422,7 @@ def _raise_if_failed(eq: Equilibrium, solver: ShootingSolver) -> Equilibrium:
 
 @eqx.filter_jit
 def _solve(robot, joints, loads, solver, guess, samples, throw, stabilise) -> Equilibrium:
-    return solve_traced(robot, joints, loads, solver, guess, samples, throw, stabilise=stabilise)[0]
+    return search_from_guess(robot, joints, loads, solver, guess, samples, stabilise=stabilise, throw=throw)
 
 
 @eqx.filter_jit
@@ -496,19 +496,40 @@ def _equilibrium_at_root(problem: ShootingProblem, integrator, root: _Root, samp
         samples=samples)
 
 
-def solve_traced(robot, joints, loads, solver, guess, samples, throw, *, stabilise, jacobian=None, step_cap=None,
-                 known_root=False, checked=False):
-    """`solve` without its eager checks (traced checks only), plus the final Jacobian approximation
-    of the scaled shooting map (`method="broyden"`; None for Newton). Without `guess` and `jacobian`
-    the search iterates with `solver.cold_method` (`ShootingSolver.for_cold_search`).
+def search_from_guess(robot, joints, loads, solver, guess, samples, *, stabilise, throw=False, checked=False):
+    """The traced `solve`: the equilibrium found by a search from `guess` (N m; None, or a NaN: the
+    default guess, searched with `solver.cold_method`), tested and, with `stabilise`, stabilised.
 
     `stabilise`: replace an unstable root by a stable equilibrium (see `ShootingSolver.stability`); True
-    runs every stage of `_descend_to_stable`, a tuple of `STABILISING_STAGES` only those.
-    `jacobian` starts Broyden from it (where it is finite; else from the exact one); `step_cap`
-    (traced int) stops this call's iterations early (`converged` False, `num_newton_steps` ==
-    `step_cap`: continue from `shooting_unknowns`). `known_root=True` takes `guess` as the root
-    (no search; `converged` from its residual): `ctr.sweep` stabilises the roots it found that way.
-    `checked=True`: the caller has checked the joints and loads already (no run-time checks)."""
+    runs every stage of `_descend_to_stable`, a tuple of `STABILISING_STAGES` only those. `throw`:
+    raise (`eqx.error_if`) where it did not converge, or is not stable with "ensure". `checked=True`:
+    the caller has checked the joints and loads already (no run-time checks)."""
+    return _solve_traced(robot, joints, loads, solver, guess, samples, throw, stabilise=stabilise,
+                         checked=checked)[0]
+
+
+def search_and_jacobian(robot, joints, loads, solver, guess, samples, *, jacobian=None, step_cap=None,
+                        stabilise=False, checked=False):
+    """`search_from_guess` that also hands on Broyden's final Jacobian approximation of the scaled
+    shooting map (None for Newton): Broyden starts from `jacobian` where it is finite (else from the
+    exact one), so that a search can resume where another stopped. `step_cap` (traced int) stops this
+    call's iterations early (`converged` False, `num_newton_steps == step_cap`: resume from
+    `shooting_unknowns` and the returned Jacobian). **Returns:** `(equilibrium, jacobian)`."""
+    return _solve_traced(robot, joints, loads, solver, guess, samples, False, stabilise=stabilise,
+                         jacobian=jacobian, step_cap=step_cap, checked=checked)
+
+
+def equilibrium_at_known_root(robot, joints, loads, solver, root, samples, *, stabilise=False, checked=False):
+    """The equilibrium at `root` (N m), a root of this problem found before: no search; tested
+    (`converged` from its boundary residual) and, with `stabilise`, stabilised as `search_from_guess`
+    does. `ctr.sweep` stabilises the roots it found this way, inverse problems check theirs."""
+    return _solve_traced(robot, joints, loads, solver, root, samples, False, stabilise=stabilise,
+                         known_root=True, checked=checked)[0]
+
+
+def _solve_traced(robot, joints, loads, solver, guess, samples, throw, *, stabilise, jacobian=None, step_cap=None,
+                  known_root=False, checked=False):
+    """The core of the three entry points above (see them for the arguments)."""
     if not checked:
         joints = apply_checks(configuration_checks(robot, joints, loads), joints)
     requested_method = solver.method
