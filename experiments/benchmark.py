@@ -1,4 +1,4 @@
-"""Throughput, compile time and memory of batched equilibria (the figures of the README).
+"""Throughput, compile time and memory of batched equilibria (the figures of docs/benchmarks.md).
 
 Workload (issue 7): the paper's Table 1 robot, random base rotations with relative angle within +/-120
 deg, random tip forces up to 2 N, cold starts; the same with continuation along a grid axis; a 3-tube
