@@ -10,8 +10,21 @@ theme:
 nav:
   - Home: index.md
   - Getting started: getting-started.md
-  - Concepts: concepts.md
+  - Concepts and conventions: concepts.md
+  - Guides:
+      - Solving and loads: guides/solving.md
+      - Derivatives: guides/derivatives.md
+      - Stability and snapping: guides/stability.md
+      - Sweeps and grids: guides/sweeps.md
+      - Several devices and hosts: guides/devices.md
+      - Inverse kinematics and control: guides/inverse-kinematics.md
+      - Tip-force estimation: guides/force-estimation.md
+      - Calibration: guides/calibration.md
+      - Command line and robot files: guides/cli.md
+  - Benchmarks: benchmarks.md
   - Architecture: architecture.md
+  - FAQ: faq.md
+  - Development: development.md
   - API reference:
       - Model and inputs: api/model.md
       - Solving: api/solving.md
