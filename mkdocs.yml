@@ -25,6 +25,7 @@ nav:
   - Architecture: architecture.md
   - FAQ: faq.md
   - Development: development.md
+  - Changelog: changelog.md
   - API reference:
       - Model and inputs: api/model.md
       - Solving: api/solving.md

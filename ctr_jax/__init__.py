@@ -12,11 +12,6 @@ from ._batch._multiplicity import snap_risk_map as snap_risk_map
 from ._batch._snapping import PathTrace as PathTrace
 from ._batch._snapping import Snap as Snap
 from ._batch._snapping import trace_path as trace_path
-from ._batch._sweep import COLD as COLD
-from ._batch._sweep import NEIGHBOUR as NEIGHBOUR
-from ._batch._sweep import RAMPED as RAMPED
-from ._batch._sweep import STABILISED as STABILISED
-from ._batch._sweep import ZERO_GUESS as ZERO_GUESS
 from ._batch._sweep import Start as Start
 from ._batch._sweep import Sweep as Sweep
 from ._batch._sweep import sweep as sweep
@@ -67,21 +62,11 @@ __version__ = importlib.metadata.version("ctr_jax")
 _PLOTTING = ("plot_backbone", "plot_tube_profiles", "plot_workspace", "plot_sweep", "plot_snap_risk")
 
 
-# the dataset loaders moved to `ctr_jax.datasets`; the old top-level names still work, with a warning
-_MOVED_TO_DATASETS = ("CometSession", "comet_joints", "load_comet_dataset", "load_comet_session")
-
-
 def __getattr__(name):  # the plotting functions import matplotlib on first use, not at `import ctr_jax`
     if name in _PLOTTING:
         from ._io import _plot
 
         return getattr(_plot, name)
-    if name in _MOVED_TO_DATASETS:
-        import warnings
-
-        warnings.warn(f"ctr_jax.{name} is deprecated: use ctr_jax.datasets.{name}", DeprecationWarning,
-                      stacklevel=2)
-        return getattr(datasets, name)
     raise AttributeError(f"module 'ctr_jax' has no attribute {name!r}")
 
 

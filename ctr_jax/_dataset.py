@@ -12,7 +12,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:  # annotations only: `Equilibrium.to_xarray` imports this module
+if TYPE_CHECKING:  # annotations only: `Equilibrium.to_xarray` imports this module; xarray on first use
+    import xarray as xr
+
     from ._equilibrium import Equilibrium
 
 # field: (dimensions after the batch ones, attributes)
@@ -52,7 +54,7 @@ def equilibrium_variables(eq: Equilibrium, batch_dims: list[str]) -> dict:
     return data
 
 
-def equilibrium_dataset(eq: Equilibrium, batch_dims=None, coords=None, attrs=None):
+def equilibrium_dataset(eq: Equilibrium, batch_dims=None, coords=None, attrs=None) -> xr.Dataset:
     """An `xarray.Dataset` of `eq` (see the module docstring); `batch_dims` default `batch_k`."""
     import xarray as xr
 

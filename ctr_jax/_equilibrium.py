@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import equinox as eqx
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
 from ._dataset import equilibrium_dataset
+
+if TYPE_CHECKING:  # xarray is imported on first use
+    import xarray as xr
 
 
 class Equilibrium(eqx.Module):
@@ -67,7 +72,7 @@ class Equilibrium(eqx.Module):
     margin: Float[Array, ""]
     stabilised: Bool[Array, ""]
 
-    def to_xarray(self, batch_dims=None):
+    def to_xarray(self, batch_dims=None) -> xr.Dataset:
         """This equilibrium as an `xarray.Dataset` in the library's one layout (units as attributes;
         `.to_netcdf(path)` saves it). `batch_dims`: names of the leading batch dimensions, if any
         (default `batch_0`, ...)."""

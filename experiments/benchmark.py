@@ -226,7 +226,7 @@ def main() -> None:
                   f"{second_mode.seconds:7.3f} s = {count / second_mode.seconds:9,.0f} equilibria/s "
                   f"({second_mode.seconds / base:.2f}x the time of {base_mode}); converged "
                   f"{float(np.mean(second_mode.converged)):.2%}, stable {float(np.mean(second_mode.stable)):.2%}, "
-                  f"start STABILISED {float(np.mean(second_mode.start == ctr.STABILISED)):.2%}")
+                  f"start STABILISED {float(np.mean(second_mode.start == ctr.Start.STABILISED)):.2%}")
 
     modes = {mode: run_sweep(dataclasses.replace(fast, stability=mode)) for mode in ("off", "check")}
     modes["ensure"] = (first, second) if fast.stability == "ensure" else run_sweep(
@@ -272,7 +272,7 @@ def main() -> None:
     # 3 RK4 steps per segment of the 2-tube setting's 8; Newton steps limited to 0.3 (1 + |y|): from the
     # default guess, larger steps run away for some of these configurations
     three_fast = dataclasses.replace(fast, num_steps=3 * args.num_steps, max_step=0.3)
-    three_fine = ctr.ShootingSolver(num_steps=384, rtol=fine_tol, atol=fine_tol, max_step=0.3, max_newton_steps=100,
+    three_fine = ctr.ShootingSolver(num_steps=384, rtol=fine_tol, atol=fine_tol, max_step=0.3, max_steps=100,
                                     stability="ensure")
     count3 = min(500, args.batch)
     reference3 = jax.jit(jax.vmap(lambda t, r, f: ctr.solve(three, ctr.Joints(t, r), ctr.Loads(tip_force=f),
@@ -294,9 +294,9 @@ def main() -> None:
               f"{solver3.stability}: first call "
               f"{first_seconds:.2f} s, steady state {result.seconds:.2f} s = {args.batch / result.seconds:,.0f} "
               f"equilibria/s; converged {float(np.mean(result.converged)):.2%} "
-              f"({int(np.sum(result.start == ctr.RAMPED))} after load-ramping retries, "
-              f"{int(np.sum(result.start == ctr.ZERO_GUESS))} after zero-guess retries, "
-              f"{int(np.sum(result.start == ctr.STABILISED))} stabilised); stable "
+              f"({int(np.sum(result.start == ctr.Start.RAMPED))} after load-ramping retries, "
+              f"{int(np.sum(result.start == ctr.Start.ZERO_GUESS))} after zero-guess retries, "
+              f"{int(np.sum(result.start == ctr.Start.STABILISED))} stabilised); stable "
               f"{float(np.mean(result.stable)):.2%}; against a 384-step "
               f"Newton solve ({count3} samples, {np.mean(reference3.converged):.1%} of them converged): the same "
               f"equilibrium (<= 1e-3 mm) for {np.mean(distance <= 1e-3):.2%}, median error "

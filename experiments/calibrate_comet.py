@@ -442,7 +442,7 @@ def main():
     sessions = load_comet_dataset(args.data)
     train = [s for name, s in sessions.items()
              if name not in HOLDOUT + EXTRA and ("2023-10-" in name or "inPlane" in name)]
-    solver = ctr.ShootingSolver(num_steps=args.num_steps, max_newton_steps=40)
+    solver = ctr.ShootingSolver(num_steps=args.num_steps, max_steps=40)
     max_step = (1e-3 * args.path_step[0], np.deg2rad(args.path_step[1]))
     report = {"holdout_sessions": list(HOLDOUT), "extra_sessions": list(EXTRA),
               "train_sessions": [s.name for s in train], "num_steps": args.num_steps,

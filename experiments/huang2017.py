@@ -114,7 +114,8 @@ def table1(robot, fine, coarse, out):
             "shooting_tip_error_mm": float(np.linalg.norm(tip_s - tip_ref)),
             "energy_tip_error_mm": float(np.linalg.norm(tip_e - tip_ref)),
             "energy_richardson_tip_error_mm": float(np.linalg.norm(tip_r - tip_ref)),
-            "shooting_potential_energy_J": float(potential_energy(robot, joints(alpha), loads, pair.shooting)),
+            "shooting_potential_energy_J": float(potential_energy(robot, joints(alpha), loads,
+                                                                    equilibrium=pair.shooting)),
             "energy_discrete_energy_J": float(pair.energy.energy),
             "energy_min_hessian_eigenvalue_J": float(pair.energy.min_hessian_eigenvalue),
             "energy_stable": bool(pair.energy.stable),
@@ -283,7 +284,7 @@ def bifurcation(robot, fine, coarse, out):
     at_straight = solve_energy(robot, joints(alpha), None, num_nodes=fine + 1, guess=straight)
     result = {"straight": {
         "tip_mm": mm(straight.tip_position).tolist(),
-        "potential_energy_J": float(potential_energy(robot, joints(alpha), None, straight)),
+        "potential_energy_J": float(potential_energy(robot, joints(alpha), None, equilibrium=straight)),
         "discrete_energy_J": float(at_straight.energy),
         "min_hessian_eigenvalue_J": float(at_straight.min_hessian_eigenvalue),
         "stable": bool(at_straight.stable)}}
@@ -309,7 +310,7 @@ def bifurcation(robot, fine, coarse, out):
             "min_hessian_eigenvalue_J": float(bent.min_hessian_eigenvalue),
             "stable": bool(bent.stable),
             "shooting_from_energy_tip_mm": mm(shooting.tip_position).tolist(),
-            "shooting_potential_energy_J": float(potential_energy(robot, joints(alpha), None, shooting)),
+            "shooting_potential_energy_J": float(potential_energy(robot, joints(alpha), None, equilibrium=shooting)),
             "relative_tip_rotation_deg": float(180.0 + twist[1] - twist[0]),
         }
         s, e = mm(shooting.positions), mm(bent.equilibrium.positions)

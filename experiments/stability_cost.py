@@ -50,7 +50,7 @@ def main() -> None:
             print(f"  stability={mode:6s}: first call {first.seconds:6.2f} s, steady {second.seconds:7.3f} s = "
                   f"{count / second.seconds:9,.0f}/s ({second.seconds / base:.2f}x off); converged "
                   f"{np.mean(second.converged):.2%}, stable {np.mean(second.stable):.2%}, stabilised "
-                  f"{int(np.sum(second.start == ctr.STABILISED))}")
+                  f"{int(np.sum(second.start == ctr.Start.STABILISED))}")
         return out
 
     rng = np.random.default_rng(0)
@@ -101,7 +101,7 @@ def main() -> None:
               f"  search alone (stability='check'): converged {np.mean(plain.converged):.1%}, stable "
               f"{np.mean(plain.stable):.1%}\n"
               f"  default ('ensure'): converged {np.mean(result.converged):.1%}, stable {stable.mean():.1%} "
-              f"({int(np.sum(result.start == ctr.STABILISED))} stabilised); not stable and flagged: "
+              f"({int(np.sum(result.start == ctr.Start.STABILISED))} stabilised); not stable and flagged: "
               f"{int(np.sum(~stable))}\n"
               f"  independent check (solve_energy, 33 nodes, Hessian, {time.perf_counter() - start:.1f} s): "
               f"{int(confirmed.sum())}/{picked.size} of the elements called stable confirmed (tip moved "

@@ -62,7 +62,7 @@ def test_broyden_continuation_reuses_the_neighbours_jacobian_and_agrees():
                        for m in ("broyden", "newton"))
     warm = ctr.sweep(robot, joints, loads, solver=broyden, continuation_axis=0, **no_retry)
     cold = ctr.sweep(robot, joints, loads, solver=newton, **no_retry)
-    assert bool(np.all(warm.converged)) and np.all(warm.start[1:] == ctr.NEIGHBOUR)
+    assert bool(np.all(warm.converged)) and np.all(warm.start[1:] == ctr.Start.NEIGHBOUR)
     np.testing.assert_allclose(warm.equilibrium.tip_position, cold.equilibrium.tip_position, rtol=0, atol=1e-10)
     # without a continuation axis every search starts from the default guess: with the default
     # cold_method both settings iterate Broyden's, the same equilibria and iterations

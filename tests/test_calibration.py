@@ -231,7 +231,7 @@ def test_a_measurement_whose_solve_fails_is_left_out_and_the_fit_goes_on():
     force = np.zeros((m, 3))
     force[3] = [1e3, 0.0, 0.0]
     loads = ctr.Loads(tip_force=jnp.asarray(force))
-    solver = ctr.ShootingSolver(num_steps=16, max_newton_steps=12, stability="check")
+    solver = ctr.ShootingSolver(num_steps=16, max_steps=12, stability="check")
     offset = jnp.asarray([0.0, 0.15])
     true_tips = np.asarray(jax.vmap(lambda j: ctr.solve(sub, ctr.Joints(j.translation, j.rotation + offset),
                                                         solver=solver, samples="tip").tip_position)(joints))

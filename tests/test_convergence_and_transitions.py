@@ -129,7 +129,8 @@ def test_tube_ends_flush_up_to_rounding_solve_like_exactly_flush_ones():
         assert bool(eq.converged)
         np.testing.assert_allclose(eq.tip_position, tip(e).tip_position, atol=1e-12)
         full = ctr.solve(robot, ctr.Joints(jnp.asarray(b), rotation), solver=solver(32), guess=zero)
-        assert np.isfinite(float(ctr.potential_energy(robot, ctr.Joints(jnp.asarray(b), rotation), None, full)))
+        joints = ctr.Joints(jnp.asarray(b), rotation)
+        assert np.isfinite(float(ctr.potential_energy(robot, joints, None, equilibrium=full)))
 
 
 def test_flat_and_leaf_state_layouts_integrate_the_same_backbone():

@@ -29,7 +29,7 @@ WORKLOAD = textwrap.dedent("""
         # (built when called: a worker creates no JAX array before jax.distributed.initialize and x64)
         robot = ctr.Robot(tubes=(ctr.Tube(length=length, curved_length=0.0, curvature=0.0, bending_stiffness=ei,
                                           torsional_stiffness=0.015),))
-        return robot, ctr.ShootingSolver(num_steps=16, max_newton_steps=8, stability="check")
+        return robot, ctr.ShootingSolver(num_steps=16, max_steps=8, stability="check")
 
     def sweeps(labels=("cold", "continuation"), **sweep_options):
         robot, solver = cantilever()
@@ -151,7 +151,7 @@ def test_a_sweep_over_several_processes_equals_the_single_process_sweep(num_proc
         assert f"ok {i}" in out, out
     expected, expected_grid = single_process
     # the workload has retried and failed elements, so those paths are compared too
-    assert np.any(expected["cold_start"] == ctr.RAMPED) and not np.all(expected["cold_converged"])
+    assert np.any(expected["cold_start"] == ctr.Start.RAMPED) and not np.all(expected["cold_converged"])
     for i in range(num_processes):
         with np.load(tmp_path / f"result-{i}.npz") as got:
             for label in set(labels) - {"inverse"}:

@@ -125,7 +125,7 @@ def test_potential_energy_of_an_analytic_conformation_is_fourth_order_accurate()
                             np.linspace(0.05, 0.07, 2 * r + 1)[1:]])
         curvature, angles, torsion, positions = fields(s, left_of_break=np.ones_like(s, bool))
         eq = sampled_conformation(*(jnp.asarray(x) for x in (s, curvature, angles, torsion, positions)))
-        errors.append(abs(float(potential_energy(robot, joints, loads, eq)) - exact))
+        errors.append(abs(float(potential_energy(robot, joints, loads, equilibrium=eq)) - exact))
     orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
     assert errors[-1] < 3e-7 * abs(exact), (errors, exact)
     assert np.all(np.abs(orders - 4) < 0.3), (errors, orders)
@@ -136,7 +136,7 @@ def test_potential_energy_of_the_straight_paper_robot_at_0_180():
     eq = ctr.solve(robot, BIFURCATION_JOINTS, ctr.Loads(), solver=SHOOTING, guess=ZERO_GUESS)
     assert np.max(np.abs(np.asarray(eq.positions[:, :2]))) < 1e-12  # the straight equilibrium
     expected = 2 * 0.5 * REFERENCE_EI * REFERENCE_KAPPA**2 * REFERENCE_LENGTH  # two tubes, EI/2 kappa^2 L
-    energy = float(potential_energy(robot, BIFURCATION_JOINTS, None, eq))
+    energy = float(potential_energy(robot, BIFURCATION_JOINTS, None, equilibrium=eq))
     np.testing.assert_allclose(energy, expected, rtol=1e-13)
     np.testing.assert_allclose(energy, 0.471333, atol=5e-7)  # shared/reference/huang2017-table1.md
 
@@ -148,7 +148,7 @@ def test_tubes_held_straight_behind_the_base_store_their_precurvature_energy():
     joints = joints_deg((-0.02, -0.02), (0, 0))
     expected = 2 * 0.5 * REFERENCE_EI * REFERENCE_KAPPA**2 * 0.02
     eq = ctr.solve(robot, joints, None, solver=SHOOTING, guess=ZERO_GUESS)
-    np.testing.assert_allclose(float(potential_energy(robot, joints, None, eq)), expected, rtol=1e-12)
+    np.testing.assert_allclose(float(potential_energy(robot, joints, None, equilibrium=eq)), expected, rtol=1e-12)
     discrete = solve_energy(robot, joints, None, num_nodes=REFERENCE_GRIDS[1] + 1)
     assert bool(discrete.converged) and bool(discrete.stable)
     np.testing.assert_allclose(float(discrete.energy), expected, rtol=1e-12)  # the arc is representable
@@ -160,7 +160,7 @@ def test_shooting_equilibrium_is_a_minimum_among_nearby_conformations(reference)
     the natural (tip) boundary conditions of the loads at hand: their energy must be higher, and by
     an amount quadratic in the distance (the equilibrium is stationary)."""
     robot, shooting, _ = reference
-    energy0 = float(potential_energy(robot, REFERENCE_JOINTS, REFERENCE_LOADS, shooting))
+    energy0 = float(potential_energy(robot, REFERENCE_JOINTS, REFERENCE_LOADS, equilibrium=shooting))
     directions = [dict(tip_force=jnp.array([0.2, 0.0, 0.0])), dict(tip_force=jnp.array([0.0, -0.2, 0.1])),
                   dict(tip_moment=jnp.array([0.004, 0.0, 0.0])), dict(tip_moment=jnp.array([0.0, 0.0, 0.004]))]
     for direction in directions:
@@ -170,7 +170,8 @@ def test_shooting_equilibrium_is_a_minimum_among_nearby_conformations(reference)
                               tip_moment=scale * direction.get("tip_moment", jnp.zeros(3)))
             other = ctr.solve(robot, REFERENCE_JOINTS, loads, solver=SHOOTING, guess=shooting)
             assert bool(other.converged)
-            increase.append(float(potential_energy(robot, REFERENCE_JOINTS, REFERENCE_LOADS, other)) - energy0)
+            energy = potential_energy(robot, REFERENCE_JOINTS, REFERENCE_LOADS, equilibrium=other)
+            increase.append(float(energy) - energy0)
         assert increase[0] > 1e-7, (direction, increase)
         assert abs(increase[1] / increase[0] - 4.0) < 0.3, (direction, increase)
 
@@ -181,7 +182,7 @@ def test_moments_have_no_potential_and_are_rejected():
     for loads in (ctr.Loads(tip_moment=jnp.array([0.0, 0.0, 1e-3])),
                   ctr.Loads(distributed_moment=jnp.array([1e-3, 0.0, 0.0]))):
         with pytest.raises(ValueError, match="no work potential"):
-            potential_energy(robot, REFERENCE_JOINTS, loads, eq)
+            potential_energy(robot, REFERENCE_JOINTS, loads, equilibrium=eq)
         with pytest.raises(ValueError, match="no work potential"):
             solve_energy(robot, REFERENCE_JOINTS, loads)
 
@@ -210,7 +211,7 @@ def test_energy_method_converges_to_shooting_at_second_order(case, request):
     assert tip_errors[-1] < 1e-6, tip_errors  # 1e-3 mm, the bar of the reference table
     # Ritz: the discrete energy is the energy of an admissible conformation, so it bounds the
     # minimum from above, and it falls with refinement
-    exact = float(potential_energy(robot, joints, loads, shooting))
+    exact = float(potential_energy(robot, joints, loads, equilibrium=shooting))
     discrete = np.array([float(energy[m].energy) for m in grids])
     assert np.all(discrete > exact - 1e-12) and np.all(np.diff(discrete) < 0), (discrete, exact)
     assert abs(fitted_order(grids, discrete - exact) - 2.0) < 0.25, (discrete, exact)
@@ -296,5 +297,6 @@ def test_straight_paper_robot_at_0_180_is_unstable_and_the_energy_method_finds_t
         assert bool(shooting.converged)
         np.testing.assert_allclose(np.asarray(shooting.tip_position) * 1e3, [sign * 6.4068, 0, 83.5793],
                                    atol=1e-4)
-        np.testing.assert_allclose(float(potential_energy(robot, BIFURCATION_JOINTS, None, shooting)), 0.471150,
+        np.testing.assert_allclose(float(potential_energy(robot, BIFURCATION_JOINTS, None, equilibrium=shooting)),
+                                   0.471150,
                                    atol=5e-7)

@@ -215,11 +215,11 @@ def test_ik_step_equilibrium_and_jacobian_are_the_solvers():
     assert bool(found.converged) and not bool(found.stable)
     # not converged (two Newton passes from the zero guess: the second one's step is not yet small): flagged,
     # and the Jacobian is NaN
-    two_passes = dataclasses.replace(check, max_newton_steps=2)
+    two_passes = dataclasses.replace(check, max_steps=2)
     far, far_jacobian = ctr.solve_with_jacobian(robot, joints, loads, guess=jnp.zeros(4), solver=two_passes)
     assert not bool(far.converged) and np.all(np.isnan(far_jacobian))
-    with pytest.raises(ValueError, match=r"ShootingSolver\.max_newton_steps: .* need >= 2"):
-        ctr.solve_with_jacobian(robot, joints, loads, solver=dataclasses.replace(check, max_newton_steps=1))
+    with pytest.raises(ValueError, match=r"ShootingSolver\.max_steps: .* need >= 2"):
+        ctr.solve_with_jacobian(robot, joints, loads, solver=dataclasses.replace(check, max_steps=1))
     target = jnp.array([0.0, 0.0, 0.08])
     step = ctr.ik_step(robot, half_turn, target, guess=saddle, solver=SOLVER)
     assert bool(step.equilibrium.stable) and bool(step.equilibrium.stabilised)

@@ -22,16 +22,16 @@ def test_the_package_imports_without_scipy():
     assert result.stdout.strip() == "imported"
 
 
-def test_dataset_loaders_live_in_ctr_jax_datasets_and_the_old_names_warn():
+def test_dataset_loaders_live_in_ctr_jax_datasets_only():
     import pytest
 
     import ctr_jax as ctr
     import ctr_jax.datasets
 
-    assert "load_comet_dataset" not in dir(ctr)
     for name in ("CometSession", "comet_joints", "load_comet_dataset", "load_comet_session"):
-        with pytest.warns(DeprecationWarning, match=f"use ctr_jax.datasets.{name}"):
-            assert getattr(ctr, name) is getattr(ctr_jax.datasets, name)
+        assert callable(getattr(ctr_jax.datasets, name)) and name not in dir(ctr)
+        with pytest.raises(AttributeError, match=f"no attribute '{name}'"):
+            getattr(ctr, name)
     with pytest.raises(AttributeError, match="no attribute 'load_comet'"):
         ctr.load_comet
 
@@ -48,6 +48,5 @@ def test_the_api_reference_covers_every_public_name():
     documented = set(re.findall(r"^::: ctr_jax\.(?:_plot\.)?(\w+)", pages, re.M))
     public = {name for name in dir(ctr)
               if not name.startswith("_") and not isinstance(getattr(ctr, name), types.ModuleType)}
-    public -= {"COLD", "NEIGHBOUR", "RAMPED", "ZERO_GUESS", "STABILISED"}  # members of ctr.Start, documented there
     public |= {"datasets"}
     assert public - documented == set()

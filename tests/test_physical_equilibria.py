@@ -194,7 +194,7 @@ def test_soft_robot_sweep_finds_unstable_roots_and_ends_on_stable_equilibria():
     assert np.sum(np.asarray(plain.converged) & ~np.asarray(plain.stable)) >= 3  # unstable roots are found
     result = ctr.sweep(robot, joints, solver=settings, progress=False, samples="backbone")
     stable = np.asarray(result.stable)
-    assert stable.mean() >= 0.9 and np.sum(result.start == ctr.STABILISED) >= 3
+    assert stable.mean() >= 0.9 and np.sum(result.start == ctr.Start.STABILISED) >= 3
     assert np.all(np.asarray(result.margin)[stable] > 0)
     eqs = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[stable], result.equilibrium)
     picked = ctr.Joints(joints.translation[stable], joints.rotation[stable])
@@ -203,7 +203,7 @@ def test_soft_robot_sweep_finds_unstable_roots_and_ends_on_stable_equilibria():
     assert np.all(np.asarray(minima.converged & minima.stable)) and np.all(moved < 5e-4)
     # the sweep stabilises in passes of its own (the searches near the root, then the descent for what
     # is left); a single ctr.solve runs both stages in one program: the same equilibrium
-    for k in np.flatnonzero(result.start == ctr.STABILISED)[:2]:
+    for k in np.flatnonzero(result.start == ctr.Start.STABILISED)[:2]:
         single = ctr.solve(robot, ctr.Joints(joints.translation[k], joints.rotation[k]), solver=settings)
         assert bool(single.stable) and bool(single.stabilised)
         np.testing.assert_allclose(single.tip_position, result.equilibrium.tip_position[k], rtol=0, atol=1e-9)

@@ -29,7 +29,7 @@ def test_sweep_broadcasts_and_equals_single_solves():
     result = ctr.sweep(robot, joints, loads, solver=SOLVER, chunk_size=8, progress=True)
     assert result.shape == (7, 3)
     assert result.equilibrium.tip_position.shape == (7, 3, 3)
-    assert bool(np.all(result.converged)) and np.all(result.start == ctr.COLD)
+    assert bool(np.all(result.converged)) and np.all(result.start == ctr.Start.COLD)
     for i, k in [(0, 0), (3, 1), (6, 2)]:
         single = ctr.solve(robot, ctr.Joints(joints.translation[i, 0], joints.rotation[i, 0]),
                            ctr.Loads(tip_force=loads.tip_force[k]), solver=SOLVER)
@@ -68,7 +68,7 @@ def test_continuation_starts_from_the_neighbour_and_agrees():
     joints, loads = grid_inputs()
     cold = ctr.sweep(robot, joints, loads, solver=SOLVER, progress=False)
     warm = ctr.sweep(robot, joints, loads, solver=SOLVER, continuation_axis=0, progress=False)
-    assert np.all(warm.start[0] == ctr.COLD) and np.all(warm.start[1:] == ctr.NEIGHBOUR)
+    assert np.all(warm.start[0] == ctr.Start.COLD) and np.all(warm.start[1:] == ctr.Start.NEIGHBOUR)
     np.testing.assert_allclose(warm.equilibrium.tip_position, cold.equilibrium.tip_position, atol=1e-12)
 
 
@@ -86,7 +86,7 @@ def test_continuation_stabilises_in_line_only_where_a_line_needs_it():
     joints = ctr.Joints(jnp.zeros_like(rotation), rotation)
     path = ctr.sweep(robot, joints, solver=SOLVER, continuation_axis=0, progress=False)
     assert bool(np.all(path.stable))
-    assert path.start[0, 0] == ctr.STABILISED and not np.any(path.start[:, 1] == ctr.STABILISED)
+    assert path.start[0, 0] == ctr.Start.STABILISED and not np.any(path.start[:, 1] == ctr.Start.STABILISED)
     # the reference: every line stabilised in the line, 8 lines (the sweep's padded width: one program)
     lines = jnp.concatenate([rotation, jnp.broadcast_to(rotation[:, 1:], (25, 6, 2))], axis=1)
     loads = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (25, 8) + jnp.shape(x)), ctr.Loads())
@@ -112,7 +112,7 @@ def test_continuation_and_ramping_recover_loads_a_cold_start_fails_on():
                      retry_from_zero_guess=False, progress=False)
     assert bool(np.all(path.converged))
     retried = ctr.sweep(robot, joints, loads, solver=SOLVER, progress=False)
-    assert bool(np.all(retried.converged)) and retried.start[-1] == ctr.RAMPED
+    assert bool(np.all(retried.converged)) and retried.start[-1] == ctr.Start.RAMPED
     np.testing.assert_allclose(retried.equilibrium.tip_position, path.equilibrium.tip_position, atol=1e-9)
 
 
@@ -134,7 +134,7 @@ def test_elements_the_default_guess_misses_are_retried_from_the_zero_guess():
     np.testing.assert_array_equal(missed, [False, True, True])  # the planar one converges from either guess
     result = ctr.sweep(robot, joints, solver=search_only, progress=False)
     assert bool(np.all(result.converged))
-    np.testing.assert_array_equal(result.start, np.where(missed, ctr.ZERO_GUESS, ctr.COLD))
+    np.testing.assert_array_equal(result.start, np.where(missed, ctr.Start.ZERO_GUESS, ctr.Start.COLD))
     for k in np.flatnonzero(missed):
         single = ctr.solve(robot, ctr.Joints(translation, rotation[k]), solver=search_only, samples="tip",
                            guess=jnp.zeros(4))
@@ -294,7 +294,7 @@ def test_sharded_sweep_over_four_cpu_devices_changes_nothing():
         path_one = ctr.sweep(robot, lines, loads, solver=broyden, progress=False, continuation_axis=0)
         path_four = ctr.sweep(robot, lines, loads, solver=broyden, progress=False, continuation_axis=0,
                               devices=jax.devices())
-        assert bool(np.all(path_four.converged)) and np.all(path_four.start[1:] == ctr.NEIGHBOUR)
+        assert bool(np.all(path_four.converged)) and np.all(path_four.start[1:] == ctr.Start.NEIGHBOUR)
         # Broyden stops within its tolerance, not at round-off: the sharded program's different rounding
         # can shift an iteration (measured: 2e-11 m apart)
         difference = path_one.equilibrium.tip_position - path_four.equilibrium.tip_position
@@ -340,7 +340,7 @@ def test_refilling_slots_change_nothing_but_speed():
         # a search that fails wanders, and its resumed iterates need not repeat the uninterrupted ones to
         # the last bit (measured: 30 against 29 iterations for one of these 24 with Newton on one machine,
         # 29 against 25 on another CPU): it must fail in both, within the iteration limit
-        assert np.all(np.asarray(pieces.equilibrium.num_newton_steps)[~ok] <= solver.max_newton_steps)
+        assert np.all(np.asarray(pieces.equilibrium.num_newton_steps)[~ok] <= solver.max_steps)
         np.testing.assert_allclose(pieces.equilibrium.tip_position[ok], whole.equilibrium.tip_position[ok],
                                    rtol=0, atol=1e-13)
 

@@ -493,7 +493,7 @@ def test_vmapped_solve_rejects_one_bad_configuration(robot):
 
 
 def test_throw_on_non_convergence(robot, joints):
-    solver = ctr.ShootingSolver(num_steps=16, max_newton_steps=1)
+    solver = ctr.ShootingSolver(num_steps=16, max_steps=1)
     loads = ctr.Loads(tip_force=(0.0, 1.0, 0.0))
     with pytest.raises(eqx.EquinoxRuntimeError, match=r"ctr\.solve: .*did not converge"):
         jax.block_until_ready(ctr.solve(robot, joints, loads, solver=solver, throw=True))

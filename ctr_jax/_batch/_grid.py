@@ -5,6 +5,7 @@ from __future__ import annotations
 import inspect
 import re
 from collections.abc import Mapping
+from typing import TYPE_CHECKING
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -15,6 +16,10 @@ from .._loads import Loads
 from .._robot import Robot
 from ._grid_files import sweep_grid_to_files
 from ._sweep import NoValidElementError, blank_sweep, sweep
+
+if TYPE_CHECKING:  # xarray is imported on first use
+    import xarray as xr
+
 
 _AXIS = re.compile(r"^\s*(translation|rotation|rotation_deg|tip_force|tip_moment)\s*\[\s*([\w-]+)\s*\]\s*$")
 # `sweep`'s defaults (solver, samples, ...), for the blank result of a block without valid points
@@ -80,7 +85,7 @@ def sweep_grid(
     block_size: int | None = None,
     attrs: Mapping | None = None,
     **sweep_options,
-):
+) -> xr.Dataset:
     """Sweep a full grid of joint and tip-load values and return a labelled `xarray.Dataset`.
 
     **Arguments:**

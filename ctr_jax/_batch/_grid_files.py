@@ -13,11 +13,16 @@ import math
 import os
 import pathlib
 from collections.abc import Mapping
+from typing import TYPE_CHECKING
 
 import jax
 import numpy as np
 
 from ._batching import progress_bar
+
+if TYPE_CHECKING:  # xarray is imported on first use
+    import xarray as xr
+
 
 _PATTERN = "block-*.nc"
 _DEFAULT_BLOCK_SIZE = 1 << 18  # elements: ~100 MB of tip-sampled results per block in float64
@@ -92,7 +97,7 @@ def _barrier(name: str) -> None:
         multihost_utils.sync_global_devices(name)
 
 
-def open_sweep(folder):
+def open_sweep(folder) -> xr.Dataset:
     """The blocks that `ctr.sweep_grid(..., output=folder)` wrote, opened as one `xarray.Dataset` in the
     library's layout (the grid's dimensions and coordinates, as `sweep_grid` returns it). With dask
     installed the variables stay on disk until used (`xarray.open_mfdataset`); without it they are read

@@ -5,6 +5,8 @@ where a design can hold more than one stable shape, it can snap between them).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -20,6 +22,10 @@ from .._rod._problem import rigid_guess, shooting_problem, wound_unknowns
 from .._shooting._solve import ShootingSolver, search_from_guess
 from ._batching import progress_bar
 from ._grid import grid_fields
+
+if TYPE_CHECKING:  # xarray is imported on first use
+    import xarray as xr
+
 
 _CHECK_ONLY = ShootingSolver(stability="check")
 
@@ -192,7 +198,7 @@ def snap_risk_map(
     joints: Joints | None = None,
     loads: Loads | None = None,
     **options,
-):
+) -> xr.Dataset:
     """The number of stable equilibria over a grid of joint values: an `xarray.Dataset` with the
     variable `num_stable` (int; -1 where the joints break the nesting rules) and one dimension per
     axis. `axes`: ordered mapping from `translation[i]` (m), `rotation[i]` (rad) or `rotation_deg[i]`

@@ -20,7 +20,7 @@ import enum
 import math
 import time
 from collections.abc import Sequence
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import equinox as eqx
 import jax
@@ -61,6 +61,9 @@ from ._batching import (
     take_elements,
     to_host,
 )
+
+if TYPE_CHECKING:  # xarray is imported on first use
+    import xarray as xr
 
 
 class Start(enum.IntEnum):
@@ -115,7 +118,7 @@ class Sweep(eqx.Module):
     def shape(self) -> tuple[int, ...]:
         return tuple(self.start.shape)
 
-    def to_xarray(self, dims=None, coords=None):
+    def to_xarray(self, dims=None, coords=None) -> xr.Dataset:
         """The sweep as an `xarray.Dataset` in the library's one layout (the `Equilibrium` variables
         plus `start` and `valid`; units as attributes; `.to_netcdf(path)` or `.to_zarr(path)` saves
         it). `dims`: names of the batch dimensions (default `batch_0`, ...); `coords`: their values."""
@@ -206,7 +209,7 @@ def sweep(
     *,
     solver: ShootingSolver = ShootingSolver(),
     chunk_size: int | None = None,
-    progress: bool = True,
+    progress: bool = False,
     devices: Sequence[jax.Device] | Mesh | None = None,
     continuation_axis: int | None = None,
     retry_with_load_steps: int = 4,
@@ -224,7 +227,7 @@ def sweep(
       runs as one call of B rounded up to a power of two (at least 8, padded): batches of nearby
       sizes share one compilation. With continuation it counts lines (each line runs sequentially
       inside the call).
-    - `progress`: show a progress bar with equilibria/s (rich; harmless when not on a terminal).
+    - `progress`: show a progress bar with equilibria/s (rich; off by default, as everywhere).
     - `devices`: a sequence of devices or a `jax.sharding.Mesh`: each chunk is sharded over them
       along the batch axis (with continuation: along the lines). None: the default device, or, in a
       job of several processes (every process called `jax.distributed.initialize()` and calls `sweep`
@@ -284,7 +287,7 @@ def sweep(
     with bar:
         if continuation_axis is None:
             per_call = steps_per_call or _STEPS_PER_CALL[cold.method]
-            if per_call >= solver.max_newton_steps:
+            if per_call >= solver.max_steps:
                 eq = chunked(solve_batch, (flat_joints, flat_loads), total, chunk, sharding,
                               lambda n: bar.advance(task, n))
             else:
@@ -333,7 +336,7 @@ def blank_sweep(robot: Robot, joints: Joints, loads: Loads, solver: ShootingSolv
 
 def _refilling(robot, solver, samples, joints, loads, total, chunk, sharding, per_call, advance):
     """Cold solves of `total` elements through `chunk` slots: each call iterates every slot at most
-    `per_call` times; finished slots (converged, diverged, or out of `solver.max_newton_steps`) are
+    `per_call` times; finished slots (converged, diverged, or out of `solver.max_steps`) are
     refilled with the next elements, the others continue from their iterate (and Jacobian)."""
     num_unknowns = robot.num_tubes + 2
     dtype = joints.translation.dtype
@@ -352,7 +355,7 @@ def _refilling(robot, solver, samples, joints, loads, total, chunk, sharding, pe
         active = slot_element >= 0
         if not active.any():
             break
-        cap = np.where(active, np.minimum(per_call, solver.max_newton_steps - used), 0).astype(np.int32)
+        cap = np.where(active, np.minimum(per_call, solver.max_steps - used), 0).astype(np.int32)
         args = put_on((*take_elements((joints, loads), np.maximum(slot_element, 0)), guess, jacobian, cap), sharding)
         eq, final = jax.block_until_ready(_solve_slots(robot, args[0], args[1], solver, samples, *args[2:]))
         eq, final = jax.tree_util.tree_map(to_host, (eq, final))
@@ -361,7 +364,7 @@ def _refilling(robot, solver, samples, joints, loads, total, chunk, sharding, pe
         steps = eq.num_newton_steps
         used = used + steps
         # out of this call's steps without a verdict: continue next call, if any steps are left
-        going_on = active & ~eq.converged & (steps >= cap) & (used < solver.max_newton_steps)
+        going_on = active & ~eq.converged & (steps >= cap) & (used < solver.max_steps)
         done = active & ~going_on
         eq = eqx.tree_at(lambda e: e.num_newton_steps, eq, used.astype(steps.dtype))
         for out, value in zip(jax.tree_util.tree_leaves(results), jax.tree_util.tree_leaves(eq)):

@@ -205,13 +205,14 @@ def curvature_from_moment(robot: Robot, moment, theta, present, precurvature):
 # the potential energy of a sampled conformation
 
 
-def potential_energy(robot: Robot, joints: Joints, loads: Loads | None, eq: Equilibrium) -> Float[Array, ""]:
-    """Potential energy J (joules) of the conformation sampled in `eq` (see the module docstring).
+def potential_energy(robot: Robot, joints: Joints, loads: Loads | None = None, *, equilibrium: Equilibrium
+                     ) -> Float[Array, ""]:
+    """Potential energy J (joules) of the conformation sampled in `equilibrium` (see the module docstring).
 
     **Arguments:**
     - `robot`, `joints`, `loads` as for `ctr.solve`; `loads` must have zero `tip_moment` and
       `distributed_moment` (no work potential; `ValueError` otherwise). None: unloaded.
-    - `eq`: an `Equilibrium` with backbone samples (`ctr.solve(..., samples="backbone")` or
+    - `equilibrium`: an `Equilibrium` with backbone samples (`ctr.solve(..., samples="backbone")` or
       `solve_energy(...).equilibrium`), or any conformation in that format. Fields used:
       `arc_length`, `positions` (world, m), `bending_curvature` (Bishop frame, 1/m), `tube_angles`
       (rad) and `tube_torsion` (1/m). The samples must start at s = 0, end at the tip and include
@@ -231,8 +232,9 @@ def potential_energy(robot: Robot, joints: Joints, loads: Loads | None, eq: Equi
     """
     if loads is None:
         loads = Loads()
+    eq = equilibrium
     if eq.arc_length.ndim != 1 or eq.arc_length.shape[0] < 2:
-        raise ValueError("potential_energy: eq must carry backbone samples (at least 2; "
+        raise ValueError("potential_energy: equilibrium must carry backbone samples (at least 2; "
                          "ctr.solve(..., samples='backbone')) without batch dimensions (use jax.vmap)")
     joints = check_loads(robot, joints, loads, "potential_energy")
     return _potential_energy(robot, joints, loads, eq)

@@ -451,7 +451,7 @@ def _settings(robot, feasible, solver, orientation_weight, position_tolerance, o
                      min_margin=float(min_margin),
                      # the batch's programs are vmapped: the flat state layout (`ShootingSolver.for_batches`)
                      search_solver=dataclasses.replace(solver, stability="off",
-                                                       max_newton_steps=min(solver.max_newton_steps,
+                                                       max_steps=min(solver.max_steps,
                                                                             _TRIAL_NEWTON_STEPS)).for_batches(),
                      check_solver=dataclasses.replace(solver, stability="check").for_batches(), samples=samples,
                      max_steps=max_steps)

@@ -54,14 +54,14 @@ class ControlRoot(eqx.Module):
 def solve_with_tip_partials(problem_of, parameters, guess, solver, residual_limit, along=None) -> ControlRoot:
     """Newton from `guess` (N m, (N + 2,); None or non-finite: the torsionally rigid guess) on the
     residual of `problem_of(parameters)`, with `solver`'s tolerances, step limit and iteration limit
-    (`ShootingSolver`: `rtol`, `atol`, `max_step`, `max_newton_steps`; one Newton iteration per pass,
+    (`ShootingSolver`: `rtol`, `atol`, `max_step`, `max_steps`; one Newton iteration per pass,
     whatever `method` says; no load ramping). `along`: as in `tip_partials`, for every full pass. No
     derivatives flow through the iterations."""
-    if solver.max_newton_steps < 2:
+    if solver.max_steps < 2:
         # the first pass only steps; a root is accepted on a later one (a full pass)
-        raise ValueError("ShootingSolver.max_newton_steps: ctr.ik_step and ctr.solve_with_jacobian need >= 2 "
+        raise ValueError("ShootingSolver.max_steps: ctr.ik_step and ctr.solve_with_jacobian need >= 2 "
                          f"(their first pass only takes a step, a later one accepts the root), got "
-                         f"{solver.max_newton_steps}")
+                         f"{solver.max_steps}")
     parameters = jax.lax.stop_gradient(parameters)
     problem = jax.lax.stop_gradient(problem_of(parameters))
     scale = problem.moment_scale
@@ -101,7 +101,7 @@ def solve_with_tip_partials(problem_of, parameters, guess, solver, residual_limi
 
     def not_done(carry):
         _, _, num_steps, small, finite, _ = carry
-        return jnp.logical_not(small) & finite & (num_steps < solver.max_newton_steps)
+        return jnp.logical_not(small) & finite & (num_steps < solver.max_steps)
 
     blank = jax.tree_util.tree_map(lambda x: jnp.full(x.shape, jnp.nan, x.dtype), jax.eval_shape(evaluate, start))
     # carry: the iterate evaluated last and its partials, passes, stop flags, the next iterate

@@ -84,7 +84,7 @@ class ShootingSolver(eqx.Module):
       Newton converges quadratically, so the answer is then much more accurate than this.
       None: 1e-8 in float64, 1e-4 in float32. `converged` also requires the scaled boundary residual
       below 100 atol.
-    - `max_newton_steps`: Newton iterations before giving up (then `converged` is False).
+    - `max_steps`: root-finder iterations (Newton or Broyden) before giving up (then `converged` is False).
     - `max_step`: largest Newton step, relative to 1 + |unknowns| (max norms, scaled unknowns).
     - `method`: "newton" (exact forward-mode Jacobian every iteration, quadratic convergence) or
       "broyden" (exact Jacobian once, then Broyden's rank-one updates: one integration per
@@ -120,7 +120,7 @@ class ShootingSolver(eqx.Module):
     integrator: diffrax.AbstractERK = RK4()
     rtol: float | None = eqx.field(static=True, default=None)
     atol: float | None = eqx.field(static=True, default=None)
-    max_newton_steps: int = eqx.field(static=True, default=30)
+    max_steps: int = eqx.field(static=True, default=30)
     max_step: float = eqx.field(static=True, default=1.0)
     load_steps: int = eqx.field(static=True, default=1)
     method: Literal["newton", "broyden"] = eqx.field(static=True, default="newton")
@@ -168,7 +168,7 @@ def _ramp_loads(problem: ShootingProblem, solver: ShootingSolver, newton, unknow
     def stage(unknowns, fraction):
         solution = optx.root_find(shooting_residual, newton, unknowns,
                                   args=(scale_loads(problem, fraction), solver.integrator),
-                                  max_steps=solver.max_newton_steps, throw=False)
+                                  max_steps=solver.max_steps, throw=False)
         return solution.value, None
 
     return jax.lax.scan(stage, unknowns0, fractions)[0]
@@ -216,7 +216,7 @@ def _search(problem, solver, unknowns0, options):
     if solver.load_steps > 1:
         unknowns0 = _ramp_loads(problem, solver, finder, unknowns0)
     solution = optx.root_find(shooting_residual, finder, unknowns0, args=(problem, solver.integrator),
-                              max_steps=solver.max_newton_steps, throw=False, options=options)
+                              max_steps=solver.max_steps, throw=False, options=options)
     return solution
 
 
@@ -250,7 +250,7 @@ def _stable_root_nearby(robot, joints, loads, problem, solver, root: _Root) -> _
     """Searches (at most `_NEARBY_MAX_STEPS` iterations each) from the starts around the unstable root
     `root` (`_nearby_starts`); of the stable roots found, the one of lowest potential energy (not stable
     where none is; the searches' iterations are added to `root`'s)."""
-    nearby = dataclasses.replace(solver, max_newton_steps=min(solver.max_newton_steps, _NEARBY_MAX_STEPS),
+    nearby = dataclasses.replace(solver, max_steps=min(solver.max_steps, _NEARBY_MAX_STEPS),
                                  load_steps=1)
 
     def search_from(start):
@@ -394,7 +394,7 @@ def solve(
 
 
 _FAILED = ("ctr.solve: the shooting (Newton) solve did not converge; try a warm start (guess=), "
-           "load ramping, more ShootingSolver.max_newton_steps, or check the loads")
+           "load ramping, more ShootingSolver.max_steps, or check the loads")
 _UNSTABLE = ("ctr.solve: the equilibrium found is unstable (conjugate-point test) and no stable one was "
              "reached (energy descent needs loads without moments); check Equilibrium.stable")
 

@@ -4,6 +4,7 @@ the robot, solving for the equilibrium first where none is given."""
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
@@ -36,18 +37,19 @@ def stability(
     joints: Joints,
     loads: Loads | None = None,
     *,
-    solver=None,
+    solver: ShootingSolver = ShootingSolver(),
+    guess: Equilibrium | jax.Array | None = None,
     equilibrium: Equilibrium | None = None,
 ) -> Stability:
-    """Stability of the equilibrium of `robot` at `joints` under `loads` (or of `equilibrium`, a
-    solution of the same problem, e.g. one found by continuation), with det J(s) along the robot.
-    `solver`: a `ShootingSolver` (default settings if None); its steps are the samples of det J.
-    Batch with `jax.vmap`."""
+    """Stability of the equilibrium of `robot` at `joints` under `loads`, with det J(s) along the robot.
 
-    solver = ShootingSolver() if solver is None else solver
+    **Arguments:** as for `ctr.solve` (`solver`: its steps are the samples of det J; `guess`: a warm
+    start of the solve); `equilibrium`: test this solution of the same problem (e.g. one found by
+    continuation) instead of solving. Batch with `jax.vmap`.
+    """
     loads = Loads() if loads is None else loads
     if equilibrium is None:
-        equilibrium = solve(robot, joints, loads, solver=solver)
+        equilibrium = solve(robot, joints, loads, solver=solver, guess=guess)
     return _stability(robot, joints, loads, solver, equilibrium)
 
 
