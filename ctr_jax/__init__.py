@@ -29,7 +29,6 @@ from ._inverse._force_estimation import ForceEstimate as ForceEstimate
 from ._inverse._force_estimation import estimate_tip_force as estimate_tip_force
 from ._inverse._ik_step import IKStep as IKStep
 from ._inverse._ik_step import ik_step as ik_step
-from ._inverse._ik_step import solve_with_jacobian as solve_with_jacobian
 from ._inverse._inverse_kinematics import InverseKinematics as InverseKinematics
 from ._inverse._inverse_kinematics import inverse_kinematics as inverse_kinematics
 from ._inverse._joint_limits import JointLimits as JointLimits
@@ -56,6 +55,8 @@ from ._shooting._solve import ShootingSolver as ShootingSolver
 from ._shooting._solve import solve as solve
 from ._shooting._stability import Stability as Stability
 from ._shooting._stability import stability as stability
+from ._shooting._warm_solve import EquilibriumWithJacobian as EquilibriumWithJacobian
+from ._shooting._warm_solve import solve_with_jacobian as solve_with_jacobian
 
 __version__ = importlib.metadata.version("ctr_jax")
 

@@ -183,7 +183,7 @@ def test_ik_step_equilibrium_and_jacobian_are_the_solvers():
     and tip Jacobian at the input joints are `ctr.solve`'s and `ctr.jacobian`'s (to the tolerance), the
     stability verdict is the conjugate-point test's, with "ensure" an unstable root (the straight
     saddle at a half turn) is replaced by the stable bent equilibrium, and it is not differentiable."""
-    from ctr_jax._inverse._ik_step import _control_solve
+    from ctr_jax._shooting._warm_solve import control_solve
 
     robot = reference_robot()
     loads = ctr.Loads(tip_force=jnp.array([0.1, -0.2, 0.0]))
@@ -211,7 +211,7 @@ def test_ik_step_equilibrium_and_jacobian_are_the_solvers():
     half_turn = ctr.Joints(jnp.zeros(2), jnp.array([0.0, jnp.pi]))
     saddle = ctr.solve(robot, half_turn, solver=check)
     assert bool(saddle.converged) and not bool(saddle.stable)
-    found = _control_solve(robot, half_turn, ctr.Loads(), saddle.shooting_unknowns, check)[0]
+    found = control_solve(robot, half_turn, ctr.Loads(), saddle.shooting_unknowns, check)[0]
     assert bool(found.converged) and not bool(found.stable)
     # not converged (two Newton passes from the zero guess: the second one's step is not yet small): flagged,
     # and the Jacobian is NaN
