@@ -1,6 +1,8 @@
-"""Tip Jacobian, compliance and stiffness: analytic cases, reciprocity, finite differences."""
+"""Tip Jacobian, compliance and stiffness (analytic cases, reciprocity, finite differences), and
+derivatives with respect to geometric and material parameters through `Tube.from_geometry`."""
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -135,3 +137,36 @@ def test_compliance_matches_finite_differences_and_is_reciprocal(name, make_robo
     # warm-started from a point off the root: the same stiffness
     warm = np.asarray(ctr.stiffness(robot, joints, loads, solver=TIGHT, guess=base.shooting_unknowns * 1.01))
     np.testing.assert_allclose(warm, k, rtol=1e-6, atol=1e-8 * np.max(np.abs(k)))
+
+
+# --------------------------------------------- geometric and material parameters (Tube.from_geometry)
+
+GEOMETRY_SOLVER = ctr.ShootingSolver(num_steps=32, rtol=1e-13, atol=1e-13)
+
+
+def _tip_of_geometry(params):
+    inner_length, outer_diameter, inner_modulus = params[0], params[1], params[2]
+    outer = ctr.Tube.from_geometry(length=0.1, curved_length=0.04, curvature=10.0, outer_diameter=outer_diameter,
+                                   inner_diameter=1.6e-3, youngs_modulus=50e9, poisson_ratio=0.33)
+    inner = ctr.Tube.from_geometry(length=inner_length, curved_length=0.05, curvature=15.0, outer_diameter=1.4e-3,
+                                   inner_diameter=1.0e-3, youngs_modulus=inner_modulus, poisson_ratio=0.33)
+    joints = ctr.Joints(jnp.array([-0.01, -0.03]), jnp.array([0.3, -0.8]))
+    loads = ctr.Loads(tip_force=jnp.array([0.1, 0.2, 0.0]))
+    return ctr.solve(ctr.Robot(tubes=(outer, inner)), joints, loads, solver=GEOMETRY_SOLVER, samples="tip").tip_position
+
+
+def test_length_diameter_and_modulus_derivatives_match_finite_differences():
+    params = np.array([0.14, 2.0e-3, 55e9])
+    jac = np.asarray(jax.jacfwd(_tip_of_geometry)(jnp.asarray(params)))
+    # eager: concrete inputs solve without compiling the energy descent (jacfwd above traces it)
+    solve = _tip_of_geometry
+    columns = []
+    for k in range(3):
+        step = np.zeros(3)
+        step[k] = 1e-6 * params[k]
+        columns.append((np.asarray(solve(jnp.asarray(params + step))) - np.asarray(solve(jnp.asarray(params - step))))
+                       / (2 * step[k]))
+    expected = np.stack(columns, axis=1)
+    scale = np.max(np.abs(expected), axis=0, keepdims=True)
+    assert np.all(scale > 0)
+    assert np.max(np.abs(jac - expected) / scale) < 1e-5

@@ -50,3 +50,13 @@ def test_the_api_reference_covers_every_public_name():
               if not name.startswith("_") and not isinstance(getattr(ctr, name), types.ModuleType)}
     public |= {"datasets"}
     assert public - documented == set()
+
+
+def test_dir_lists_the_lazy_plotting_functions():
+    import ctr_jax as ctr
+
+    names = dir(ctr)
+    for name in ("plot_backbone", "plot_tube_profiles", "plot_workspace", "plot_sweep", "solve", "diagnose",
+                 "UnitWarning"):
+        assert name in names
+    assert callable(ctr.diagnose) and ctr.diagnose.__doc__
