@@ -45,7 +45,7 @@ def test_the_api_reference_covers_every_public_name():
 
     docs = pathlib.Path(__file__).resolve().parents[1] / "docs" / "api"
     pages = "\n".join(p.read_text() for p in docs.glob("*.md"))
-    documented = set(re.findall(r"^::: ctr_jax\.(?:_plot\.)?(\w+)", pages, re.M))
+    documented = set(re.findall(r"^::: ctr_jax\.(?:_io\._plot\.)?(\w+)", pages, re.M))
     public = {name for name in dir(ctr)
               if not name.startswith("_") and not isinstance(getattr(ctr, name), types.ModuleType)}
     public |= {"datasets"}
