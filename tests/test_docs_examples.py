@@ -102,6 +102,11 @@ def check_calibration(ns, tmp_path):
     assert bool(ns["cal"].converged)
     assert abs(float(ns["cal"].parameters["curvature"][1]) - ns["true_curvature"]) < 1e-3
     assert float(ns["cal"].rms) < 1e-6
+    if (SHARED / "datasets" / "comet-ctr-ndi").is_dir():  # the fit on the recordings, default solver ("ensure")
+        assert bool(ns["lab_cal"].converged)
+        # a regression pin: this session fits to 2.58 mm RMS in-sample (16 points); a change of the model
+        # or the solver that moves it past 4 mm is a change of results to explain
+        assert float(ns["lab_cal"].rms) < 4e-3
 
 
 def check_cli(ns, tmp_path):
