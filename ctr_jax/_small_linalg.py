@@ -6,7 +6,7 @@ become under `jax.vmap`) split the batch into tasks for XLA's intra-op thread po
 worker of that pool and block until they are done; when every worker does so at once, the program
 deadlocks, idle (the documentation's FAQ describes the symptom). Here there is no custom call, so nothing can
 wait on the pool; for matrices this small the unrolled code is also cheap. Used by the Newton steps,
-the stability test and the implicit derivatives (`_newton.attach_implicit_derivative`).
+the stability test and the implicit derivatives (`_shooting._root_finders.attach_implicit_derivative`).
 """
 
 from __future__ import annotations

@@ -195,7 +195,7 @@ def bishop_moment(robot: Robot, omega, theta, present, precurvature):
 
 def curvature_from_moment(robot: Robot, moment, theta, present, precurvature):
     """Inverse of `bishop_moment`: omega from the Bishop bending moment and the present tubes (the
-    rod's constitutive law, `_rod.bending_curvature`)."""
+    rod's constitutive law, `_rod._vector_field.bending_curvature`)."""
     phasors = jnp.stack([jnp.cos(theta), jnp.sin(theta)], axis=1)
     omega_x, omega_y, _, _ = bending_curvature(moment, phasors, precurvature, robot.bending_stiffness * present)
     return jnp.stack([omega_x, omega_y])

@@ -15,7 +15,7 @@ at P = pi^2 EI / (4 L^2)). Its size is not a distance to instability in any phys
 it along a path or a design parameter.
 
 `ctr.solve` runs this test on every equilibrium it returns (`Equilibrium.stable`, `.margin`);
-`ctr.stability` (`_stability.py`) also returns det J(s) along the robot.
+`ctr.stability` (`_shooting/_stability.py`) also returns det J(s) along the robot.
 """
 
 from __future__ import annotations

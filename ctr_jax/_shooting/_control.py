@@ -6,7 +6,7 @@ tip Jacobian and its stability verdict. Done as `ctr.solve` then the derivative 
 integrates the backbone five times: two Newton passes (primal plus N + 2 tangents), the stability test
 (N + 2 tangents, every sample kept), the output integration and the derivative pass (N + 2 + K
 tangents). Here the first Newton pass carries the unknowns' directions only, and every later one is
-the derivative pass (`_problem.tip_partials`: the residual, its Jacobian, the tip pose's partial
+the derivative pass (`_rod._problem.tip_partials`: the residual, its Jacobian, the tip pose's partial
 derivatives with respect to the unknowns and the K parameters, and optionally the Jacobi fields along
 the backbone, in one forward-mode integration); Newton stops at the iterate it has just evaluated once
 the step it would take from it is below the tolerance, so that iterate, its tip pose, its tip Jacobian

@@ -2,7 +2,7 @@
 
 All of them solve first (`ctr.solve`, stability as the solver says) and then differentiate at the
 root found: the implicit function theorem, with the residual's and the tip's partial derivatives from
-one forward-mode integration (`_problem.tip_pose_derivatives`), never a pass through Newton's
+one forward-mode integration (`_rod._problem.tip_pose_derivatives`), never a pass through Newton's
 iterations.
 
 Tip pose changes are (delta p, delta phi) in the world frame: delta p (m) is the tip displacement,

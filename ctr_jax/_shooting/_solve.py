@@ -1,14 +1,14 @@
 """The shooting solve: Newton or Broyden (optimistix) on the base moments so that the tip conditions
 hold, a stability verdict on every root, and a stable equilibrium in place of an unstable root.
 
-The problem (unknowns, residual) is defined in `_problem.py`. A solve has three stages:
+The problem (unknowns, residual) is defined in `_rod/_problem.py`. A solve has three stages:
 1. search: a root finder (`ShootingNewton` or `ShootingBroyden`) from the guess, optionally after
    load ramping;
 2. physics: the conjugate-point test (`_conjugate_point.py`) on the root; with `stability="ensure"` an
    unstable root is replaced by the stable root of lowest energy that searches from starts around it
    find (along its unstable mode, tubes wound), and where they find none (or the search failed) by
-   descending the potential energy (`_energy.py`) and polishing the minimum with the root finder;
-3. derivatives: `attach_implicit_derivative` (`_newton.py`) gives the root the implicit function
+   descending the potential energy (`_energy/_minimise.py`) and polishing the minimum with the root finder;
+3. derivatives: `attach_implicit_derivative` (`_root_finders.py`) gives the root the implicit function
    theorem's derivative at the root, however it was found.
 """
 
@@ -147,7 +147,7 @@ class ShootingSolver(eqx.Module):
 
     def for_batches(self) -> ShootingSolver:
         """These settings for vmapped batches: the integrations carry the rod state as one vector
-        (`_integrate.FlatState`; the same results, faster there, slower in a single solve)."""
+        (`_rod._integrate.FlatState`; the same results, faster there, slower in a single solve)."""
         return dataclasses.replace(self, integrator=with_flat_state(self.integrator))
 
     def root_finder(self, dtype) -> optx.AbstractRootFinder:
