@@ -207,7 +207,6 @@ def snap_risk_map(
     Plot it with `ctr.plot_snap_risk`."""
     import xarray as xr
 
-
     if any(name.startswith("tip_") for name in axes):
         raise ValueError("snap_risk_map.axes: only joint axes (translation[i], rotation[i], rotation_deg[i]); "
                          "the loads are the same at every point")
