@@ -80,7 +80,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import root
 
-__all__ = ["TubeSpec", "SolveResult", "solve_equilibrium"]
+__all__ = ["TubeSpec", "SolveResult", "JacobiFields", "solve_equilibrium"]
 
 
 @dataclass(frozen=True)
@@ -121,6 +121,7 @@ class SolveResult:
         orthonormality_error: max |R^T R - I| of the integrated tip frame.
         arc_length: (M,) m, dense samples of s on [0, s_tip].
         positions: (M, 3) m, backbone positions at ``arc_length``.
+        jacobi: the Jacobi fields at the requested samples (``jacobi_samples``), or None.
     """
 
     tip_position: np.ndarray
@@ -134,6 +135,32 @@ class SolveResult:
     orthonormality_error: float
     arc_length: np.ndarray
     positions: np.ndarray
+    jacobi: JacobiFields | None = None
+
+
+@dataclass
+class JacobiFields:
+    """Central finite differences of the shooting map with respect to the scaled base unknowns
+    ``x / moment_scale`` (``moment_scale = sum(EI) / s_tip``) at the solution, sampled along the robot.
+
+    The Bishop (twist-free) frame is ``B = R Rz(-phi_{N-1})`` (it starts as the world frame), so the
+    absolute material angles ``phi_i`` of the state are the tubes' angles relative to it.
+
+    Attributes:
+        arc_length: (P,) m, the samples.
+        moments: (P, N + 2, N + 2), d/dx of ``[(B^T m)_x, (B^T m)_y, m_0z, ..., m_{N-1,z}] / moment_scale``
+            (tubes that have ended keep their last torsional moment).
+        angles: (P, N + 2, N + 2), d/dx of ``[w_x, w_y, phi_0 + w_z, ..., phi_{N-1} + w_z]`` with ``w``
+            the rotation perturbation of ``B`` in ``B``'s own axes.
+        determinant: (P,) ``det moments``.
+        crossing_positive: (P,) whether ``sym(angles^T moments)`` is positive definite.
+    """
+
+    arc_length: np.ndarray
+    moments: np.ndarray
+    angles: np.ndarray
+    determinant: np.ndarray
+    crossing_positive: np.ndarray
 
 
 def _rot_z(angle: float) -> np.ndarray:
@@ -247,6 +274,8 @@ def solve_equilibrium(
     root_method: str = "hybr",
     root_tol: float = 1e-12,
     n_samples: int = 200,
+    jacobi_samples=None,
+    jacobi_step: float = 1e-4,
 ) -> SolveResult:
     """Solve the loaded equilibrium of a concentric-tube robot by shooting.
 
@@ -268,6 +297,9 @@ def solve_equilibrium(
         root_method: ``scipy.optimize.root`` method, "hybr" or "lm".
         root_tol: ``xtol`` of the root finder (relative, on the scaled unknowns).
         n_samples: number of dense backbone samples in the result.
+        jacobi_samples: arc lengths (m) in ``[0, s_tip]`` at which to sample the Jacobi fields of the
+            solution (``SolveResult.jacobi``), or None (none are computed).
+        jacobi_step: the central-difference step on the scaled base unknowns.
 
     Returns:
         SolveResult.
@@ -379,6 +411,44 @@ def solve_equilibrium(
     seg_of = np.minimum(np.searchsorted(seg_ends, s_dense), len(segments) - 1)
     pos = np.array([sols[j].sol(s)[:3] for j, s in zip(seg_of, s_dense)])
 
+    jacobi = None
+    if jacobi_samples is not None:
+        samples = np.asarray(jacobi_samples, dtype=float).reshape(-1)
+        seg_of_sample = np.minimum(np.searchsorted(seg_ends, samples), len(segments) - 1)
+
+        def sampled_states(x_base):
+            sols_x = integrate(x_base, dense=True)[1]
+            return np.array([sols_x[j].sol(s) for j, s in zip(seg_of_sample, samples)])
+
+        def bishop(y):
+            return y[:, 3:12].reshape(-1, 3, 3) @ np.array([_rot_z(-a) for a in y[:, 18 + ref]])
+
+        def observed(y, frames0):
+            frames = bishop(y)
+            bending = np.einsum("pji,pj->pi", frames, y[:, 12:15])[:, :2]
+            moments = np.concatenate([bending, gj * y[:, 18 + n_tubes:]], axis=1) / moment_scale
+            relative = np.einsum("pji,pjk->pik", frames0, frames)
+            w = 0.5 * np.stack([relative[:, 2, 1] - relative[:, 1, 2], relative[:, 0, 2] - relative[:, 2, 0],
+                                relative[:, 1, 0] - relative[:, 0, 1]], axis=1)
+            angles = np.concatenate([w[:, :2], y[:, 18:18 + n_tubes] + w[:, 2:]], axis=1)
+            return moments, angles
+
+        frames0 = bishop(sampled_states(x))
+        d_moments = np.empty((samples.size, n_tubes + 2, n_tubes + 2))
+        d_angles = np.empty_like(d_moments)
+        for k in range(n_tubes + 2):
+            dx = np.zeros(n_tubes + 2)
+            dx[k] = jacobi_step * moment_scale
+            plus = observed(sampled_states(x + dx), frames0)
+            minus = observed(sampled_states(x - dx), frames0)
+            d_moments[:, :, k] = (plus[0] - minus[0]) / (2 * jacobi_step)
+            d_angles[:, :, k] = (plus[1] - minus[1]) / (2 * jacobi_step)
+        crossing = np.einsum("pki,pkj->pij", d_angles, d_moments)
+        crossing = 0.5 * (crossing + np.swapaxes(crossing, 1, 2))
+        jacobi = JacobiFields(arc_length=samples, moments=d_moments, angles=d_angles,
+                              determinant=np.linalg.det(d_moments),
+                              crossing_positive=np.array([np.all(np.linalg.eigvalsh(c) > 0) for c in crossing]))
+
     return SolveResult(
         tip_position=y_tip[:3].copy(),
         tip_rotation=rot_tip.copy(),
@@ -391,4 +461,5 @@ def solve_equilibrium(
         orthonormality_error=float(np.max(np.abs(rot_tip.T @ rot_tip - np.eye(3)))),
         arc_length=s_dense,
         positions=pos,
+        jacobi=jacobi,
     )

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import ctr_jax as ctr
-from helpers import joints_deg, reference_robot, solver, three_tube_robot, tube_specs
+from helpers import hessian_min_eigenvalue, joints_deg, reference_robot, solver, three_tube_robot, tube_specs
 from scipy_reference import solve_equilibrium
 
 
@@ -40,23 +40,29 @@ def test_fourth_order_holds_with_transitions():
 
 
 THREE_TUBE_CASES = [
-    # translation (m), rotation (deg), tip force (N), tip moment (N m), point force at s (m), and whether
-    # the root that both solvers reach from their default guesses is stable (conjugate-point test; the
-    # first is the unstable root the default descent replaces, see test_physical_equilibria)
-    ((0.0, -0.02, -0.045), (0, 120, -100), (0.2, -0.3, 0.1), (0.0, 0.0, 0.0), None, False),
-    ((-0.01, -0.03, -0.08), (30, -60, 170), (0.0, 0.5, -0.4), (0.005, -0.002, 0.003), None, False),
-    ((0.0, -0.05, -0.07), (-45, 45, 90), (-0.3, 0.0, 0.0), (0.0, 0.0, 0.01), 0.09, True),
-    ((-0.04, -0.04, -0.04), (10, 10, 200), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), None, False),
+    # translation (m), rotation (deg), tip force (N), tip moment (N m), point force at s (m). The root that
+    # both solvers reach from their default guesses is unstable in the first, second and fourth cases (the
+    # first is the unstable root the default descent replaces, see test_physical_equilibria): the test
+    # establishes each verdict independently of the library's
+    ((0.0, -0.02, -0.045), (0, 120, -100), (0.2, -0.3, 0.1), (0.0, 0.0, 0.0), None),
+    ((-0.01, -0.03, -0.08), (30, -60, 170), (0.0, 0.5, -0.4), (0.005, -0.002, 0.003), None),
+    ((0.0, -0.05, -0.07), (-45, 45, 90), (-0.3, 0.0, 0.0), (0.0, 0.0, 0.01), 0.09),
+    ((-0.04, -0.04, -0.04), (10, 10, 200), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), None),
     # the two inner tubes end together at the tip; a point force exactly at a tube end
-    ((-0.05, -0.1, -0.1), (0, 90, -90), (0.0, 0.2, 0.0), (0.0, 0.0, 0.0), 0.1, True),
+    ((-0.05, -0.1, -0.1), (0, 90, -90), (0.0, 0.2, 0.0), (0.0, 0.0, 0.0), 0.1),
 ]
 
 
-@pytest.mark.parametrize("translation, rotation_deg, force, moment, point_at, stable", THREE_TUBE_CASES)
+@pytest.mark.parametrize("translation, rotation_deg, force, moment, point_at", THREE_TUBE_CASES)
 def test_three_tubes_with_transitions_match_independent_adaptive_solve(translation, rotation_deg, force,
-                                                                        moment, point_at, stable):
+                                                                        moment, point_at):
     """The same root as an independent SciPy solve (stability test only: no root is replaced here), and
-    the stability verdict documented per case."""
+    the stability verdict checked independently. Dead forces have an energy: stable iff the smallest
+    eigenvalue of the discrete energy's Hessian at the root (projected onto its grid) is positive. A
+    moment load has none: there the SciPy solver's Jacobi fields (central differences of its own
+    integrations around its own root, sampled where the library samples) must give the library's margin
+    (min det J(s) over s > 0, to the library's RK4 error) and verdict (det J(s) > 0 and sym(Q(s)^T J(s))
+    positive definite on every sample); they are compared for every case."""
     robot = three_tube_robot()
     point = dict(point_force_positions=(), point_forces=())
     if point_at is not None:
@@ -65,16 +71,26 @@ def test_three_tubes_with_transitions_match_independent_adaptive_solve(translati
                       distributed_force=jnp.array([0.0, -0.5, 0.0]),
                       point_force_positions=jnp.asarray(point["point_force_positions"], float).reshape(-1),
                       point_forces=jnp.asarray(point["point_forces"], float).reshape(-1, 3))
-    eq = ctr.solve(robot, joints_deg(translation, rotation_deg), loads, solver=solver(128, stability="check"))
-    assert bool(eq.converged) and bool(eq.stable) == stable
+    joints = joints_deg(translation, rotation_deg)
+    eq = ctr.solve(robot, joints, loads, solver=solver(128, stability="check"))
+    assert bool(eq.converged)
     reference = solve_equilibrium(
         tubes=tube_specs(robot), translation=translation, rotation=np.deg2rad(rotation_deg),
-        tip_force=force, tip_moment=moment, distributed_force=(0.0, -0.5, 0.0), **point)
+        tip_force=force, tip_moment=moment, distributed_force=(0.0, -0.5, 0.0), **point,
+        jacobi_samples=np.asarray(eq.arc_length[1:]))
     assert reference.success
     np.testing.assert_allclose(eq.tip_position, reference.tip_position, rtol=0, atol=1e-9)
     np.testing.assert_allclose(eq.tip_rotation, reference.tip_rotation, rtol=0, atol=1e-8)
     np.testing.assert_allclose(eq.tube_twist, reference.twist, rtol=0, atol=1e-8)
     np.testing.assert_allclose(eq.shooting_unknowns, reference.base_unknowns, rtol=0, atol=1e-9)
+    fields = reference.jacobi
+    positive = bool(np.all(fields.crossing_positive))
+    smallest = float(np.min(fields.determinant))
+    np.testing.assert_allclose(eq.margin, smallest if positive else -abs(smallest), rtol=0, atol=2e-6)
+    if not any(moment):
+        lowest = hessian_min_eigenvalue(robot, joints, loads, eq)
+        assert bool(eq.stable) == (lowest > 0), lowest
+    assert bool(eq.stable) == (positive and smallest > 0)
 
 
 def test_distributed_moment_and_per_tube_forces_match_independent_solve():

@@ -5,7 +5,17 @@ import numpy as np
 import pytest
 
 import ctr_jax as ctr
-from helpers import REFERENCE_EI, REFERENCE_GJ, REFERENCE_KAPPA, joints_deg, reference_robot, solver
+from helpers import (
+    REFERENCE_EI,
+    REFERENCE_GJ,
+    REFERENCE_KAPPA,
+    hessian_min_eigenvalue,
+    joints_deg,
+    reference_robot,
+    solver,
+    tube_specs,
+)
+from scipy_reference import solve_equilibrium
 
 CRITICAL_LENGTH = np.pi / 2 / (REFERENCE_KAPPA * np.sqrt(REFERENCE_EI / REFERENCE_GJ))
 
@@ -42,15 +52,29 @@ def test_paper_robot_straight_equilibrium_is_unstable_and_bent_ones_are_stable()
 
 
 def test_reference_configuration_is_stable_under_load():
-    st = ctr.stability(reference_robot(), joints_deg((0, 0), (-30, 30)), ctr.Loads(tip_force=jnp.array([0, 1.0, 0])))
+    """det J(s) along the robot and the margin against an independent computation: central finite
+    differences (step 1e-4 on the scaled base unknowns) of the bending moment in the Bishop frame and the
+    torsional moments, from the SciPy solver's adaptive DOP853 integrations (rtol 1e-12) around its own
+    root, sampled where the library samples det J. The two differ by the library's RK4 error (32 steps,
+    4e-8 here) plus the differences' error (1e-8 or less)."""
+    robot = reference_robot()
+    st = ctr.stability(robot, joints_deg((0, 0), (-30, 30)), ctr.Loads(tip_force=jnp.array([0, 1.0, 0])))
+    reference = solve_equilibrium(tubes=tube_specs(robot), translation=(0, 0), rotation=np.deg2rad((-30, 30)),
+                                  tip_force=(0, 1.0, 0), jacobi_samples=np.asarray(st.arc_length[1:]))
+    assert reference.success and np.all(reference.jacobi.crossing_positive)
+    np.testing.assert_allclose(st.determinant[1:], reference.jacobi.determinant, rtol=0, atol=2e-7)
+    np.testing.assert_allclose(st.margin, np.min(reference.jacobi.determinant), rtol=0, atol=2e-7)
     assert bool(st.stable)
-    np.testing.assert_allclose(st.determinant[0], 1.0, atol=1e-12)
+    # not a trivial profile: det J grows from 1 at the base to about 2 at the tip
+    np.testing.assert_allclose(reference.jacobi.determinant[-1], 1.9563, atol=1e-4)
 
 
 def test_conjugate_point_test_agrees_with_the_energy_hessian():
     """Two independent criteria: shooting from the default guess finds an unstable equilibrium of this
     3-tube robot (negative margin); the minimum-energy method finds a stable one (positive definite
-    Hessian), and the conjugate-point test classifies that one as stable too."""
+    Hessian), and the conjugate-point test classifies that one as stable too. The energy Hessian, an
+    independent criterion, confirms both verdicts: at the unstable root (projected onto the energy grid)
+    its smallest eigenvalue is negative, at the stable one positive."""
     from helpers import three_tube_robot
 
     robot = three_tube_robot()
@@ -58,10 +82,14 @@ def test_conjugate_point_test_agrees_with_the_energy_hessian():
     loads = ctr.Loads(tip_force=jnp.array([0.2, -0.3, 0.1]))
     settings = solver(64, stability="check")
     unstable = ctr.stability(robot, joints, loads, solver=settings)
+    lowest = hessian_min_eigenvalue(robot, joints, loads, unstable.equilibrium)
+    assert lowest < 0 and bool(unstable.stable) == (lowest > 0), lowest
     assert bool(unstable.equilibrium.converged) and not bool(unstable.stable)
     minimum = ctr.solve_energy(robot, joints, loads, num_nodes=65)
     assert bool(minimum.stable) and float(minimum.min_hessian_eigenvalue) > 0
     polished = ctr.solve(robot, joints, loads, solver=settings, guess=minimum.equilibrium)
     stable = ctr.stability(robot, joints, loads, solver=settings, equilibrium=polished)
+    lowest = hessian_min_eigenvalue(robot, joints, loads, polished)
+    assert lowest > 0 and bool(stable.stable) == (lowest > 0), lowest
     assert bool(stable.stable)
     np.testing.assert_allclose(polished.tip_position, minimum.equilibrium.tip_position, atol=2e-6)
