@@ -46,9 +46,10 @@ class PathTrace(eqx.Module):
 
 
 @eqx.filter_jit
-def _follow(robot, path_joints, loads, solver):
-    """Continuation along the path, then the stability of every sample (module-level: compiled once)."""
-    first = solve(robot, Joints(path_joints.translation[0], path_joints.rotation[0]), loads, solver=solver)
+def _follow(robot, path_joints, loads, solver, first):
+    """Continuation along the path from its first sample's equilibrium `first` (module-level: compiled
+    once). The first sample is solved outside this program, by the eager `solve` whose small programs
+    other solves share: here the scan body is the one copy of the (large, with "ensure") solve."""
 
     def step(previous, joint):
         guess = jnp.where(previous.converged, previous.shooting_unknowns, jnp.nan)
@@ -86,7 +87,8 @@ def trace_path(
     if solver.stability == "off":
         raise ValueError("trace_path: ShootingSolver.stability must be 'ensure' or 'check' (snaps are found "
                          "from the stability margin)")
-    path = _follow(robot, joints, loads, solver)
+    first = solve(robot, Joints(joints.translation[0], joints.rotation[0]), loads, solver=solver)
+    path = _follow(robot, joints, loads, solver, first)
     margin = np.asarray(path.margin)
     stable = np.asarray(path.stable)
     stabilised = np.asarray(path.stabilised)
