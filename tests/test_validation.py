@@ -25,6 +25,10 @@ REFERENCE_TUBE = dict(
     torsional_stiffness=0.0156,
 )
 SOLVER = ctr.ShootingSolver(num_steps=16)
+# the jitted and vmapped input checks and the failure flags do not depend on what is done about stability:
+# the search alone (the traced solve with "ensure" compiles the stabilising stages too, and is tested with
+# derivatives in test_derivatives.py and with the inverse problems)
+CHECK_ONLY = ctr.ShootingSolver(num_steps=16, stability="check")
 
 
 def tube(**changes):
@@ -433,7 +437,7 @@ def _jitted_tip(robot, translation, rotation, tip_force, tip_moment, point_posit
     """One compilation for every case below: all robots share their structure and shapes."""
     loads = ctr.Loads(tip_force=tip_force, tip_moment=tip_moment, point_force_positions=point_position,
                       point_forces=jnp.zeros((1, 3)), tube_distributed_force=tube_force)
-    return ctr.solve(robot, ctr.Joints(translation, rotation), loads, solver=SOLVER).tip_position
+    return ctr.solve(robot, ctr.Joints(translation, rotation), loads, solver=CHECK_ONLY).tip_position
 
 
 def _call_jitted(robot, translation=(0.0, 0.0), rotation=(-0.5, 0.5), tip_force=(0.0, 0.0, 0.0),
@@ -476,7 +480,7 @@ def test_jitted_solve_rejects_bad_configuration(request, robot_name, kwargs, pat
 
 
 # one vmapped solve (one compilation) for the two batch tests below
-def _batched_solve(robot, translation, rotation, tip_force, solver=SOLVER):
+def _batched_solve(robot, translation, rotation, tip_force, solver=CHECK_ONLY):
     solve = jax.vmap(lambda b, a, f: ctr.solve(robot, ctr.Joints(b, a), ctr.Loads(tip_force=f),
                                                solver=solver))
     return jax.block_until_ready(solve(translation, rotation, tip_force))
@@ -494,7 +498,9 @@ def test_vmapped_solve_rejects_one_bad_configuration(robot):
 
 
 def test_throw_on_non_convergence(robot, joints):
-    solver = ctr.ShootingSolver(num_steps=16, max_steps=1)
+    # the search alone (with "ensure" a failed search is followed by the descent, whose failure is
+    # reported the same way: test_cli's test_solve_that_fails_says_the_likely_cause)
+    solver = ctr.ShootingSolver(num_steps=16, max_steps=1, stability="check")
     loads = ctr.Loads(tip_force=(0.0, 1.0, 0.0))
     with pytest.raises(eqx.EquinoxRuntimeError, match=r"ctr\.solve: .*did not converge"):
         jax.block_until_ready(ctr.solve(robot, joints, loads, solver=solver, throw=True))
@@ -508,8 +514,7 @@ def test_converged_flag_is_per_batch_element(robot, joints):
     tip_forces = jnp.array([[0.0, 0.0, 0.0], [0.0, 500.0, 0.0]])
     # the search alone fails at 500 N (the default descent to a stable equilibrium would find the robot
     # pulled straight along the force: see test_physical_equilibria)
-    check_only = ctr.ShootingSolver(num_steps=SOLVER.num_steps, stability="check")
-    eq = _batched_solve(robot, batch(joints.translation), batch(joints.rotation), tip_forces, check_only)
+    eq = _batched_solve(robot, batch(joints.translation), batch(joints.rotation), tip_forces)
     np.testing.assert_array_equal(np.asarray(eq.converged), [True, False])
     np.testing.assert_array_equal(np.asarray(eq.stable), [True, False])
     # the converged element is the usual unloaded reference solution (scipy_reference: mm)
@@ -600,7 +605,7 @@ def test_diagnose_names_the_likely_unit_mistakes():
                                              density=6450.0, name="outer")])
     one = ctr.Joints(jnp.array([-0.03]), jnp.array([0.0]))
     weight = ctr.Loads(tube_distributed_force=ctr.gravity_force(soft))
-    assert not bool(ctr.solve(soft, one, weight, solver=UNITS_SOLVER).converged)
+    assert not bool(ctr.solve(soft, one, weight, solver=CHECK_ONLY).converged)
     hints = ctr.diagnose(soft, one, weight)
     assert any("tube 'outer'" in h and "E = 55 Pa" in h and "GPa" in h for h in hints), hints
     assert any(h.startswith("Loads: tube distributed force (e.g. gravity)") and "w L^3 / EI" in h for h in hints)
