@@ -160,20 +160,24 @@ def test_bad_input_raises_naming_the_field(paper):
         ctr.inverse_kinematics(robot, jnp.zeros(3), position_tolerance=0.0, table=table)
 
 
+# the control step of a 1 kHz loop, jitted once (the two ik_step tests share it)
+STEP_LIMITS = ctr.JointLimits(translation_min=-0.05)
+IK_STEP = jax.jit(lambda robot, joints, target, guess: ctr.ik_step(robot, joints, target, guess=guess,
+                                                                  limits=STEP_LIMITS, solver=SOLVER))
+
+
 def test_ik_step_converges_in_a_loop_without_recompiling(paper):
     robot = paper[0]
     target = ctr.solve(robot, ctr.Joints(jnp.array([-0.01, -0.01]), jnp.array([0.3, 1.2])), solver=SOLVER).tip_position
-    limits = ctr.JointLimits(translation_min=-0.05)
-    step = jax.jit(lambda j, g: ctr.ik_step(robot, j, target, guess=g, limits=limits, solver=SOLVER))
     joints = ctr.Joints(jnp.array([-0.03, -0.03]), jnp.array([0.0, 1.0]))
     guess = ctr.solve(robot, joints, solver=SOLVER).shooting_unknowns
     errors = []
     for _ in range(25):
-        out = step(joints, guess)
+        out = IK_STEP(robot, joints, target, guess)
         errors.append(float(out.position_error))
         joints, guess = out.joints, out.equilibrium.shooting_unknowns
         assert float(joints.translation[0]) >= -0.05 - 1e-12
-    assert step._cache_size() == 1
+    assert IK_STEP._cache_size() == 1
     assert errors[-1] < 1e-8 < errors[0], errors
     assert bool(out.equilibrium.stable)
 
@@ -221,7 +225,7 @@ def test_ik_step_equilibrium_and_jacobian_are_the_solvers():
     with pytest.raises(ValueError, match=r"ShootingSolver\.max_steps: .* need >= 2"):
         ctr.solve_with_jacobian(robot, joints, loads, solver=dataclasses.replace(check, max_steps=1))
     target = jnp.array([0.0, 0.0, 0.08])
-    step = ctr.ik_step(robot, half_turn, target, guess=saddle, solver=SOLVER)
+    step = IK_STEP(robot, half_turn, target, saddle.shooting_unknowns)
     assert bool(step.equilibrium.stable) and bool(step.equilibrium.stabilised)
     np.testing.assert_allclose(abs(float(step.equilibrium.tip_position[0])) * 1e3, 6.4068, atol=0.01)
     with pytest.raises(Exception, match="not differentiable"):
