@@ -178,10 +178,17 @@ def test_snap_risk_map_counts_two_stable_shapes_only_inside_the_fold_band(tmp_pa
     np.testing.assert_array_equal(bad, [-1])
 
 
+def element(tree, k):
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x)[k], tree)
+
+
 def test_soft_robot_sweep_finds_unstable_roots_and_ends_on_stable_equilibria():
     """`comet_nylon` (soft nylon tubes, long transmissions) at random joints over the full circle: many
-    roots from the default guess are unstable; the default sweep replaces them (start STABILISED), and
-    every element it calls stable is a minimum of the energy by the independent Hessian test."""
+    roots from the default guess are unstable; the default sweep replaces them (start STABILISED) by
+    equilibria of lower energy, and the verdicts agree with the independent test, the sign of the
+    smallest eigenvalue of the discretised energy's Hessian: positive at every element called stable,
+    negative at every root called unstable. (Here the margins are 1 or below -7: verdicts close to the
+    threshold are tested against analytic thresholds, the Euler load and the half-turn lengths.)"""
     robot = ctr.load_robot("comet_nylon")
     rng = np.random.default_rng(3)
     n = 16
@@ -190,13 +197,34 @@ def test_soft_robot_sweep_finds_unstable_roots_and_ends_on_stable_equilibria():
     joints = ctr.Joints(jnp.asarray(np.stack([np.zeros(n), middle, inner], 1)),
                         jnp.asarray(rng.uniform(-np.pi, np.pi, (n, 3))))
     settings = ctr.ShootingSolver(num_steps=24)
-    plain = ctr.sweep(robot, joints, solver=ctr.ShootingSolver(num_steps=24, stability="check"), progress=False)
-    assert np.sum(np.asarray(plain.converged) & ~np.asarray(plain.stable)) >= 3  # unstable roots are found
+    plain = ctr.sweep(robot, joints, solver=ctr.ShootingSolver(num_steps=24, stability="check"), progress=False,
+                      samples="backbone")
+
+    def joints_of(k):
+        return ctr.Joints(joints.translation[k], joints.rotation[k])
+
+    def lowest_eigenvalue(sweep, k):
+        return hessian_min_eigenvalue(robot, joints_of(k), ctr.Loads(), element(sweep.equilibrium, k))
+
+    unstable_roots = np.flatnonzero(np.asarray(plain.converged) & ~np.asarray(plain.stable))
+    assert unstable_roots.size >= 3  # unstable roots are found
+    # every root of the search called unstable has a negative Hessian eigenvalue, every one called stable none
+    assert all((lowest_eigenvalue(plain, k) > 0) == bool(plain.stable[k]) for k in np.flatnonzero(plain.converged))
     result = ctr.sweep(robot, joints, solver=settings, progress=False, samples="backbone")
     stable = np.asarray(result.stable)
     assert stable.mean() >= 0.9 and np.sum(result.start == ctr.Start.STABILISED) >= 3
     assert np.all(np.asarray(result.margin)[stable] > 0)
-    eqs = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[stable], result.equilibrium)
+
+    # the verdicts against the Hessian's sign, element by element: every element the default sweep calls stable
+    assert all(lowest_eigenvalue(result, k) > 0 for k in np.flatnonzero(stable))
+    # the stabilised equilibrium lies lower in energy than the unstable root it replaced
+    energy = jax.jit(lambda j, eq: ctr.potential_energy(robot, j, equilibrium=eq))
+    replaced = np.intersect1d(np.flatnonzero(np.asarray(result.start) == ctr.Start.STABILISED), unstable_roots)
+    assert replaced.size >= 3
+    for k in replaced:
+        assert float(energy(joints_of(k), element(result.equilibrium, k))) < float(
+            energy(joints_of(k), element(plain.equilibrium, k))), k
+    eqs = element(result.equilibrium, stable)
     picked = ctr.Joints(joints.translation[stable], joints.rotation[stable])
     minima = jax.jit(jax.vmap(lambda j, eq: ctr.solve_energy(robot, j, num_nodes=33, guess=eq)))(picked, eqs)
     moved = np.linalg.norm(np.asarray(minima.equilibrium.tip_position - eqs.tip_position), axis=1)
