@@ -9,11 +9,11 @@ from helpers import fold_angle_deg, twin_tube_robot
 ANGLES = np.linspace(0.0, 360.0, 121)
 
 
-def trace(ratio):
+def trace(ratio, stability="ensure"):
     robot = twin_tube_robot(ratio)
     rotation = jnp.deg2rad(jnp.stack([jnp.zeros(ANGLES.size), jnp.asarray(ANGLES)], -1))
     return ctr.trace_path(robot, ctr.Joints(jnp.zeros_like(rotation), rotation), parameter=ANGLES,
-                          solver=ctr.ShootingSolver(num_steps=24))
+                          solver=ctr.ShootingSolver(num_steps=24, stability=stability))
 
 
 def test_no_snap_below_the_threshold_and_one_fold_above():
@@ -41,3 +41,20 @@ def test_no_snap_below_the_threshold_and_one_fold_above():
     assert np.all(np.diff(above.margin[snap.index - 4: snap.index]) < 0)
     # a full turn brings the robot back to its starting shape
     np.testing.assert_allclose(above.equilibrium.tip_position[-1], above.equilibrium.tip_position[0], atol=1e-9)
+
+
+def test_a_snap_across_solves_that_failed_is_reported_once_at_the_fold():
+    """With stability="check" (no descent) the solves just past the fold fail, from the neighbour and from
+    the default guess: they are stepped over (no shape, NaN margin), and the snap is reported once, from
+    the last converged sample of the tracked branch to the first of the new one, at the fold."""
+    above = trace(1.3, stability="check")
+    converged = np.asarray(above.equilibrium.converged)
+    assert not converged.all()  # the case of this test
+    assert len(above.snaps) == 1, above.snaps
+    snap = above.snaps[0]
+    assert converged[snap.index] and not converged[snap.index - 1]
+    np.testing.assert_allclose(snap.parameter, fold_angle_deg(1.3), atol=1.5)
+    before = np.flatnonzero(converged[: snap.index])[-1]
+    np.testing.assert_allclose(snap.jump, above.equilibrium.tip_position[snap.index]
+                               - above.equilibrium.tip_position[before], rtol=0, atol=1e-15)
+    assert np.linalg.norm(snap.jump) > 0.01

@@ -381,6 +381,34 @@ def test_solve_rejects_wrong_argument_types(robot, joints):
         ctr.solve(robot, joints, samples="everywhere")
 
 
+SOLVER_FIELD_ERRORS = [
+    (dict(num_steps=0), "num_steps"), (dict(num_steps=16.0), "num_steps"), (dict(num_steps=True), "num_steps"),
+    (dict(max_steps=0), "max_steps"), (dict(load_steps=0), "load_steps"), (dict(load_steps=2.5), "load_steps"),
+    (dict(rtol=0.0), "rtol"), (dict(rtol=-1e-8), "rtol"), (dict(atol=math.nan), "atol"), (dict(atol="1e-8"), "atol"),
+    (dict(max_step=0.0), "max_step"), (dict(max_step=math.inf), "max_step"),
+    (dict(stability="always"), "stability"), (dict(descent_nodes=2), "descent_nodes"),
+    (dict(method="secant"), "method"), (dict(cold_method="chord"), "cold_method"),
+]
+
+
+@pytest.mark.parametrize("settings, name", SOLVER_FIELD_ERRORS, ids=[f"{n}={v!r}" for (k, n) in SOLVER_FIELD_ERRORS
+                                                                     for v in k.values()])
+def test_solver_settings_are_checked_when_made(settings, name):
+    """A bad ShootingSolver field fails where the solver is made, naming the field (not inside a solve)."""
+    with pytest.raises(ValueError, match=field(f"ShootingSolver.{name}")):
+        ctr.ShootingSolver(**settings)
+
+
+def test_solver_integrator_must_be_an_explicit_runge_kutta_method():
+    import diffrax
+
+    for integrator in (diffrax.Kvaerno5(), diffrax.Euler(), "rk4"):  # implicit; no tableau; not a solver
+        with pytest.raises(TypeError, match=field("ShootingSolver.integrator")):
+            ctr.ShootingSolver(integrator=integrator)
+    for integrator in (ctr.RK4(), diffrax.Tsit5(), diffrax.Bosh3()):
+        assert ctr.ShootingSolver(integrator=integrator).for_batches().num_steps == 32
+
+
 def test_solve_rejects_bad_guess_and_too_few_steps(robot, joints):
     with pytest.raises(ValueError, match=field("guess") + r".*\(4,\)"):
         ctr.solve(robot, joints, solver=SOLVER, guess=jnp.zeros(3))

@@ -76,8 +76,10 @@ def trace_path(
 ) -> PathTrace:
     """Follow the equilibrium along the joint path `joints` (arrays (K, N)) with continuation.
 
-    A snap is reported between samples k-1 and k when the tip moves more than `jump_factor` times
-    the median tip step along the path, or the margin goes from positive to negative.
+    A snap is reported between consecutive converged samples i < k (a sample whose solve did not
+    converge, `equilibrium.converged` False, is stepped over) when the tip moves more than
+    `jump_factor` times the median tip step along the path, or the margin goes from positive to
+    negative; `Snap.index` is k.
     `parameter` (K,) labels the samples (default: 0..K-1).
     """
     loads = Loads() if loads is None else loads
@@ -93,23 +95,28 @@ def trace_path(
     stable = np.asarray(path.stable)
     stabilised = np.asarray(path.stabilised)
     tip = np.asarray(path.tip_position)
-    steps = np.linalg.norm(np.diff(tip, axis=0), axis=1)
+    # snaps are looked for between consecutive converged samples: a sample whose solve failed has no
+    # shape (its margin is NaN), so the jump is measured across it
+    ok = np.flatnonzero(np.asarray(path.converged))
+    steps = np.linalg.norm(np.diff(tip[ok], axis=0), axis=1)
     typical = np.median(steps) if steps.size else 0.0
     snaps: list[Snap] = []
-    for k in range(1, count):
+    came_from: list[int] = []  # the converged sample before each snap
+    for j in range(1, ok.size):
+        i, k, step = ok[j - 1], ok[j], steps[j - 1]
         # a jump of the tip, or the continuation's root was unstable and the descent left the branch
-        jumped = steps[k - 1] > jump_factor * max(typical, 1e-12) or (stabilised[k] and steps[k - 1] > 2 * typical)
-        lost = margin[k - 1] > 0 and margin[k] <= 0
-        if not (jumped or (lost and steps[k - 1] > 2 * typical)):
+        jumped = step > jump_factor * max(typical, 1e-12) or (stabilised[k] and step > 2 * typical)
+        lost = margin[i] > 0 and margin[k] <= 0
+        if not (jumped or (lost and step > 2 * typical)):
             continue
         # the fold: where the margin of the tracked branch reaches zero, interpolated on that branch
-        before = max(k - 2, 0)
-        m0, m1 = margin[before], margin[k - 1]
-        p0, p1 = parameter[before], parameter[k - 1]
+        before = ok[max(j - 2, 0)]
+        m0, m1 = margin[before], margin[i]
+        p0, p1 = parameter[before], parameter[i]
         fold = p1 if m1 == m0 else float(np.clip(p0 - m0 * (p1 - p0) / (m1 - m0), p1, parameter[k]))
-        if snaps and snaps[-1].index == k - 1:  # one snap spread over two samples
-            snaps[-1] = Snap(index=snaps[-1].index, parameter=snaps[-1].parameter,
-                             jump=tip[k] - tip[snaps[-1].index - 1])
+        if snaps and snaps[-1].index == i:  # one snap spread over two samples
+            snaps[-1] = Snap(index=snaps[-1].index, parameter=snaps[-1].parameter, jump=tip[k] - tip[came_from[-1]])
             continue
-        snaps.append(Snap(index=k, parameter=fold, jump=tip[k] - tip[k - 1]))
+        snaps.append(Snap(index=k, parameter=fold, jump=tip[k] - tip[i]))
+        came_from.append(i)
     return PathTrace(parameter=parameter, equilibrium=path, margin=margin, stable=stable, snaps=tuple(snaps))

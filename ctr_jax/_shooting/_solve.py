@@ -15,6 +15,8 @@ The problem (unknowns, residual) is defined in `_rod/_problem.py`. A solve has t
 from __future__ import annotations
 
 import dataclasses
+import math
+import numbers
 from typing import Literal
 
 import diffrax
@@ -71,6 +73,14 @@ _MODE_STEPS = (0.1, 0.3)
 _NEARBY_MAX_STEPS = 16
 # how an unstable root is replaced, in this order (`_descend_to_stable`)
 STABILISING_STAGES = ("nearby", "descent")
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def _is_real(value) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
 class ShootingSolver(eqx.Module):
@@ -137,8 +147,22 @@ class ShootingSolver(eqx.Module):
         if self.stability not in ("ensure", "check", "off"):
             raise ValueError("ShootingSolver.stability: expected 'ensure', 'check' or 'off', got "
                              f"{self.stability!r}")
-        if not isinstance(self.descent_nodes, int) or self.descent_nodes < 3:
+        if not _is_int(self.descent_nodes) or self.descent_nodes < 3:
             raise ValueError(f"ShootingSolver.descent_nodes: expected an int >= 3, got {self.descent_nodes!r}")
+        for name in ("num_steps", "max_steps", "load_steps"):
+            value = getattr(self, name)
+            if not _is_int(value) or value < 1:
+                raise ValueError(f"ShootingSolver.{name}: expected an int >= 1, got {value!r}")
+        for name in ("rtol", "atol"):
+            value = getattr(self, name)
+            if value is not None and not (_is_real(value) and math.isfinite(value) and value > 0):
+                raise ValueError(f"ShootingSolver.{name}: expected None or a finite number > 0, got {value!r}")
+        if not (_is_real(self.max_step) and math.isfinite(self.max_step) and self.max_step > 0):
+            raise ValueError(f"ShootingSolver.max_step: expected a finite number > 0, got {self.max_step!r}")
+        explicit = getattr(self.integrator, "integrator", self.integrator)  # a FlatState holds one
+        if not (isinstance(explicit, diffrax.AbstractERK) and isinstance(explicit.tableau, diffrax.ButcherTableau)):
+            raise TypeError("ShootingSolver.integrator: expected an explicit Runge-Kutta diffrax solver with a "
+                            f"single Butcher tableau (e.g. ctr.RK4(), diffrax.Tsit5()), got {self.integrator!r}")
 
     def for_cold_search(self) -> ShootingSolver:
         """These settings for a search from the default guess: `method` becomes `cold_method` (settings
