@@ -672,3 +672,35 @@ def test_joint_fields_broadcast_against_each_other():
     assert result.equilibrium.tip_position.shape == (5, 3) and bool(np.all(result.converged))
     single = ctr.solve(robot, ctr.Joints(joints.translation, rotation[2]), loads, solver=UNITS_SOLVER)
     np.testing.assert_allclose(result.equilibrium.tip_position[2], single.tip_position, atol=1e-9)
+
+
+# ------------------------------------- arguments of the batch, multiplicity and inverse functions, checked first
+
+ARGUMENT_ERRORS = [
+    ("sweep: the batch is empty",
+     lambda r: ctr.sweep(r, ctr.Joints(jnp.zeros((0, 2)), jnp.zeros((0, 2))), solver=CHECK_ONLY)),
+    (r"Joints and Loads: their batch dimensions do not broadcast: joints \(3,\), loads \(4,\)",
+     lambda r: ctr.sweep(r, ctr.Joints(jnp.zeros((3, 2)), jnp.zeros((3, 2))), ctr.Loads(tip_force=jnp.zeros((4, 3))),
+                         solver=CHECK_ONLY)),
+    ("sweep_grid: axes: give at least one axis", lambda r: ctr.sweep_grid(r, {}, solver=CHECK_ONLY)),
+    (field("solve_energy.num_nodes"),
+     lambda r: ctr.solve_energy(r, ctr.Joints(jnp.zeros(2), jnp.zeros(2)), num_nodes=2)),
+    (field("equilibria.num_starts"),
+     lambda r: ctr.equilibria(r, ctr.Joints(jnp.zeros(2), jnp.zeros(2)), num_starts=0, solver=CHECK_ONLY)),
+    (field("count_stable_equilibria.num_starts"),
+     lambda r: ctr.count_stable_equilibria(r, ctr.Joints(jnp.zeros((1, 2)), jnp.zeros((1, 2))), num_starts=0,
+                                           solver=CHECK_ONLY)),
+    (field("max_attempts"), lambda r: ctr.inverse_kinematics(r, jnp.array([0.0, -0.04, 0.06]), max_attempts=0,
+                                                             solver=CHECK_ONLY)),
+    (field("secondary"), lambda r: ctr.inverse_kinematics(r, jnp.array([0.0, -0.04, 0.06]), secondary="best",
+                                                          solver=CHECK_ONLY)),
+    (field("target_position") + r".*\(2,\)",
+     lambda r: ctr.inverse_kinematics(r, jnp.array([0.0, -0.04]), solver=CHECK_ONLY)),
+    (field("ik_seed_table") + ": count must be >= 1", lambda r: ctr.ik_seed_table(r, count=0, solver=CHECK_ONLY)),
+]
+
+
+@pytest.mark.parametrize("pattern, call", ARGUMENT_ERRORS, ids=[p[:40] for p, _ in ARGUMENT_ERRORS])
+def test_bad_arguments_raise_before_anything_is_solved(robot, pattern, call):
+    with pytest.raises(ValueError, match=pattern):
+        call(robot)

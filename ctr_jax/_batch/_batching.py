@@ -36,6 +36,16 @@ def load_batch_shape(loads: Loads) -> tuple[int, ...]:
         raise ValueError(f"Loads: the batch dimensions of the fields do not broadcast: {sorted(shapes)}") from error
 
 
+def batch_shape_of(joints: Joints, loads: Loads) -> tuple[int, ...]:
+    """The batch shape of joints and loads together (their batch dimensions broadcast)."""
+    joint_shape, load_shape = joint_batch_shape(joints), load_batch_shape(loads)
+    try:
+        return tuple(np.broadcast_shapes(joint_shape, load_shape))
+    except ValueError as error:
+        raise ValueError(f"Joints and Loads: their batch dimensions do not broadcast: joints {joint_shape}, "
+                         f"loads {load_shape}") from error
+
+
 def _flatten(value, batch_shape, event_ndim):
     """`value` broadcast to `batch_shape` + its event shape, batch flattened; concrete values as NumPy
     arrays (the batch stays on the host and goes to the devices chunk by chunk)."""

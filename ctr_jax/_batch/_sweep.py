@@ -46,6 +46,7 @@ from .._shooting._solve import (
 )
 from .._validation import from_host
 from ._batching import (
+    batch_shape_of,
     batch_sharding,
     batch_size,
     blank_invalid,
@@ -53,8 +54,6 @@ from ._batching import (
     default_chunk_size,
     flatten_joints,
     flatten_loads,
-    joint_batch_shape,
-    load_batch_shape,
     multiple_of,
     progress_bar,
     put_on,
@@ -255,7 +254,7 @@ def sweep(
     """
     start_time = time.perf_counter()
     loads = Loads() if loads is None else loads
-    batch_shape = tuple(np.broadcast_shapes(joint_batch_shape(joints), load_batch_shape(loads)))
+    batch_shape = batch_shape_of(joints, loads)
     total = math.prod(batch_shape)
     if total == 0:
         raise ValueError("sweep: the batch is empty")
@@ -324,7 +323,7 @@ def blank_sweep(robot: Robot, joints: Joints, loads: Loads, solver: ShootingSolv
     it: every element invalid (NaN outputs, flags False, counts 0, start `COLD`). Nothing is solved
     (the shapes come from tracing one solve): a block of a grid written in blocks can lie wholly
     outside the valid joints while the grid does not."""
-    batch_shape = tuple(np.broadcast_shapes(joint_batch_shape(joints), load_batch_shape(loads)))
+    batch_shape = batch_shape_of(joints, loads)
     one = take_elements((flatten_joints(joints, batch_shape), flatten_loads(loads, batch_shape)), np.zeros(1, int))
     shapes = eqx.filter_eval_shape(_solve_batch, robot, *one, solver.for_cold_search(), samples)
     total = math.prod(batch_shape)
