@@ -6,6 +6,7 @@ from . import datasets as datasets
 from ._batch._grid import sweep_grid as sweep_grid
 from ._batch._grid_files import open_sweep as open_sweep
 from ._batch._multiplicity import Equilibria as Equilibria
+from ._batch._multiplicity import StableCounts as StableCounts
 from ._batch._multiplicity import count_stable_equilibria as count_stable_equilibria
 from ._batch._multiplicity import equilibria as equilibria
 from ._batch._multiplicity import snap_risk_map as snap_risk_map

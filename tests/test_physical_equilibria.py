@@ -172,10 +172,16 @@ def test_snap_risk_map_counts_two_stable_shapes_only_inside_the_fold_band(tmp_pa
     assert figure.stat().st_size > 10_000
     with xr.open_dataset(data) as opened:
         np.testing.assert_array_equal(opened["num_stable"].values, expected)
-    # joints that break the nesting rules are marked -1, not solved
-    bad = ctr.count_stable_equilibria(robot, ctr.Joints(jnp.asarray([[0.0, -0.01]]), jnp.zeros((1, 2))),
-                                      num_starts=16, solver=settings)
-    np.testing.assert_array_equal(bad, [-1])
+    # joints that break the nesting rules are marked not valid, not solved (-1 in the map)
+    # (the map's points after one such: the same chunk of 6 solved, the same compiled program)
+    rotation = np.deg2rad(np.stack([np.zeros(7), np.r_[0.0, SNAP_RISK_ROTATIONS]], -1))
+    translation = np.zeros((7, 2))
+    translation[0, 1] = -0.01  # the inner tube behind the outer one
+    counts = ctr.count_stable_equilibria(robot, ctr.Joints(jnp.asarray(translation), jnp.asarray(rotation)),
+                                         num_starts=16, solver=settings)
+    assert isinstance(counts, ctr.StableCounts) and counts.num_starts == 16
+    np.testing.assert_array_equal(counts.valid, [False] + [True] * 6)
+    np.testing.assert_array_equal(counts.num_stable, [0, *expected])
 
 
 def element(tree, k):

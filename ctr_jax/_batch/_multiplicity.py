@@ -139,6 +139,18 @@ def equilibria(
                       num_stable=int(np.sum(chosen.stable)), num_starts=num_starts)
 
 
+class StableCounts(eqx.Module):
+    """Result of `count_stable_equilibria`, per configuration of the batch (arrays of its shape):
+    `num_stable` (int), the number of distinct stable equilibria found (1: one stable shape; 2 or
+    more: the robot can snap between shapes there; 0: none found or not valid), and `valid` (bool),
+    False where the joints break the nesting rules (nothing solved there); `num_starts` per
+    configuration."""
+
+    num_stable: np.ndarray
+    valid: np.ndarray
+    num_starts: int = eqx.field(static=True)
+
+
 def count_stable_equilibria(
     robot: Robot,
     joints: Joints,
@@ -150,14 +162,14 @@ def count_stable_equilibria(
     distinct: float = 1e-6,
     chunk_size: int = 16,
     progress: bool = False,
-) -> np.ndarray:
+) -> StableCounts:
     """Number of distinct stable equilibria found (see `equilibria`) at every configuration of a batch
     of joints (arrays (..., N)), the same loads for all: the snap-risk map of a design (1: one stable
     shape; 2 or more: the robot can snap between shapes there; 0: none found).
 
     Configurations are solved `chunk_size` at a time, each from `num_starts` starts (one compiled
     call per chunk: `chunk_size * num_starts` solves side by side). Configurations whose joints break
-    the nesting rules are not solved and get -1. **Returns:** an int array of the batch shape.
+    the nesting rules are not solved (`valid` False, `num_stable` 0). **Returns:** `StableCounts`.
     """
     loads = Loads() if loads is None else loads
     if not isinstance(chunk_size, int) or chunk_size < 1:
@@ -174,7 +186,7 @@ def count_stable_equilibria(
     flat = Joints(translation.reshape(-1, n), rotation.reshape(-1, n))
     check_shapes(robot, Joints(flat.translation[0], flat.rotation[0]), loads)
     valid = np.asarray(jax.vmap(lambda j: jnp.all(configuration_flags(robot, j, loads)))(flat))
-    counts = np.full(valid.shape, -1, int)
+    counts = np.zeros(valid.shape, int)
     todo = np.flatnonzero(valid)
     key = jax.random.PRNGKey(seed)
     chunk_size = max(1, min(chunk_size, int(todo.size)))
@@ -188,7 +200,7 @@ def count_stable_equilibria(
             for row, k in enumerate(index):
                 counts[k] = len(_distinct(keys[row], converged[row] & stable[row], distinct))
             bar.advance(task, index.size)
-    return counts.reshape(batch)
+    return StableCounts(num_stable=counts.reshape(batch), valid=valid.reshape(batch), num_starts=num_starts)
 
 
 def snap_risk_map(
@@ -212,8 +224,9 @@ def snap_risk_map(
                          "the loads are the same at every point")
     loads = Loads() if loads is None else loads
     dims, coords, fields = grid_fields(robot, axes, joints, loads)
-    counts = count_stable_equilibria(robot, Joints(jnp.asarray(fields["translation"]),
-                                                   jnp.asarray(fields["rotation"])), loads, **options)
+    found = count_stable_equilibria(robot, Joints(jnp.asarray(fields["translation"]),
+                                                  jnp.asarray(fields["rotation"])), loads, **options)
+    counts = np.where(found.valid, found.num_stable, -1)
     attrs = {"long_name": "number of distinct stable equilibria found", "description":
              "1: one stable shape; >= 2: the robot can snap between shapes; 0: none found; -1: joints not valid"}
     return xr.Dataset({"num_stable": (dims, counts, attrs),

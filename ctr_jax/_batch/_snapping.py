@@ -103,17 +103,18 @@ def trace_path(
     snaps: list[Snap] = []
     came_from: list[int] = []  # the converged sample before each snap
     for j in range(1, ok.size):
-        i, k, step = ok[j - 1], ok[j], steps[j - 1]
+        i, k, step = int(ok[j - 1]), int(ok[j]), steps[j - 1]
         # a jump of the tip, or the continuation's root was unstable and the descent left the branch
         jumped = step > jump_factor * max(typical, 1e-12) or (stabilised[k] and step > 2 * typical)
         lost = margin[i] > 0 and margin[k] <= 0
         if not (jumped or (lost and step > 2 * typical)):
             continue
-        # the fold: where the margin of the tracked branch reaches zero, interpolated on that branch
-        before = ok[max(j - 2, 0)]
+        # the fold: where the margin of the tracked branch reaches zero, extrapolated on that branch, and
+        # before the next sample (the first one off the branch, or whose solve failed)
+        before = int(ok[max(j - 2, 0)])
         m0, m1 = margin[before], margin[i]
         p0, p1 = parameter[before], parameter[i]
-        fold = p1 if m1 == m0 else float(np.clip(p0 - m0 * (p1 - p0) / (m1 - m0), p1, parameter[k]))
+        fold = p1 if m1 == m0 else float(np.clip(p0 - m0 * (p1 - p0) / (m1 - m0), p1, parameter[i + 1]))
         if snaps and snaps[-1].index == i:  # one snap spread over two samples
             snaps[-1] = Snap(index=snaps[-1].index, parameter=snaps[-1].parameter, jump=tip[k] - tip[came_from[-1]])
             continue
