@@ -10,7 +10,8 @@ import pytest
 
 import ctr_jax as ctr
 from ctr_jax._inverse._joint_limits import feasible_joints
-from helpers import as_joints, random_feasible, reference_robot, three_tube_robot
+from helpers import as_joints, random_feasible, reference_robot, three_tube_robot, tube_specs
+from scipy_reference import solve_equilibrium
 
 SOLVER = ctr.ShootingSolver(num_steps=32)
 TOLERANCE = 1e-6  # m: the IK's default position tolerance
@@ -103,16 +104,43 @@ def test_hidden_truth_targets_and_unreachable_ones(paper):
     assert np.all(np.asarray(ik.converged)[reachable]) and np.all(np.asarray(ik.stable)[reachable])
     assert np.all(np.asarray(ik.position_error)[reachable] <= TOLERANCE)
     assert np.all(np.isnan(np.asarray(ik.orientation_error)))
-    # an independent solve at the returned joints puts the tip on the target, stably
-    check = ctr.sweep(robot, ik.joints, solver=SOLVER, progress=False).equilibrium
-    np.testing.assert_allclose(np.asarray(check.tip_position)[reachable], targets[reachable], atol=2 * TOLERANCE)
-    assert np.all(np.asarray(check.stable)[reachable])
+    # the independent SciPy solver (adaptive integration, its own root finder) at the returned joints puts
+    # the tip on the target: to the IK's tolerance plus the 32-step integration's error (measured <= 1e-7 m)
+    specs = tube_specs(robot)
+    for k in range(COUNT - 2):
+        independent = solve_equilibrium(specs, np.asarray(ik.joints.translation[k]), np.asarray(ik.joints.rotation[k]),
+                                        guess=np.asarray(ik.equilibrium.shooting_unknowns[k]))
+        assert independent.success, k
+        np.testing.assert_allclose(independent.tip_position, targets[k], rtol=0, atol=TOLERANCE + 2e-7)
+    assert np.all(np.asarray(ik.stable)[reachable])
     # unreachable: flagged, with the closest point found and its true distance
     assert not np.any(np.asarray(ik.converged)[COUNT - 2:])
     error = np.asarray(ik.position_error)[COUNT - 2:]
-    assert error[0] > 0.9 and error[1] > 0.1
     tips = np.asarray(ik.equilibrium.tip_position)[COUNT - 2:]
     np.testing.assert_allclose(np.linalg.norm(tips - far, axis=-1), error, rtol=1e-9)
+    # and the closest one: no stable shape of a dense sweep of the joint space comes closer, and the IK's
+    # point is within the sweep's resolution (the largest tip step between neighbouring grid points) of it
+    grid = workspace_grid(robot)
+    distance = np.linalg.norm(grid[..., None, :] - far, axis=-1)  # (..., 2 targets)
+    closest = np.nanmin(distance.reshape(-1, 2), axis=0)
+    resolution = np.nanmax(np.concatenate([np.linalg.norm(np.diff(grid, axis=a), axis=-1).ravel()
+                                           for a in range(grid.ndim - 1)]))
+    assert np.all(error <= closest + 1e-6), (error, closest)
+    assert np.all(error >= closest - resolution), (error, closest, resolution)
+
+
+def workspace_grid(robot, size=24):
+    """Tip positions (m) of stable equilibria over a grid of the joint space: both translations on 5
+    levels (nesting kept), both rotations on `size` levels; NaN where the root found is not stable."""
+    levels = np.linspace(-0.08, 0.0, 5)
+    angles = np.linspace(0.0, 2 * np.pi, size, endpoint=False)
+    b0, b1, a0, a1 = np.meshgrid(levels, levels, angles, angles, indexing="ij")
+    translation = np.stack([b0, np.maximum(b1, b0)], -1)  # the inner tube never behind the outer one
+    # the searches' roots, tested (stability="check"): a stable shape for every stable root
+    result = ctr.sweep(robot, ctr.Joints(jnp.asarray(translation), jnp.asarray(np.stack([a0, a1], -1))),
+                       solver=dataclasses.replace(SOLVER, stability="check"), progress=False, samples="tip",
+                       chunk_size=256)
+    return np.where(np.asarray(result.stable)[..., None], np.asarray(result.equilibrium.tip_position), np.nan)
 
 
 def test_joint_limits_hold_and_exclude_targets(paper):
