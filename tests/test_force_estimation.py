@@ -7,11 +7,13 @@ import numpy as np
 import pytest
 
 import ctr_jax as ctr
-from helpers import REFERENCE_EI, REFERENCE_GJ, REFERENCE_LENGTH, reference_robot, three_tube_robot
+from helpers import REFERENCE_EI, REFERENCE_GJ, REFERENCE_LENGTH, reference_robot, three_tube_robot, tube_specs
+from scipy_reference import solve_equilibrium
 
 SOLVER = ctr.ShootingSolver(num_steps=32)
 NOISE = 5e-5  # m: 0.05 mm per coordinate
 CHI2_3_99 = 11.345  # 99% quantile of chi-squared with 3 degrees of freedom
+EXACT_FORCE_ATOL = 2e-5  # N: the 32-step model against the SciPy truth (measured 1e-5 N)
 
 
 def random_forces(rng, count, largest):
@@ -21,9 +23,16 @@ def random_forces(rng, count, largest):
 
 
 def true_tips(robot, joints, forces):
+    """Tip positions (m) and frames of `robot` under `forces`, by the independent SciPy solver (adaptive
+    integration; started from the library's stable root, so that it is that equilibrium)."""
     eq = ctr.sweep(robot, joints, ctr.Loads(tip_force=jnp.asarray(forces)), solver=SOLVER, progress=False).equilibrium
     assert np.all(np.asarray(eq.stable))
-    return np.asarray(eq.tip_position), np.asarray(eq.tip_rotation)
+    specs = tube_specs(robot)
+    solved = [solve_equilibrium(specs, np.asarray(joints.translation[k]), np.asarray(joints.rotation[k]),
+                                tip_force=forces[k], guess=np.asarray(eq.shooting_unknowns[k]))
+              for k in range(len(forces))]
+    assert all(r.success for r in solved)
+    return np.stack([r.tip_position for r in solved]), np.stack([r.tip_rotation for r in solved])
 
 
 def test_hidden_forces_are_recovered_and_the_covariance_is_calibrated():
@@ -40,7 +49,8 @@ def test_hidden_forces_are_recovered_and_the_covariance_is_calibrated():
     exact = ctr.estimate_tip_force(robot, joints, tips, position_std=NOISE, solver=SOLVER, chunk_size=8)
     assert exact.force.shape == (count, 3) and exact.covariance.shape == (count, 3, 3)
     assert np.all(np.asarray(exact.converged)) and np.all(np.asarray(exact.observable))
-    np.testing.assert_allclose(exact.force, forces, atol=1e-6)  # noise-free: the truth, N
+    # noise-free: the truth (N), to the 32-step model's error against the adaptive SciPy solution
+    np.testing.assert_allclose(exact.force, forces, atol=EXACT_FORCE_ATOL)
     np.testing.assert_array_equal(exact.moment, 0.0)
     assert np.all(np.asarray(exact.chi_squared) < 1e-6) and np.all(np.asarray(exact.degrees_of_freedom) == 0)
 
@@ -158,3 +168,35 @@ def test_estimation_rejects_bad_input():
         ctr.estimate_tip_force(robot, joints, tip, prior=(np.zeros(2), np.eye(2)))
     with pytest.raises(ValueError, match="prior: the covariance must be symmetric positive definite"):
         ctr.estimate_tip_force(robot, joints, tip, prior=(np.zeros(3), -np.eye(3)))
+
+
+def test_pose_measured_force_only_fit_flags_a_stiffness_mismatch():
+    """Pose measured (position and frame: 6 components), force estimated (3): 3 degrees of freedom left, so
+    that chi-squared tests the model. With the true model chi-squared follows chi^2(3); with the bending
+    stiffness 5% off (both tubes: the unloaded shape is the same, the response to the force is not) it
+    flags the misfit."""
+    from scipy.spatial.transform import Rotation
+
+    robot = reference_robot()
+    rng = np.random.default_rng(5)
+    count = 8
+    joints = ctr.Joints(jnp.zeros((count, 2)), jnp.asarray(rng.uniform(-1.0, 1.0, (count, 2))))
+    forces = random_forces(rng, count, 1.0)
+    tips, frames = true_tips(robot, joints, forces)
+    rotation_std = 1e-3  # rad
+    noisy_tips = tips + rng.normal(scale=NOISE, size=tips.shape)
+    noisy_frames = np.einsum("kij,kjl->kil", frames, Rotation.from_rotvec(
+        rng.normal(scale=rotation_std, size=(count, 3))).as_matrix())
+    stiffer = ctr.Robot(tuple(ctr.Tube(length=t.length, curved_length=t.curved_length, curvature=t.curvature,
+                                       bending_stiffness=1.05 * t.bending_stiffness,
+                                       torsional_stiffness=t.torsional_stiffness) for t in robot.tubes))
+    right, wrong = (ctr.estimate_tip_force(model, joints, noisy_tips, measured_tip_rotation=noisy_frames,
+                                           position_std=NOISE, rotation_std=rotation_std, estimate_moment=False,
+                                           solver=SOLVER, chunk_size=count) for model in (robot, stiffer))
+    for fit in (right, wrong):
+        assert np.all(np.asarray(fit.converged)) and np.all(np.asarray(fit.degrees_of_freedom) == 3)
+    # the true model: chi^2(3), mean 3 (the mean of 8 has standard deviation 0.87)
+    assert np.mean(np.asarray(right.chi_squared)) < 3 + 4 * 0.87, right.chi_squared
+    assert np.mean(np.asarray(right.chi_squared) < CHI2_3_99) >= 0.75, right.chi_squared
+    # the 5% stiffer model: rejected at the 1% level for most configurations
+    assert np.mean(np.asarray(wrong.chi_squared) > CHI2_3_99) >= 0.75, wrong.chi_squared
