@@ -377,3 +377,42 @@ def test_the_covariance_matches_the_scatter_of_fits_to_data_the_model_did_not_ge
     assert stats.chi2.ppf(0.001, 2 * draws) < total < stats.chi2.ppf(0.999, 2 * draws), mahalanobis
     # the mean of 12 standardised errors has standard deviation 1/sqrt(12): no bias beyond 4 of those
     assert np.all(np.abs(np.mean(errors, axis=0)) < 4 / np.sqrt(draws)), np.mean(errors, axis=0)
+
+
+def test_torsion_ratio_and_tip_offset_from_independent_data_and_held_out_prediction():
+    """Data the library did not make: the SciPy solver's tips of a Table 1 robot whose tubes are torsionally
+    softer than nominal (GJ/EI 0.8 of it) with a tracker 5 mm beyond the tip, at 24 random rotations, plus
+    0.1 mm noise. Curvatures, the shared torsion ratio and the tool offset, fitted from nominal: every one
+    within 4 of its reported standard errors of the truth, and 20 held-out configurations predicted to
+    better than the noise."""
+    from scipy_reference import solve_equilibrium
+
+    nominal = reference_robot()
+    truth = ctr.Robot(tuple(ctr.Tube(length=t.length, curved_length=t.curved_length, curvature=t.curvature,
+                                     bending_stiffness=t.bending_stiffness,
+                                     torsional_stiffness=0.8 * t.torsional_stiffness) for t in nominal.tubes))
+    offset = np.array([0.002, -0.001, 0.005])  # m, in the tip frame
+    rng = np.random.default_rng(12)
+    m, held, noise = 24, 20, 1e-4
+    outer = rng.uniform(-np.pi, np.pi, m + held)
+    rotation = np.stack([outer, outer + rng.uniform(-np.pi / 2, np.pi / 2, m + held)], 1)
+    solved = [solve_equilibrium(tube_specs(truth), (0.0, 0.0), r) for r in rotation]
+    tips = np.stack([r.tip_position + r.tip_rotation @ offset for r in solved])
+    joints = ctr.Joints(jnp.zeros((m + held, 2)), jnp.asarray(rotation))
+    train = ctr.Joints(joints.translation[:m], joints.rotation[:m])
+    measured = tips[:m] + rng.normal(0.0, noise, (m, 3))
+    cal = calibrate(nominal, train, jnp.asarray(measured), fit=("curvature", "torsion_ratio[0,1]", "tip_offset"),
+                    solver=SEARCH_ONLY)
+    assert bool(cal.converged) and bool(np.all(cal.used))
+    truths = {"curvature": np.array([float(t.curvature) for t in truth.tubes]),
+              "torsion_ratio": np.array([float(t.torsional_stiffness / t.bending_stiffness) for t in truth.tubes]),
+              "tip_offset": offset}
+    for name, value in truths.items():
+        fitted, sigma = (np.asarray(d[name]) for d in (cal.parameters, cal.standard_errors))
+        if name == "tip_offset":
+            fitted, sigma = fitted[1], sigma[1]  # the innermost tube's row
+        assert np.all(sigma > 0), (name, sigma)
+        assert np.all(np.abs(fitted - value) < 4 * sigma), (name, fitted, value, sigma)
+    predicted = predict_tip_positions(cal, ctr.Joints(joints.translation[m:], joints.rotation[m:]), solver=SEARCH_ONLY)
+    rms = np.sqrt(np.mean(np.sum((np.asarray(predicted) - tips[m:]) ** 2, axis=-1)))
+    assert rms < noise, rms
