@@ -399,6 +399,20 @@ def test_solver_settings_are_checked_when_made(settings, name):
         ctr.ShootingSolver(**settings)
 
 
+def test_solver_settings_from_numpy_scalars_are_the_python_ones():
+    """Settings read from NumPy arrays (np.int64, np.float64) give the same solver, hence the same compiled
+    programs, with no warning about arrays set as static."""
+    from_numpy = ctr.ShootingSolver(num_steps=np.int64(16), rtol=np.float64(1e-8), atol=np.float64(1e-8),
+                                    max_steps=np.int32(12), max_step=np.float64(0.5), load_steps=np.int64(2),
+                                    descent_nodes=np.int64(9))
+    plain = ctr.ShootingSolver(num_steps=16, rtol=1e-8, atol=1e-8, max_steps=12, max_step=0.5, load_steps=2,
+                               descent_nodes=9)
+    assert from_numpy == plain and hash(from_numpy) == hash(plain)
+    assert type(from_numpy.num_steps) is int and type(from_numpy.rtol) is float
+    with pytest.raises(ValueError, match=field("ShootingSolver.num_steps")):
+        ctr.ShootingSolver(num_steps=np.float64(16.0))
+
+
 def test_solver_integrator_must_be_an_explicit_runge_kutta_method():
     import diffrax
 

@@ -23,6 +23,7 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optimistix as optx
 
 from .._configuration import (
@@ -73,6 +74,12 @@ _MODE_STEPS = (0.1, 0.3)
 _NEARBY_MAX_STEPS = 16
 # how an unstable root is replaced, in this order (`_descend_to_stable`)
 STABILISING_STAGES = ("nearby", "descent")
+
+
+def _plain(value):
+    """A NumPy scalar (e.g. an int from a NumPy grid) as the Python number it holds: the static fields
+    must be hashable Python values."""
+    return value.item() if isinstance(value, np.generic) else value
 
 
 def _is_int(value) -> bool:
@@ -126,17 +133,17 @@ class ShootingSolver(eqx.Module):
       does.
     """
 
-    num_steps: int = eqx.field(static=True, default=32)
+    num_steps: int = eqx.field(static=True, default=32, converter=_plain)
     integrator: diffrax.AbstractERK = RK4()
-    rtol: float | None = eqx.field(static=True, default=None)
-    atol: float | None = eqx.field(static=True, default=None)
-    max_steps: int = eqx.field(static=True, default=30)
-    max_step: float = eqx.field(static=True, default=1.0)
-    load_steps: int = eqx.field(static=True, default=1)
+    rtol: float | None = eqx.field(static=True, default=None, converter=_plain)
+    atol: float | None = eqx.field(static=True, default=None, converter=_plain)
+    max_steps: int = eqx.field(static=True, default=30, converter=_plain)
+    max_step: float = eqx.field(static=True, default=1.0, converter=_plain)
+    load_steps: int = eqx.field(static=True, default=1, converter=_plain)
     method: Literal["newton", "broyden"] = eqx.field(static=True, default="newton")
     cold_method: Literal["newton", "broyden"] = eqx.field(static=True, default="broyden")
     stability: Literal["ensure", "check", "off"] = eqx.field(static=True, default="ensure")
-    descent_nodes: int = eqx.field(static=True, default=17)
+    descent_nodes: int = eqx.field(static=True, default=17, converter=_plain)
 
     def __check_init__(self):
         if self.method not in ("newton", "broyden"):
