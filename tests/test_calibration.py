@@ -5,6 +5,7 @@ from the model by tests/data/comet_synthetic/make_synthetic.py (truth in truth.j
 three-tube robot under gravity, a known registration, 0.1 mm noise per configuration.
 """
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -24,8 +25,9 @@ TRUTH = json.loads((DATA / "truth.json").read_text())
 THREE_TUBES = "3Tube_rotation/2000-01-01_00-00-00"
 TWO_TUBES = "2Tube_rotation/2000-01-02_00-00-00"
 # the fits here test recovery and bookkeeping at stable configurations: the search and the stability
-# test only (no energy descent compiled into every fit: a third of the compile time); calibration
-# with the default stability="ensure" runs in tests/test_readme.py
+# test only (no stabilising stages compiled); the default stability="ensure" is tested by
+# test_a_starting_equilibrium_that_is_unstable_is_fitted_on_its_stable_shape and, on the recordings, by
+# the calibration guide's example (tests/test_docs_examples.py)
 SEARCH_ONLY = ctr.ShootingSolver(num_steps=16, stability="check")
 
 
@@ -416,3 +418,44 @@ def test_torsion_ratio_and_tip_offset_from_independent_data_and_held_out_predict
     predicted = predict_tip_positions(cal, ctr.Joints(joints.translation[m:], joints.rotation[m:]), solver=SEARCH_ONLY)
     rms = np.sqrt(np.mean(np.sum((np.asarray(predicted) - tips[m:]) ** 2, axis=-1)))
     assert rms < noise, rms
+
+
+def test_a_starting_equilibrium_that_is_unstable_is_fitted_on_its_stable_shape():
+    """The default stability="ensure": at the half turn (0 / 180 deg) under a 0.05 N tip force across
+    it, the search from the default guess reaches no stable root (it stalls by the unstable straight
+    saddle, tip 3 mm off the axis against the force); calibrate replaces that starting equilibrium by
+    the stable one (bent with the force) and fits every measurement on its stable branch. Data: the
+    SciPy solver's tips of a Table 1 robot whose inner tube is 3% more curved (the half turn continued
+    there from 150 deg, along the shape bent with the force)."""
+    from scipy_reference import solve_equilibrium
+
+    nominal = reference_robot()
+    inner = nominal.tubes[1]
+    true_curvature = 1.03 * float(inner.curvature)
+    truth = ctr.Robot((nominal.tubes[0], ctr.Tube(
+        length=inner.length, curved_length=inner.length, curvature=true_curvature,
+        bending_stiffness=inner.bending_stiffness, torsional_stiffness=inner.torsional_stiffness)))
+    rotation = np.deg2rad([(-30.0, 30.0), (0.0, 90.0), (0.0, 180.0), (40.0, -60.0), (10.0, 120.0)])
+    half = 2
+    joints = ctr.Joints(jnp.zeros((5, 2)), jnp.asarray(rotation))
+    force = np.array([0.05, 0.0, 0.0])
+    loads = ctr.Loads(tip_force=jnp.asarray(force))
+    solver = ctr.ShootingSolver(num_steps=16)
+    at_half = ctr.Joints(jnp.zeros(2), jnp.asarray(rotation[half]))
+    start = ctr.solve(nominal, at_half, loads, solver=dataclasses.replace(solver, stability="check"))
+    assert not bool(start.stable) and float(start.tip_position[0]) < 0  # the test needs an unstable start
+    specs = tube_specs(truth)
+    tips = [solve_equilibrium(specs, (0.0, 0.0), r, tip_force=force).tip_position for r in rotation]
+    guess = None  # the half turn continued from 150 deg, where the shape is bent with the force
+    for inner_deg in (150.0, 165.0):
+        guess = solve_equilibrium(specs, (0.0, 0.0), np.deg2rad([0.0, inner_deg]), tip_force=force,
+                                  guess=guess).base_unknowns
+    tips[half] = solve_equilibrium(specs, (0.0, 0.0), rotation[half], tip_force=force, guess=guess).tip_position
+    tips = np.stack(tips)
+    assert tips[half, 0] > 5e-3
+
+    cal = calibrate(nominal, joints, jnp.asarray(tips), loads, fit=("curvature[1]",), solver=solver)
+    assert bool(cal.converged) and bool(np.all(cal.used))
+    np.testing.assert_allclose(float(cal.parameters["curvature"][1]), true_curvature, rtol=1e-5)
+    assert float(cal.max_error) < 1e-6  # 16 RK4 steps against the adaptive SciPy solution
+    assert float(cal.predictions[half, 0]) > 5e-3
