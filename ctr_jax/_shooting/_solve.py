@@ -414,8 +414,13 @@ def solve(
         # `samples`, the descent is compiled (and run) only for configurations that need it and starts
         # from the root found, and the small output program is the only one per `samples`
         root = _solve_search(robot, joints, loads, solver, guess)
-        if ensure and not bool(root.stable) and bool(moments_are_zero(loads)):
-            root = _solve_descent(robot, joints, loads, solver, root)
+        if ensure and bool(moments_are_zero(loads)):
+            # one program per stage, each compiled (and run) only where it is needed: the searches
+            # around a converged unstable root, then the energy descent where they found no stable root
+            if bool(root.converged) and not bool(root.stable):
+                root = _solve_stabilising_stage(robot, joints, loads, solver, root, ("nearby",))
+            if not bool(root.stable):
+                root = _solve_stabilising_stage(robot, joints, loads, solver, root, ("descent",))
         limit = None if solver.stability != "off" else jnp.asarray(boundary_residual_limit(solver, root.unknowns.dtype))
         eq = _solve_outputs(robot, joints, loads, root, samples, solver.num_steps, solver.integrator, limit)
         if throw:
@@ -464,10 +469,11 @@ def _solve_search(robot, joints, loads, solver, guess) -> _Root:
 
 
 @eqx.filter_jit
-def _solve_descent(robot, joints, loads, solver, root: _Root) -> _Root:
-    """The stabilisation of an eager `solve` from the root its search found."""
+def _solve_stabilising_stage(robot, joints, loads, solver, root: _Root, stages) -> _Root:
+    """A stage of the stabilisation of an eager `solve` (`stages`: a subset of `STABILISING_STAGES`)
+    from the root found before."""
     problem = jax.lax.stop_gradient(shooting_problem(robot, joints, loads, solver.num_steps))
-    return _descend_to_stable(robot, joints, loads, problem, solver, root)
+    return _descend_to_stable(robot, joints, loads, problem, solver, root, stages)
 
 
 @eqx.filter_jit
