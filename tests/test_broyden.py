@@ -111,7 +111,9 @@ def test_broyden_and_newton_end_on_the_same_stable_equilibrium_with_stability_en
         assert bool(broyden.stable) and bool(newton.stable), i
         distance = float(np.linalg.norm(np.asarray(broyden.tip_position - newton.tip_position)))
         assert distance <= 1e-9, (i, distance)
-    assert both >= 15, both  # 16 measured
+    # a regression pin, not a derived value: all 16 converged with both methods when measured; one
+    # failure is allowed for, more is a change of the searches on this batch to explain
+    assert both >= 15, both
 
 
 def test_a_search_from_the_default_guess_does_not_depend_on_the_method():

@@ -2,7 +2,10 @@
 
 The data under tests/data/comet_synthetic are synthetic recordings in the lab's CSV format, generated
 from the model by tests/data/comet_synthetic/make_synthetic.py (truth in truth.json): a nylon
-three-tube robot under gravity, a known registration, 0.1 mm noise per configuration.
+three-tube robot under gravity, a known registration, 0.1 mm noise per configuration. They test the
+loader and the bookkeeping of a fit (registration, sessions, gravity, left-out measurements) on data of
+the lab's format; the fits against data the library did not make (the SciPy solver's) are the tests
+of the last part of this file.
 """
 
 import dataclasses

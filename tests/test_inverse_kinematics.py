@@ -319,6 +319,8 @@ def test_ik_under_a_tip_force_on_a_three_tube_robot():
     # from the guess the two iterations agree until the tip is within tolerance, where "none" stops and
     # "start" goes on towards the guess and answers with the nearest point within tolerance: never farther
     from_guess = (np.asarray(near.attempt) == 0) & (np.asarray(plain.attempt) == 0)
+    # a precondition: the comparison needs most of the 16 to be solved from the guess in both modes (12 is
+    # a floor; the distances below are the test)
     assert np.count_nonzero(from_guess) >= 12, (near.attempt, plain.attempt)
     assert np.all(near_distance[from_guess] <= plain_distance[from_guess] + 1e-12), (near_distance, plain_distance)
     assert np.sum(near_distance[from_guess]) < np.sum(plain_distance[from_guess]) - 1e-3
@@ -333,6 +335,8 @@ def test_ik_under_a_tip_force_on_a_three_tube_robot():
         return np.linalg.norm(v - np.linalg.pinv(jac) @ (jac @ v))
 
     near_null, plain_null = (np.array([null_part(r, i) for i in np.flatnonzero(from_guess)]) for r in (near, plain))
+    # a regression pin (4 of "start"'s against none of "none"'s when measured): at least 3 more nearest
+    # solutions than "none" finds by chance; fewer means "start" stopped reaching the nearest point
     assert np.count_nonzero(near_null < 1e-4) >= 3 + np.count_nonzero(plain_null < 1e-4), (near_null, plain_null)
     # the load matters: the same joints without the force put the tip elsewhere (mm, not um)
     unloaded = ctr.sweep(robot, ik.joints, solver=SOLVER_16, progress=False).equilibrium

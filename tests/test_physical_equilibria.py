@@ -213,7 +213,9 @@ def test_soft_robot_sweep_finds_unstable_roots_and_ends_on_stable_equilibria():
         return hessian_min_eigenvalue(robot, joints_of(k), ctr.Loads(), element(sweep.equilibrium, k))
 
     unstable_roots = np.flatnonzero(np.asarray(plain.converged) & ~np.asarray(plain.stable))
-    assert unstable_roots.size >= 3  # unstable roots are found
+    # preconditions, not results: the checks below need unstable roots and stabilised elements in this
+    # sample (3 is a floor; the Hessian checks, not these counts, are the test)
+    assert unstable_roots.size >= 3
     # every root of the search called unstable has a negative Hessian eigenvalue, every one called stable none
     assert all((lowest_eigenvalue(plain, k) > 0) == bool(plain.stable[k]) for k in np.flatnonzero(plain.converged))
     result = ctr.sweep(robot, joints, solver=settings, progress=False, samples="backbone")

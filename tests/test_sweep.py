@@ -333,7 +333,9 @@ def test_refilling_slots_change_nothing_but_speed():
                            retry_with_load_steps=0, retry_from_zero_guess=False, progress=False)
         steps = np.asarray(whole.equilibrium.num_newton_steps)
         assert bool(np.all(whole.valid)) and bool(np.mean(whole.converged) > 0.8)
-        assert np.sum(steps > 2) >= 12  # many slots continue over calls
+        # a precondition (with 2 iterations per call, a slot of more than 2 continued over calls): the
+        # comparison below says something only if many did; 12 of 24 is a floor, not a measured value
+        assert np.sum(steps > 2) >= 12
         np.testing.assert_array_equal(pieces.converged, whole.converged)
         ok = np.asarray(whole.converged)
         np.testing.assert_array_equal(pieces.equilibrium.num_newton_steps[ok], steps[ok])
