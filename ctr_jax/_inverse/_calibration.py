@@ -26,7 +26,6 @@ pass those between modules.
 
 from __future__ import annotations
 
-import dataclasses
 import re
 from collections.abc import Sequence
 from functools import partial
@@ -46,7 +45,6 @@ from .._robot import Robot
 from .._rod._problem import shooting_problem, tip_pose_derivatives
 from .._rotation import rotation_from_vector
 from .._shooting._solve import ShootingSolver, search_from_guess
-from .._validation import is_concrete
 
 #: Robot parameters `calibrate` can fit, per tube (`"name"`: every tube, `"name[i]"`: tube i only,
 #: `"name[i,j]"`: one parameter shared by tubes i and j).
@@ -284,9 +282,6 @@ class _Problem(eqx.Module):
     excluded: tuple[Array, ...]  # per group (M_g,) bool: measurements left out (solved in-plane, NaN out)
     tip_offset: Array  # (N, 3) m: starting tool offsets, to which the fitted ones are added
     tip_mass: Array  # () kg: starting tip mass, to which the fitted change is added
-    # with stability "ensure": False where an unstable root is a failure instead of being replaced by a
-    # stable equilibrium (inside the fit, whose solves start on the stable starting equilibria)
-    stabilise: bool = eqx.field(static=True, default=True)
 
 
 def _with_starts(problem: _Problem, guesses, excluded) -> _Problem:
@@ -362,9 +357,8 @@ def _tip_positions_impl(z, problem: _Problem):
         robot, joints, loads, guess, excluded, tool = _measurement_inputs(z, problem, group.num_tubes, joints,
                                                                           loads, guess, excluded)
         # checked=True: the joints are valid (or excluded and replaced by valid ones) by construction
-        ensure = problem.solver.stability == "ensure"
         eq = search_from_guess(robot, joints, loads, problem.solver, guess, "tip",
-                               stabilise=ensure and problem.stabilise, checked=True)
+                               stabilise=problem.solver.stability == "ensure", checked=True)
         # a prediction is the robot's shape only if it is stable (with the default "ensure" the
         # solve has descended to a stable equilibrium where it could; what is left is a failure)
         ok = eq.converged & ~excluded & (eq.stable if problem.solver.stability == "ensure" else True)
@@ -373,17 +367,6 @@ def _tip_positions_impl(z, problem: _Problem):
 
     results = _per_measurement(problem, one)
     return jnp.concatenate([tips for tips, _ in results], axis=0), tuple(unknowns for _, unknowns in results)
-
-
-def _stable_tip_positions(z, problem: _Problem):
-    """`_tip_positions_impl` for concrete inputs, its stabilising stages compiled and run only where
-    needed: the solves are searched and tested first, and searched again with stabilisation only if a
-    root is not stable (the results are those of `_tip_positions_impl`)."""
-    ensure = problem.solver.stability == "ensure" and problem.stabilise
-    tips, unknowns = _tip_positions_impl(z, dataclasses.replace(problem, stabilise=False) if ensure else problem)
-    if ensure and not all(bool(jnp.all(jnp.isfinite(u))) for u in unknowns):
-        tips, unknowns = _tip_positions_impl(z, problem)
-    return tips, unknowns
 
 
 @eqx.filter_jit
@@ -502,15 +485,14 @@ def _residual(y, data: _Data):
 
 
 @eqx.filter_jit
-def _fit(problem: _Problem, tips0, unknowns0, measured, sqrt_weights, labels, num_sessions: int,
-         registration: bool, optimizer, max_steps: int):
-    """The least-squares fit from the starting equilibria (`tips0` (M, 3) m, `unknowns0` per group;
-    NaN: the solve failed there, the measurement is left out with weight 0): every solve of the fit
-    starts from its starting equilibrium and is tested, not stabilised."""
+def _fit(problem: _Problem, measured, sqrt_weights, labels, num_sessions: int, registration: bool,
+         optimizer, max_steps: int):
     dtype = measured.dtype
     z0 = jnp.zeros(problem.spec.size, dtype)
-    problem = _with_starts(dataclasses.replace(problem, stabilise=False), unknowns0,
-                           [jnp.any(~jnp.isfinite(u), axis=1) for u in unknowns0])
+    # every solve of the fit starts from the equilibrium at the starting parameters; measurements
+    # whose solve fails there are left out of the fit (weight 0)
+    tips0, unknowns0 = _tip_positions_impl(z0, problem)
+    problem = _with_starts(problem, unknowns0, [jnp.any(~jnp.isfinite(u), axis=1) for u in unknowns0])
     usable = jnp.all(jnp.isfinite(tips0), axis=1)
     sqrt_weights = jnp.where(usable[:, None], sqrt_weights, 0.0)
     if registration:
@@ -667,10 +649,8 @@ def calibrate(
     Each measurement's equilibrium is first solved at the starting parameters (from `guesses`); a
     measurement whose solve fails there is left out (`Calibration.used`). Every later solve starts
     from that starting equilibrium, which keeps each measurement on its branch; a solve that fails at
-    a trial point (or, with `stability="ensure"`, ends on an unstable root there: the branch has lost
-    its stability; or whose joints the trial offsets make invalid, e.g. an inner tube's end behind its
-    outer tube's) gives the measurement a large constant residual, so the step is rejected. (So the
-    stabilising stages of "ensure" run, and are compiled, only for starting equilibria that need them.) Joints or
+    a trial point (or whose joints the trial offsets make invalid, e.g. an inner tube's end behind its
+    outer tube's) gives the measurement a large constant residual, so the step is rejected. Joints or
     loads that `ctr.solve` rejects at the start raise a ValueError naming the measurement.
 
     **Returns:** a `Calibration`.
@@ -683,10 +663,9 @@ def calibrate(
     spec = _parse_fit(fit, robot, gravity is not None)
     _check_configurations(robot, groups)
     problem = _starting(_Problem(robot, groups, gravity, spec, solver, (), (), tip_offset, tip_mass), guesses)
-    tips0, unknowns0 = _stable_tip_positions(jnp.zeros(spec.size, measured.dtype), problem)
     y, result, num_steps, covariance, predictions, rotation, translation, usable = _fit(
-        problem, tips0, unknowns0, measured, jnp.asarray(np.sqrt(weights), measured.dtype), jnp.asarray(labels),
-        num_sessions, bool(registration), optimizer, int(max_steps))
+        problem, measured, jnp.asarray(np.sqrt(weights), measured.dtype), jnp.asarray(labels), num_sessions,
+        bool(registration), optimizer, int(max_steps))
     return _summary(problem, y, result, num_steps, covariance, predictions, measured, labels, num_sessions,
                     bool(registration), rotation, translation, usable)
 
@@ -841,7 +820,7 @@ def predict_tip_positions(
     problem = _starting(_Problem(robot, _groups(robot, joints, loads), None if gravity is None else
                                  jnp.asarray(gravity), spec, solver, (), (), p["tip_offset"],
                                  jnp.asarray(p.get("tip_mass", 0.0), robot.lengths.dtype)), guesses)
-    tips = (_stable_tip_positions if is_concrete(z, problem) else _tip_positions_impl)(z, problem)[0]
+    tips = _tip_positions_impl(z, problem)[0]
     return tips @ calibration.registration_rotation[session].T + calibration.registration_translation[session]
 
 
