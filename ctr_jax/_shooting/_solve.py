@@ -347,10 +347,17 @@ def _descend_to_stable(robot, joints, loads, problem, solver, root: _Root, stage
 
     energy = moments_are_zero(loads)
     if "nearby" in stages:
-        root = once(lambda r: energy & r.converged & jnp.logical_not(r.stable), along_mode)(root)
+        root = once(lambda r: _stage_needed("nearby", r, energy), along_mode)(root)
     if "descent" in stages:
-        root = once(lambda r: energy & jnp.logical_not(r.stable), descent)(root)
+        root = once(lambda r: _stage_needed("descent", r, energy), descent)(root)
     return root
+
+
+def _stage_needed(stage: str, root: _Root, energy) -> jax.Array:
+    """Whether a stabilising stage applies to `root` (`energy`: the loads have a potential): the searches
+    nearby to a converged unstable root, the descent to any root not stable."""
+    needed = energy & jnp.logical_not(root.stable)
+    return needed & root.converged if stage == "nearby" else needed
 
 
 def solve(
@@ -410,17 +417,15 @@ def solve(
         # checked now: the compiled programs carry no run-time checks (no host callbacks, so that JAX's
         # persistent compilation cache can keep them, and they compile faster)
         apply_checks(configuration_checks(robot, joints, loads), joints)
-        # three programs, so that what is compiled is shared: the search (and test) does not depend on
-        # `samples`, the descent is compiled (and run) only for configurations that need it and starts
-        # from the root found, and the small output program is the only one per `samples`
+        # separate programs, so that what is compiled is shared: the search (and test) does not depend on
+        # `samples`, each stabilising stage is compiled (and run) only for configurations that need it and
+        # starts from the root found, and the small output program is the only one per `samples`
         root = _solve_search(robot, joints, loads, solver, guess)
-        if ensure and bool(moments_are_zero(loads)):
-            # one program per stage, each compiled (and run) only where it is needed: the searches
-            # around a converged unstable root, then the energy descent where they found no stable root
-            if bool(root.converged) and not bool(root.stable):
-                root = _solve_stabilising_stage(robot, joints, loads, solver, root, ("nearby",))
-            if not bool(root.stable):
-                root = _solve_stabilising_stage(robot, joints, loads, solver, root, ("descent",))
+        if ensure:  # one program per stage, each compiled (and run) only where it is needed
+            energy = moments_are_zero(loads)
+            for stage in STABILISING_STAGES:
+                if bool(_stage_needed(stage, root, energy)):
+                    root = _solve_stabilising_stage(robot, joints, loads, solver, root, stage)
         limit = None if solver.stability != "off" else jnp.asarray(boundary_residual_limit(solver, root.unknowns.dtype))
         eq = _solve_outputs(robot, joints, loads, root, samples, solver.num_steps, solver.integrator, limit)
         if throw:
@@ -469,11 +474,11 @@ def _solve_search(robot, joints, loads, solver, guess) -> _Root:
 
 
 @eqx.filter_jit
-def _solve_stabilising_stage(robot, joints, loads, solver, root: _Root, stages) -> _Root:
-    """A stage of the stabilisation of an eager `solve` (`stages`: a subset of `STABILISING_STAGES`)
-    from the root found before."""
+def _solve_stabilising_stage(robot, joints, loads, solver, root: _Root, stage) -> _Root:
+    """One stage (of `STABILISING_STAGES`) of the stabilisation of an eager `solve` from the root found
+    before."""
     problem = jax.lax.stop_gradient(shooting_problem(robot, joints, loads, solver.num_steps))
-    return _descend_to_stable(robot, joints, loads, problem, solver, root, stages)
+    return _descend_to_stable(robot, joints, loads, problem, solver, root, (stage,))
 
 
 @eqx.filter_jit
