@@ -188,6 +188,7 @@ def _margin_batch(robot, joints, loads, solver, unknowns, converged):
 def _test_stability(robot, eq, joints, loads, solver, chunk, sharding):
     """`eq` (found with the stability test off) with every root's stability verdict, each root tested
     once (a search in refilling slots that tested inside would test every slot after every call)."""
+    solver = solver.for_search()  # ensure and check settings share the program
     margin = chunked(lambda j, lo, u, c: _margin_batch(robot, j, lo, solver, u, c),
                      (joints, loads, np.asarray(eq.shooting_unknowns), np.asarray(eq.converged)),
                      joints.translation.shape[0], chunk, sharding, lambda n: None)

@@ -74,6 +74,7 @@ _MODE_STEPS = (0.1, 0.3)
 _NEARBY_MAX_STEPS = 16
 # how an unstable root is replaced, in this order (`_descend_to_stable`)
 STABILISING_STAGES = ("nearby", "descent")
+_DEFAULT_DESCENT_NODES = 17
 
 
 def _plain(value):
@@ -143,7 +144,7 @@ class ShootingSolver(eqx.Module):
     method: Literal["newton", "broyden"] = eqx.field(static=True, default="newton")
     cold_method: Literal["newton", "broyden"] = eqx.field(static=True, default="broyden")
     stability: Literal["ensure", "check", "off"] = eqx.field(static=True, default="ensure")
-    descent_nodes: int = eqx.field(static=True, default=17, converter=_plain)
+    descent_nodes: int = eqx.field(static=True, default=_DEFAULT_DESCENT_NODES, converter=_plain)
 
     def __check_init__(self):
         if self.method not in ("newton", "broyden"):
@@ -175,6 +176,15 @@ class ShootingSolver(eqx.Module):
         """These settings for a search from the default guess: `method` becomes `cold_method` (settings
         that differ only in `method` share the compiled cold programs)."""
         return self if self.method == self.cold_method else dataclasses.replace(self, method=self.cold_method)
+
+    def for_search(self) -> ShootingSolver:
+        """These settings for a program that searches and tests but does not stabilise: "ensure"
+        becomes "check" and `descent_nodes` its default (settings that differ only in what is done
+        about an unstable root share the compiled search and test)."""
+        if self.stability != "ensure" and self.descent_nodes == _DEFAULT_DESCENT_NODES:
+            return self
+        stability = "check" if self.stability == "ensure" else self.stability
+        return dataclasses.replace(self, stability=stability, descent_nodes=_DEFAULT_DESCENT_NODES)
 
     def for_batches(self) -> ShootingSolver:
         """These settings for vmapped batches: the integrations carry the rod state as one vector
@@ -420,7 +430,7 @@ def solve(
         # separate programs, so that what is compiled is shared: the search (and test) does not depend on
         # `samples`, each stabilising stage is compiled (and run) only for configurations that need it and
         # starts from the root found, and the small output program is the only one per `samples`
-        root = _solve_search(robot, joints, loads, solver, guess)
+        root = _solve_search(robot, joints, loads, solver.for_search(), guess)
         if ensure:  # one program per stage, each compiled (and run) only where it is needed
             energy = moments_are_zero(loads)
             for stage in STABILISING_STAGES:
