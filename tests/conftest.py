@@ -30,8 +30,12 @@ if _TEST_CACHE.strip().lower() not in ("off", "0", "none", ""):
 
 
 # a worker keeps its traced and compiled programs from module to module (later modules reuse the same
-# solver programs without tracing them again) until its resident memory passes this
+# solver programs without tracing them again) until its resident memory passes this, and after a release
+# until it has grown by the second figure: freed memory stays with the process (its resident size
+# hardly drops), so releasing after every module past the first figure would only retrace programs
 _RELEASE_ABOVE_GIB = 4.0
+_RELEASE_AFTER_GROWTH_GIB = 1.0
+_last_release_gib = [0.0]
 
 
 def _resident_gib() -> float:
@@ -47,8 +51,10 @@ def _resident_gib() -> float:
 @pytest.fixture(autouse=True, scope="module")
 def _release_compiled_programs():
     """Drop JAX's compiled programs after a test module when the worker's memory has grown past
-    `_RELEASE_ABOVE_GIB`: a worker runs many modules, and their programs (the stabilising solves are
-    large) would otherwise pile up in memory."""
+    `_RELEASE_ABOVE_GIB` (and by `_RELEASE_AFTER_GROWTH_GIB` since the last release): a worker runs many
+    modules, and their programs (the stabilising solves are large) would otherwise pile up in memory."""
     yield
-    if _resident_gib() > _RELEASE_ABOVE_GIB:
+    resident = _resident_gib()
+    if resident == float("inf") or resident > max(_RELEASE_ABOVE_GIB, _last_release_gib[0] + _RELEASE_AFTER_GROWTH_GIB):
         jax.clear_caches()
+        _last_release_gib[0] = resident
