@@ -1,5 +1,6 @@
 """ctr.sweep and ctr.sweep_grid: equal to single solves, chunking/sharding invariance, continuation."""
 
+import dataclasses
 import os
 import subprocess
 import sys
@@ -366,6 +367,37 @@ def test_equilibrium_and_sweep_save_in_the_one_dataset_layout(tmp_path):
     np.testing.assert_allclose(swept["tip_position"].sel(case=45.0), result.equilibrium.tip_position[1])
     # the same variables as one equilibrium, with the batch dimension in front
     assert set(data.data_vars) <= set(swept.data_vars)
+
+
+def test_settings_that_differ_in_what_is_done_about_instability_share_the_search_programs():
+    """`stability="ensure"` and `"check"` (and `descent_nodes`) change only what happens to an unstable
+    root: at stable configurations a solve or sweep with the other setting compiles none of the search
+    and test programs again (`ShootingSolver.for_search`), and gives the same equilibria."""
+    robot = reference_robot()
+    inner = jnp.linspace(0.0, 60.0, 8)
+    joints = ctr.Joints(jnp.zeros((8, 2)), jnp.deg2rad(jnp.stack([-inner, inner], -1)))
+    check = dataclasses.replace(SOLVER, stability="check")
+    first = ctr.sweep(robot, joints, solver=check)
+    single = ctr.solve(robot, ctr.Joints(joints.translation[3], joints.rotation[3]), solver=check)
+    compiled = []
+
+    def listener(event, duration, **kw):
+        if event == "/jax/core/compile/jaxpr_trace_duration" or event.endswith("backend_compile_duration"):
+            compiled.append(kw.get("fun_name", ""))
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        other = dataclasses.replace(SOLVER, descent_nodes=9)  # "ensure", the default
+        again = ctr.sweep(robot, joints, solver=other)
+        single_again = ctr.solve(robot, ctr.Joints(joints.translation[3], joints.rotation[3]), solver=other)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+    assert bool(np.all(first.stable)) and bool(single.stable)  # nothing to stabilise: the premise
+    searches = [name for name in compiled if any(p in name for p in ("_solve_search", "_margin_batch", "_solve_slots"))]
+    assert searches == [], searches
+    np.testing.assert_array_equal(np.asarray(again.equilibrium.tip_position),
+                                  np.asarray(first.equilibrium.tip_position))
+    np.testing.assert_array_equal(np.asarray(single_again.tip_position), np.asarray(single.tip_position))
 
 
 def test_the_sweep_programs_carry_no_run_time_checks():

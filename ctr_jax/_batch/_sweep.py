@@ -278,7 +278,7 @@ def sweep(
 
     # the cold pass searches with the test off (the same programs as an unchecked sweep); every root is
     # then tested once
-    search = dataclasses.replace(cold, stability="off")
+    search = dataclasses.replace(cold.for_search(), stability="off")
 
     def solve_batch(j, lo):
         return _solve_batch(robot, j, lo, search, samples)
