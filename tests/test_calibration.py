@@ -307,7 +307,8 @@ def test_tip_mass_and_rotation_gain_are_recovered():
 def test_residual_jacobian_of_the_fit_matches_finite_differences():
     """The custom JVP of the model tips (implicit derivatives at the fit's roots) and the registration
     chain rule, against central differences of the residual, with the parameters that enter differently:
-    registration, gravity_direction, tip_mass, curved_length, torsion_ratio, curvature, translation_offset."""
+    registration, gravity_direction, tip_mass, curved_length, torsion_ratio, curvature, translation_offset,
+    with a tool offset at the tip."""
     from ctr_jax._inverse import _calibration as calibration
 
     robot = ctr.Robot(nylon_robot((12.5, 20.0, 25.0)).tubes[:2])
@@ -321,8 +322,11 @@ def test_residual_jacobian_of_the_fit_matches_finite_differences():
            "tip_mass")
     spec = _parse_fit(fit, robot, True)
     solver = ctr.ShootingSolver(num_steps=16, rtol=1e-13, atol=1e-13, stability="check")
+    # a tool offset on the inner tube's tip (m), so that the tool's term of the tip derivative (the tip
+    # rotation's derivative times the offset) is checked too: with none it vanishes
+    tool = jnp.array([[0.0, 0.0, 0.0], [0.002, -0.001, 0.005]])
     problem = calibration._starting(calibration._Problem(
-        robot, calibration._groups(robot, joints, None), gravity, spec, solver, (), (), jnp.zeros((2, 3)),
+        robot, calibration._groups(robot, joints, None), gravity, spec, solver, (), (), tool,
         jnp.asarray(0.002)), None)
     rotation0 = jnp.asarray(calibration.rotation_from_vector(jnp.array([0.3, -0.2, 0.5])))[None]
     data = calibration._Data(problem, jnp.zeros((m, 3)), jnp.ones((m, 3)), jnp.zeros(m, int), rotation0,
