@@ -188,7 +188,6 @@ def _margin_batch(robot, joints, loads, solver, unknowns, converged):
 def _test_stability(robot, eq, joints, loads, solver, chunk, sharding):
     """`eq` (found with the stability test off) with every root's stability verdict, each root tested
     once (a search in refilling slots that tested inside would test every slot after every call)."""
-    solver = solver.for_search()  # ensure and check settings share the program
     margin = chunked(lambda j, lo, u, c: _margin_batch(robot, j, lo, solver, u, c),
                      (joints, loads, np.asarray(eq.shooting_unknowns), np.asarray(eq.converged)),
                      joints.translation.shape[0], chunk, sharding, lambda n: None)
@@ -277,8 +276,9 @@ def sweep(
     cold = solver.for_cold_search()
 
     # the cold pass searches with the test off (the same programs as an unchecked sweep); every root is
-    # then tested once
-    search = dataclasses.replace(cold.for_search(), stability="off")
+    # then tested once. Both with settings that ensure and check settings share (`for_search`)
+    tested = cold.for_search()
+    search = dataclasses.replace(tested, stability="off")
 
     def solve_batch(j, lo):
         return _solve_batch(robot, j, lo, search, samples)
@@ -294,7 +294,7 @@ def sweep(
                 eq = _refilling(robot, search, samples, flat_joints, flat_loads, total, chunk, sharding, per_call,
                                 lambda n: bar.advance(task, n))
             if cold.stability != "off":
-                eq = _test_stability(robot, eq, flat_joints, flat_loads, cold, chunk, sharding)
+                eq = _test_stability(robot, eq, flat_joints, flat_loads, tested, chunk, sharding)
             start = np.full(total, COLD)
         else:
             eq, start = _continuation(robot, solver, samples, flat_joints, flat_loads, batch_shape,
