@@ -237,9 +237,10 @@ def test_soft_robot_sweep_finds_unstable_roots_and_ends_on_stable_equilibria():
     minima = jax.jit(jax.vmap(lambda j, eq: ctr.solve_energy(robot, j, num_nodes=33, guess=eq)))(picked, eqs)
     moved = np.linalg.norm(np.asarray(minima.equilibrium.tip_position - eqs.tip_position), axis=1)
     assert np.all(np.asarray(minima.converged & minima.stable)) and np.all(moved < 5e-4)
-    # the sweep stabilises in passes of its own (the searches near the root, then the descent for what
-    # is left); a single ctr.solve runs both stages in one program: the same equilibrium
-    for k in np.flatnonzero(result.start == ctr.Start.STABILISED)[:2]:
+    # the sweep stabilises in passes of its own (the searches near the roots in its refilling slots,
+    # then the descent for what is left); a single ctr.solve runs both stages in one program: the same
+    # equilibrium, at every stabilised element
+    for k in np.flatnonzero(result.start == ctr.Start.STABILISED):
         single = ctr.solve(robot, ctr.Joints(joints.translation[k], joints.rotation[k]), solver=settings)
         assert bool(single.stable) and bool(single.stabilised)
         np.testing.assert_allclose(single.tip_position, result.equilibrium.tip_position[k], rtol=0, atol=1e-9)

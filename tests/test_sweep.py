@@ -411,11 +411,12 @@ def test_the_sweep_programs_carry_no_run_time_checks():
     unknowns = jnp.zeros((2, 4))
     programs = {
         "_solve_batch": _sweep._solve_batch.lower(robot, joints, loads, SOLVER, "tip"),
-        **{f"_stabilise_batch {stage}": _sweep._stabilise_batch.lower(robot, joints, loads, SOLVER, "tip",
-                                                                      unknowns, stage)
-           for stage in _sweep.STABILISING_STAGES},
+        "_stabilise_batch": _sweep._stabilise_batch.lower(robot, joints, loads, SOLVER, "tip", unknowns, "descent"),
         "_solve_slots": _sweep._solve_slots.lower(robot, joints, loads, SOLVER, "tip", unknowns,
-                                                  jnp.full((2, 4, 4), jnp.nan), jnp.full(2, 8)),
+                                                  jnp.full((2, 4, 4), jnp.nan), jnp.full(2, 8), jnp.ones(2)),
+        "_margin_batch": _sweep._margin_batch.lower(robot, joints, loads, SOLVER, unknowns, jnp.ones(2, bool)),
+        "_starts_batch": _sweep._starts_batch.lower(robot, joints, loads, SOLVER, unknowns),
+        "_energy_batch": _sweep._energy_batch.lower(robot, joints, loads, SOLVER, unknowns),
     }
     for name, lowered in programs.items():
         assert "callback" not in lowered.as_text(), name

@@ -606,7 +606,7 @@ def test_building_inputs_and_checking_them_compiles_no_jax_program(tmp_path):
     assert lines["construction and checks"] == "[]"
     sweep_programs = eval(lines["sweep"])  # noqa: S307 (a list of names printed by the script above)
     assert sweep_programs and set(sweep_programs) <= {f"jit({name})" for name in (
-        "_valid_batch", "_solve_slots", "_margin_batch", "_solve_batch", "_solve_batch_zero_guess")}, sweep_programs
+        "_valid_batch", "_solve_slots", "_margin_batch", "_solve_batch")}, sweep_programs
 
 
 # ----------------------------------- unit mistakes named (UnitWarning, ctr.diagnose), broadcasting joints

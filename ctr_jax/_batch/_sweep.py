@@ -20,7 +20,7 @@ import enum
 import math
 import time
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Literal, NamedTuple
 
 import equinox as eqx
 import jax
@@ -30,19 +30,20 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .._configuration import configuration_flags
 from .._dataset import START_DESCRIPTION, equilibrium_dataset
-from .._energy._potential import moments_are_zero
 from .._equilibrium import Equilibrium
 from .._joints import Joints
 from .._loads import Loads
 from .._robot import Robot
 from .._rod._problem import is_stable
 from .._shooting._solve import (
-    STABILISING_STAGES,
+    NEARBY_MAX_STEPS,
     ShootingSolver,
+    energy_at_root,
     equilibrium_at_known_root,
     search_and_jacobian,
     search_from_guess,
     stability_margin,
+    starts_near_root,
 )
 from .._validation import from_host
 from ._batching import (
@@ -140,15 +141,6 @@ def _solve_batch(robot, joints, loads, solver, samples):
 
 
 @eqx.filter_jit
-def _solve_batch_zero_guess(robot, joints, loads, solver, samples):
-    """vmap of the solve over a chunk, every solve started from the zero guess (no base moments)."""
-    zero = jnp.zeros(robot.num_tubes + 2, joints.translation.dtype)
-    solver = solver.for_batches()
-    return jax.vmap(lambda j, lo: search_from_guess(robot, j, lo, solver, zero, samples, stabilise=False,
-                                                    checked=True))(joints, loads)
-
-
-@eqx.filter_jit
 def _stabilise_batch(robot, joints, loads, solver, samples, unknowns, stage):
     """vmap over a chunk: one stage of the stabilisation (`STABILISING_STAGES`) from each root `unknowns`
     (N m; not converged ones from the torsionally rigid shape) to a stable equilibrium
@@ -161,19 +153,20 @@ def _stabilise_batch(robot, joints, loads, solver, samples, unknowns, stage):
 
 
 @eqx.filter_jit
-def _solve_slots(robot, joints, loads, solver, samples, guess, jacobian, step_cap):
-    """One call of the refilling cold sweep: every slot iterates at most `step_cap` (per slot) more
-    times from `guess` (NaN: the default guess) and, for Broyden, `jacobian` (NaN: the exact one).
+def _solve_slots(robot, joints, loads, solver, samples, guess, jacobian, step_cap, load_fraction):
+    """One call of a search in refilling slots (`_search_in_slots`): every slot iterates at most
+    `step_cap` (per slot) more times from `guess` (N m; NaN: the default guess) and, for Broyden,
+    `jacobian` (NaN: the exact one), under its loads times `load_fraction`.
     **Returns:** the equilibria and the final Jacobian approximations (empty for Newton)."""
     broyden = solver.method == "broyden"
     solver = solver.for_batches()
 
-    def one(j, lo, g, jac, cap):
+    def one(j, lo, g, jac, cap, fraction):
         eq, final = search_and_jacobian(robot, j, lo, solver, g, samples, jacobian=jac if broyden else None,
-                                        step_cap=cap, checked=True)
+                                        step_cap=cap, load_fraction=fraction, checked=True)
         return eq, (final if broyden else jac)
 
-    return jax.vmap(one)(joints, loads, guess, jacobian, step_cap)
+    return jax.vmap(one)(joints, loads, guess, jacobian, step_cap, load_fraction)
 
 
 @eqx.filter_jit
@@ -185,14 +178,50 @@ def _margin_batch(robot, joints, loads, solver, unknowns, converged):
                                                                                       converged)
 
 
-def _test_stability(robot, eq, joints, loads, solver, chunk, sharding):
-    """`eq` (found with the stability test off) with every root's stability verdict, each root tested
-    once (a search in refilling slots that tested inside would test every slot after every call)."""
-    margin = chunked(lambda j, lo, u, c: _margin_batch(robot, j, lo, solver, u, c),
-                     (joints, loads, np.asarray(eq.shooting_unknowns), np.asarray(eq.converged)),
-                     joints.translation.shape[0], chunk, sharding, lambda n: None)
-    stable = is_stable(np.asarray(eq.converged), margin, xp=np)
-    return eqx.tree_at(lambda e: (e.stable, e.margin), eq, (stable, margin))
+@eqx.filter_jit
+def _starts_batch(robot, joints, loads, solver, unknowns):
+    """vmap over a chunk: the starts (N m) of the searches near each unstable root `unknowns` (N m)."""
+    solver = solver.for_batches()
+    return jax.vmap(lambda j, lo, u: starts_near_root(robot, j, lo, solver, u))(joints, loads, unknowns)
+
+
+@eqx.filter_jit
+def _energy_batch(robot, joints, loads, solver, unknowns):
+    """vmap over a chunk: the potential energy (J) at each root `unknowns` (N m)."""
+    solver = solver.for_batches()
+    return jax.vmap(lambda j, lo, u: energy_at_root(robot, j, lo, solver, u))(joints, loads, unknowns)
+
+
+def _slot_widths(chunk: int, num_devices: int) -> tuple[int, int]:
+    """The widths of a sweep's vmapped calls: `chunk`, and a narrow one, a sixteenth of it, for the
+    last searches of a pass and the small passes (retries, stabilisation), so that a call over a few
+    elements does not cost a whole chunk's (a vmapped loop runs every slot); chunks under 256 have
+    only their own width."""
+    return chunk, (multiple_of(chunk // 16, num_devices) if chunk >= 256 else chunk)
+
+
+def _width_for(count: int, widths: tuple[int, int]) -> int:
+    return widths[0] if count > widths[1] else widths[1]
+
+
+def _batched(fn, inputs, count, widths, sharding):
+    """`chunked` at the width (`_slot_widths`) that suits `count` elements."""
+    return chunked(fn, inputs, count, _width_for(count, widths), sharding, lambda n: None)
+
+
+def _test_stability(robot, eq, joints, loads, solver, widths, sharding, which=None):
+    """`eq` (found with the stability test off) with the stability verdict of every root (or of the
+    elements `which`), each root tested once (a search in refilling slots that tested inside would
+    test every slot after every call)."""
+    which = np.arange(joints.translation.shape[0]) if which is None else which
+    if which.size == 0:
+        return eq
+    unknowns, converged = np.asarray(eq.shooting_unknowns)[which], np.asarray(eq.converged)[which]
+    margin = _batched(lambda j, lo, u, c: _margin_batch(robot, j, lo, solver, u, c),
+                      (*take_elements((joints, loads), which), unknowns, converged), which.size, widths, sharding)
+    stable_all, margin_all = np.array(eq.stable), np.array(eq.margin)
+    stable_all[which], margin_all[which] = is_stable(converged, margin, xp=np), margin
+    return eqx.tree_at(lambda e: (e.stable, e.margin), eq, (stable_all, margin_all))
 
 
 @eqx.filter_jit
@@ -275,39 +304,46 @@ def sweep(
     # depend on `solver.method`
     cold = solver.for_cold_search()
 
-    # the cold pass searches with the test off (the same programs as an unchecked sweep); every root is
-    # then tested once. Both with settings that ensure and check settings share (`for_search`)
+    # every search runs with the test off (the same programs as an unchecked sweep, shared by the cold
+    # search, the retries and the searches near unstable roots); every root is then tested once. Both
+    # with settings that ensure and check settings share (`for_search`)
     tested = cold.for_search()
     search = dataclasses.replace(tested, stability="off")
+    widths = _slot_widths(chunk, num_devices)
+    per_call = steps_per_call or _STEPS_PER_CALL[cold.method]
 
-    def solve_batch(j, lo):
-        return _solve_batch(robot, j, lo, search, samples)
+    def searches(tasks, advance=lambda n: None, one_stage=False):
+        # `one_stage`: without the load ramping of `solver.load_steps` (stages the caller runs itself)
+        settings = dataclasses.replace(search, load_steps=1) if one_stage else search
+        return _search_in_slots(robot, settings, samples, flat_joints, flat_loads, tasks, widths, sharding, per_call,
+                                advance)
 
     bar, task = progress_bar(progress and jax.process_index() == 0, total)  # one bar per job
     with bar:
         if continuation_axis is None:
-            per_call = steps_per_call or _STEPS_PER_CALL[cold.method]
             if per_call >= solver.max_steps:
-                eq = chunked(solve_batch, (flat_joints, flat_loads), total, chunk, sharding,
-                              lambda n: bar.advance(task, n))
+                eq = chunked(lambda j, lo: _solve_batch(robot, j, lo, search, samples), (flat_joints, flat_loads),
+                             total, chunk, sharding, lambda n: bar.advance(task, n))
             else:
-                eq = _refilling(robot, search, samples, flat_joints, flat_loads, total, chunk, sharding, per_call,
-                                lambda n: bar.advance(task, n))
-            if cold.stability != "off":
-                eq = _test_stability(robot, eq, flat_joints, flat_loads, tested, chunk, sharding)
+                eq = searches(_SearchTasks.cold(np.arange(total), robot, flat_joints.translation.dtype, cold.max_steps),
+                              lambda n: bar.advance(task, n))
             start = np.full(total, COLD)
+            untested = np.ones(total, bool)
         else:
             eq, start = _continuation(robot, solver, samples, flat_joints, flat_loads, batch_shape,
                                       continuation_axis, chunk, sharding, num_devices,
                                       lambda n: bar.advance(task, n))
+            untested = np.zeros(total, bool)  # the lines test their roots
         if retry_with_load_steps > 1:
-            eq, start = _retry_ramped(robot, eq, start, flat_joints, flat_loads, cold, retry_with_load_steps,
-                                      samples, chunk, sharding)
+            eq, start, untested = _retry_ramped(eq, start, untested, searches, robot, flat_joints, cold,
+                                                retry_with_load_steps)
         if retry_from_zero_guess:
-            eq, start = _retry_zero_guess(robot, eq, start, flat_joints, flat_loads, cold, samples, chunk,
-                                          sharding)
+            eq, start, untested = _retry_zero_guess(eq, start, untested, searches, robot, flat_joints, cold)
+        if cold.stability != "off":
+            eq = _test_stability(robot, eq, flat_joints, flat_loads, tested, widths, sharding, np.flatnonzero(untested))
         if solver.stability == "ensure":
-            eq, start = _stabilise(robot, eq, start, flat_joints, flat_loads, cold, samples, chunk, sharding)
+            eq, start = _stabilise(robot, eq, start, flat_joints, flat_loads, cold, tested, samples, searches, widths,
+                                   chunk, sharding)
     if not valid.all():
         eq = blank_invalid(eq, ~valid)
     eq = jax.tree_util.tree_map(lambda x: from_host(np.asarray(x).reshape(batch_shape + x.shape[1:])), eq)
@@ -334,29 +370,65 @@ def blank_sweep(robot: Robot, joints: Joints, loads: Loads, solver: ShootingSolv
     return Sweep(equilibrium=eq, start=np.full(batch_shape, COLD), valid=np.zeros(batch_shape, bool), seconds=0.0)
 
 
-def _refilling(robot, solver, samples, joints, loads, total, chunk, sharding, per_call, advance):
-    """Cold solves of `total` elements through `chunk` slots: each call iterates every slot at most
-    `per_call` times; finished slots (converged, diverged, or out of `solver.max_steps`) are
-    refilled with the next elements, the others continue from their iterate (and Jacobian)."""
+class _SearchTasks(NamedTuple):
+    """Searches for `_search_in_slots`: of element `element` (index into the flat batch), from `guess`
+    (N m; NaN: the default guess), under the loads times `load_fraction`, at most `max_steps`
+    iterations."""
+
+    element: np.ndarray  # (T,) int
+    guess: np.ndarray  # (T, N + 2) N m
+    load_fraction: np.ndarray  # (T,)
+    max_steps: np.ndarray  # (T,) int
+
+    @classmethod
+    def cold(cls, element, robot, dtype, max_steps, guess=np.nan, load_fraction=1.0):
+        count = element.size
+        return cls(element, np.broadcast_to(np.asarray(guess, dtype), (count, robot.num_tubes + 2)),
+                   np.full(count, load_fraction, dtype), np.full(count, max_steps, np.int64))
+
+
+def _search_in_slots(robot, solver, samples, joints, loads, tasks: _SearchTasks, widths, sharding, per_call,
+                     advance):
+    """The searches `tasks` through slots of a fixed width: where they do not all fit, each call
+    iterates every slot at most `per_call` times; finished slots (converged, diverged, or out of their
+    `max_steps`) take the next tasks, the others continue from their iterate (and Broyden Jacobian),
+    so that the results are those of uninterrupted searches. A pass of more tasks than the narrow
+    width (`_slot_widths`) runs at the wide one until what is left fits the narrow one.
+    **Returns:** the equilibria, NumPy arrays with the tasks' axis in front."""
+    wide, narrow = widths
+    total = tasks.element.size
     num_unknowns = robot.num_tubes + 2
     dtype = joints.translation.dtype
     jacobian_shape = (num_unknowns, num_unknowns) if solver.method == "broyden" else (0, 0)
-    slot_element = np.full(chunk, -1)
-    guess = np.full((chunk, num_unknowns), np.nan, dtype)
-    jacobian = np.full((chunk,) + jacobian_shape, np.nan, dtype)
-    used = np.zeros(chunk, np.int64)
-    results, next_element = None, 0
+    width = _width_for(total, widths)
+    refilled = total > width
+    slot_task = np.full(width, -1)
+    guess = np.full((width, num_unknowns), np.nan, dtype)
+    jacobian = np.full((width,) + jacobian_shape, np.nan, dtype)
+    used = np.zeros(width, np.int64)
+    results, next_task = None, 0
     while True:
-        empty = np.flatnonzero(slot_element < 0)
-        fresh = empty[: max(0, total - next_element)]
-        slot_element[fresh] = np.arange(next_element, next_element + fresh.size)
-        next_element += fresh.size
-        guess[fresh], jacobian[fresh], used[fresh] = np.nan, np.nan, 0
-        active = slot_element >= 0
+        empty = np.flatnonzero(slot_task < 0)
+        fresh = empty[: max(0, total - next_task)]
+        slot_task[fresh] = np.arange(next_task, next_task + fresh.size)
+        next_task += fresh.size
+        guess[fresh], jacobian[fresh], used[fresh] = tasks.guess[slot_task[fresh]], np.nan, 0
+        active = slot_task >= 0
         if not active.any():
             break
-        cap = np.where(active, np.minimum(per_call, solver.max_steps - used), 0).astype(np.int32)
-        args = put_on((*take_elements((joints, loads), np.maximum(slot_element, 0)), guess, jacobian, cap), sharding)
+        if width > narrow and next_task == total and active.sum() <= narrow:  # the tail: narrow slots
+            keep = np.flatnonzero(active)
+            width = narrow
+            slot_task, used = _padded(slot_task[keep], width, -1), _padded(used[keep], width, 0)
+            guess, jacobian = _padded(guess[keep], width, np.nan), _padded(jacobian[keep], width, np.nan)
+            active = slot_task >= 0
+        task = np.maximum(slot_task, 0)
+        limit = tasks.max_steps[task]
+        # a pass that fits its slots, and the narrow tail of one that did not, run to the end
+        call_cap = per_call if refilled and (width == wide or next_task < total) else limit
+        cap = np.where(active, np.minimum(call_cap, limit - used), 0).astype(np.int32)
+        args = put_on((*take_elements((joints, loads), tasks.element[task]), guess, jacobian, cap,
+                       tasks.load_fraction[task]), sharding)
         eq, final = jax.block_until_ready(_solve_slots(robot, args[0], args[1], solver, samples, *args[2:]))
         eq, final = jax.tree_util.tree_map(to_host, (eq, final))
         if results is None:
@@ -364,15 +436,21 @@ def _refilling(robot, solver, samples, joints, loads, total, chunk, sharding, pe
         steps = eq.num_newton_steps
         used = used + steps
         # out of this call's steps without a verdict: continue next call, if any steps are left
-        going_on = active & ~eq.converged & (steps >= cap) & (used < solver.max_steps)
+        going_on = active & ~eq.converged & (steps >= cap) & (used < limit)
         done = active & ~going_on
         eq = eqx.tree_at(lambda e: e.num_newton_steps, eq, used.astype(steps.dtype))
         for out, value in zip(jax.tree_util.tree_leaves(results), jax.tree_util.tree_leaves(eq)):
-            out[slot_element[done]] = value[done]
+            out[slot_task[done]] = value[done]
         guess[going_on], jacobian[going_on] = eq.shooting_unknowns[going_on], final[going_on]
-        slot_element[done] = -1
+        slot_task[done] = -1
         advance(int(done.sum()))
     return results
+
+
+def _padded(values, width, fill):
+    out = np.full((width,) + values.shape[1:], fill, values.dtype)
+    out[: values.shape[0]] = values
+    return out
 
 
 @eqx.filter_jit
@@ -454,7 +532,7 @@ def _continuation(robot, solver, samples, joints, loads, batch_shape, axis, chun
         # on a line whose roots are all stable), but the descent, which slows a vmapped line several
         # times even where it never runs, runs only on the lines that need it.
         stacked = follow(order, dataclasses.replace(solver, stability="check"), advance)
-        descent_possible = np.asarray(jax.vmap(moments_are_zero)(loads))[order]
+        descent_possible = _energy_possible(loads)[order]
         redo = np.flatnonzero(np.any(~np.asarray(stacked.stable) & descent_possible, axis=0))
         if redo.size:
             again = follow(order[:, redo], solver, lambda n: None)
@@ -475,23 +553,10 @@ def _set_lines(lines, index, new):
     return lines
 
 
-def _retry(eq, start, joints, loads, fn, code, chunk, sharding, failed=None, extra=None):
-    """Solve the elements of `eq` that did not converge (or those flagged in `failed`) again with
-    `fn(joints, loads[, extra])` (a batched solve) and keep the new equilibria that converged (that are
-    stable, or converged where the old ones did not, when `failed` is given), marked `code` in `start`."""
-    stabilising = failed is not None
-    failed = np.flatnonzero(~np.asarray(eq.converged) if failed is None else failed)
-    if failed.size == 0:
-        return eq, start
-    size = batch_size(failed.size, chunk)
-    if sharding is not None:
-        size = multiple_of(size, sharding.mesh.devices.size)
-    inputs = take_elements((joints, loads), failed) + (() if extra is None else (extra[failed],))
-    again = chunked(fn, inputs, failed.size, size, sharding, lambda n: None)
-    improved = np.asarray(again.converged)
-    if stabilising:
-        improved = np.asarray(again.stable) | (improved & ~np.asarray(eq.converged)[failed])
-    chosen = failed[improved]
+def _merge(eq, start, untested, elements, again, improved, code):
+    """`eq` with the equilibria `again` of `elements` where `improved`, marked `code` in `start` (and
+    `untested`: their stability is still to be tested)."""
+    chosen = elements[improved]
 
     def merge(old, new):
         old = np.array(old)
@@ -499,30 +564,92 @@ def _retry(eq, start, joints, loads, fn, code, chunk, sharding, failed=None, ext
         return old
 
     eq = jax.tree_util.tree_map(merge, eq, again)
-    start = start.copy()
-    start[chosen] = code
+    start, untested = start.copy(), untested.copy()
+    start[chosen], untested[chosen] = code, True
+    return eq, start, untested
+
+
+def _retry_ramped(eq, start, untested, searches, robot, joints, solver, load_steps):
+    """The elements that did not converge, searched again from the default guess with load ramping: at
+    loads k / K of the full ones, k = 1..K, each stage from the last iterate of the one before (as
+    `ShootingSolver.load_steps` does inside one search); kept where the last stage converged."""
+    failed = np.flatnonzero(~np.asarray(eq.converged))
+    if failed.size == 0:
+        return eq, start, untested
+    guess = np.nan
+    for stage in range(1, load_steps + 1):
+        fraction = np.asarray(stage, joints.translation.dtype) / load_steps
+        again = searches(_SearchTasks.cold(failed, robot, joints.translation.dtype, solver.max_steps, guess, fraction),
+                         one_stage=True)
+        guess = again.shooting_unknowns
+    return _merge(eq, start, untested, failed, again, np.asarray(again.converged), RAMPED)
+
+
+def _retry_zero_guess(eq, start, untested, searches, robot, joints, solver):
+    """The elements that still did not converge, searched again from the zero guess (no base moments)."""
+    failed = np.flatnonzero(~np.asarray(eq.converged))
+    if failed.size == 0:
+        return eq, start, untested
+    again = searches(_SearchTasks.cold(failed, robot, joints.translation.dtype, solver.max_steps, 0.0))
+    return _merge(eq, start, untested, failed, again, np.asarray(again.converged), ZERO_GUESS)
+
+
+def _energy_possible(loads) -> np.ndarray:
+    """Per element of the flat batch: the loads have a potential energy (no tip or distributed moment)."""
+    return (np.all(np.asarray(loads.tip_moment) == 0, axis=-1)
+            & np.all(np.asarray(loads.distributed_moment) == 0, axis=-1))
+
+
+def _stabilise(robot, eq, start, joints, loads, solver, tested, samples, searches, widths, chunk, sharding):
+    """The elements whose root is unstable or was not found (loads with an energy), replaced by a stable
+    equilibrium as `ctr.solve` does (`_descend_to_stable`), each stage a pass of its own over the
+    elements that need it: the searches near each unstable root (in the slots of the other searches:
+    the stable root of lowest energy they find), then the energy descent where they found none."""
+    energy = _energy_possible(loads)
+    unstable = np.flatnonzero(~np.asarray(eq.stable) & np.asarray(eq.converged) & energy)
+    if unstable.size:
+        eq, start = _stable_roots_nearby(robot, eq, start, joints, loads, tested, searches, widths, sharding,
+                                         unstable)
+    failed = ~np.asarray(eq.stable) & energy
+    if failed.any():
+        unknowns = np.where(np.asarray(eq.converged)[:, None], np.asarray(eq.shooting_unknowns), np.nan)
+        elements = np.flatnonzero(failed)
+        size = multiple_of(batch_size(elements.size, chunk), 1 if sharding is None else sharding.mesh.devices.size)
+        again = chunked(lambda j, lo, u: _stabilise_batch(robot, j, lo, solver, samples, u, "descent"),
+                        (*take_elements((joints, loads), elements), unknowns[elements]), elements.size, size,
+                        sharding, lambda n: None)
+        improved = np.asarray(again.stable) | (np.asarray(again.converged) & ~np.asarray(eq.converged)[elements])
+        eq, start, _ = _merge(eq, start, np.zeros(len(start), bool), elements, again, improved, STABILISED)
     return eq, start
 
 
-def _retry_ramped(robot, eq, start, joints, loads, solver, load_steps, samples, chunk, sharding):
-    ramped = dataclasses.replace(solver, load_steps=load_steps)
-    return _retry(eq, start, joints, loads, lambda j, lo: _solve_batch(robot, j, lo, ramped, samples), RAMPED,
-                  chunk, sharding)
-
-
-def _retry_zero_guess(robot, eq, start, joints, loads, solver, samples, chunk, sharding):
-    return _retry(eq, start, joints, loads, lambda j, lo: _solve_batch_zero_guess(robot, j, lo, solver, samples),
-                  ZERO_GUESS, chunk, sharding)
-
-
-def _stabilise(robot, eq, start, joints, loads, solver, samples, chunk, sharding):
-    """The stabilisation of the elements whose root is unstable or was not found: each stage of
-    `STABILISING_STAGES` as a pass of its own over the elements still not stable (the cheap searches
-    near the root first; the energy descent, costly, only where they found no stable root)."""
-    for stage in STABILISING_STAGES:
-        unstable = ~np.asarray(eq.stable)
-        unknowns = np.where(np.asarray(eq.converged)[:, None], np.asarray(eq.shooting_unknowns), np.nan)
-        eq, start = _retry(eq, start, joints, loads,
-                           lambda j, lo, u, stage=stage: _stabilise_batch(robot, j, lo, solver, samples, u, stage),
-                           STABILISED, chunk, sharding, failed=unstable, extra=unknowns)
+def _stable_roots_nearby(robot, eq, start, joints, loads, tested, searches, widths, sharding, unstable):
+    """`_descend_to_stable`'s first stage for the unstable roots `unstable` (element indices): searches
+    (at most `NEARBY_MAX_STEPS` iterations) from starts around each root, tested and, where several
+    are stable, the one of lowest potential energy kept."""
+    dtype = joints.translation.dtype
+    roots = np.asarray(eq.shooting_unknowns)[unstable]
+    starts = _batched(lambda j, lo, u: _starts_batch(robot, j, lo, tested, u),
+                      (*take_elements((joints, loads), unstable), roots), unstable.size, widths, sharding)
+    per_root = starts.shape[1]
+    element = np.repeat(unstable, per_root)
+    tasks = _SearchTasks(element, starts.reshape(-1, starts.shape[-1]), np.ones(element.size, dtype),
+                         np.full(element.size, min(tested.max_steps, NEARBY_MAX_STEPS), np.int64))
+    found = searches(tasks, one_stage=True)
+    candidates = take_elements((joints, loads), element)
+    unknowns, converged = np.asarray(found.shooting_unknowns), np.asarray(found.converged)
+    margin = _batched(lambda j, lo, u, c: _margin_batch(robot, j, lo, tested, u, c),
+                      (*candidates, unknowns, converged), element.size, widths, sharding)
+    energy = _batched(lambda j, lo, u: _energy_batch(robot, j, lo, tested, u), (*candidates, unknowns),
+                      element.size, widths, sharding)
+    stable = is_stable(converged, margin, xp=np)
+    score = np.where(stable & np.isfinite(energy), energy, np.inf).reshape(-1, per_root)
+    best = np.arange(unstable.size) * per_root + np.argmin(score, axis=1)
+    improved = stable[best]
+    chosen = jax.tree_util.tree_map(lambda x: np.asarray(x)[best], found)
+    steps = np.asarray(eq.num_newton_steps)[unstable] + np.asarray(chosen.num_newton_steps)
+    chosen = eqx.tree_at(lambda e: (e.stable, e.margin, e.stabilised, e.num_newton_steps), chosen,
+                         (stable[best], margin[best], np.ones(unstable.size, bool),
+                          steps.astype(np.asarray(chosen.num_newton_steps).dtype)))
+    eq, start, _ = _merge(eq, start, np.zeros(len(start), bool), unstable, chosen, improved, STABILISED)
     return eq, start

@@ -71,7 +71,7 @@ _DESCENT_MAX_STEPS = 30
 _MODE_STEPS = (0.1, 0.3)
 # and stop after this many iterations: most that converge take 9-15 (Broyden), and under jax.vmap the
 # searches that do not converge set the time of all
-_NEARBY_MAX_STEPS = 16
+NEARBY_MAX_STEPS = 16
 # how an unstable root is replaced, in this order (`_descend_to_stable`)
 STABILISING_STAGES = ("nearby", "descent")
 _DEFAULT_DESCENT_NODES = 17
@@ -275,23 +275,42 @@ def _energy_at(robot, joints, loads, problem, solver, root: _Root):
     return energy_of_samples(robot, joints, loads, _backbone_at(problem, solver, root))
 
 
-def _nearby_starts(robot, joints, problem, solver, root: _Root):
-    """Scaled starts (4 + 4 N, N + 2) around the unstable root `root`: displaced along its unstable mode
-    (`unstable_mode`) by +-`_MODE_STEPS` times (1 + |unknowns|) (max norm), and with one tube wound by
-    +-90 and +-180 deg more over its length (base torque +-GJ_i angle / l_i: neighbouring branches of a
-    soft robot's twist differ mainly there)."""
-    moments, angles = jacobi_fields(root.unknowns, problem, solver.integrator)
+def _nearby_starts(robot, joints, problem, solver, unknowns):
+    """Scaled starts (4 + 4 N, N + 2) around the unstable root `unknowns` (scaled): displaced along its
+    unstable mode (`unstable_mode`) by +-`_MODE_STEPS` times (1 + |unknowns|) (max norm), and with one
+    tube wound by +-90 and +-180 deg more over its length (base torque +-GJ_i angle / l_i: neighbouring
+    branches of a soft robot's twist differ mainly there)."""
+    moments, angles = jacobi_fields(unknowns, problem, solver.integrator)
     mode = unstable_mode(moments, angles)
-    size = jnp.asarray(_MODE_STEPS, root.unknowns.dtype)[:, None] * (1.0 + jnp.max(jnp.abs(root.unknowns)))
-    return jnp.concatenate([root.unknowns + size * mode, root.unknowns - size * mode,
-                            wound_unknowns(root.unknowns, robot, joints, problem)])
+    size = jnp.asarray(_MODE_STEPS, unknowns.dtype)[:, None] * (1.0 + jnp.max(jnp.abs(unknowns)))
+    return jnp.concatenate([unknowns + size * mode, unknowns - size * mode,
+                            wound_unknowns(unknowns, robot, joints, problem)])
+
+
+def starts_near_root(robot, joints, loads, solver, shooting_unknowns) -> jax.Array:
+    """The starts (4 + 4 N, N + 2), N m, of the searches for a stable root near the unstable root
+    `shooting_unknowns` (N m) that `solve` runs (`_nearby_starts`); `ctr.sweep` runs those searches
+    in its refilling slots, at most `NEARBY_MAX_STEPS` iterations each, and keeps the stable root of
+    lowest `energy_at_root` as `solve` does."""
+    problem = jax.lax.stop_gradient(shooting_problem(robot, joints, loads, solver.num_steps))
+    return _nearby_starts(robot, joints, problem, solver, shooting_unknowns / problem.moment_scale) * problem.moment_scale
+
+
+def energy_at_root(robot, joints, loads, solver, shooting_unknowns) -> jax.Array:
+    """The potential energy (J) of the conformation at `shooting_unknowns` (N m; loads without moments),
+    as `solve` compares the stable roots found near an unstable one."""
+    problem = jax.lax.stop_gradient(shooting_problem(robot, joints, loads, solver.num_steps))
+    unknowns = shooting_unknowns / problem.moment_scale
+    root = _Root(unknowns=unknowns, converged=jnp.array(True), result=optx.RESULTS.successful,
+                 num_steps=jnp.array(0), margin=jnp.full((), jnp.nan, unknowns.dtype), stabilised=jnp.array(False))
+    return _energy_at(robot, joints, loads, problem, solver, root)
 
 
 def _stable_root_nearby(robot, joints, loads, problem, solver, root: _Root) -> _Root:
-    """Searches (at most `_NEARBY_MAX_STEPS` iterations each) from the starts around the unstable root
+    """Searches (at most `NEARBY_MAX_STEPS` iterations each) from the starts around the unstable root
     `root` (`_nearby_starts`); of the stable roots found, the one of lowest potential energy (not stable
     where none is; the searches' iterations are added to `root`'s)."""
-    nearby = dataclasses.replace(solver, max_steps=min(solver.max_steps, _NEARBY_MAX_STEPS),
+    nearby = dataclasses.replace(solver, max_steps=min(solver.max_steps, NEARBY_MAX_STEPS),
                                  load_steps=1)
 
     def search_from(start):
@@ -300,7 +319,7 @@ def _stable_root_nearby(robot, joints, loads, problem, solver, root: _Root) -> _
                                  solver, stabilised=True)
         return candidate, _energy_at(robot, joints, loads, problem, solver, candidate)
 
-    candidates, energy = jax.vmap(search_from)(_nearby_starts(robot, joints, problem, solver, root))
+    candidates, energy = jax.vmap(search_from)(_nearby_starts(robot, joints, problem, solver, root.unknowns))
     best = jnp.argmin(jnp.where(candidates.stable & jnp.isfinite(energy), energy, jnp.inf))
     return jax.tree_util.tree_map(lambda x: x[best], candidates)
 
@@ -561,14 +580,16 @@ def search_from_guess(robot, joints, loads, solver, guess, samples, *, stabilise
 
 
 def search_and_jacobian(robot, joints, loads, solver, guess, samples, *, jacobian=None, step_cap=None,
-                        stabilise=False, checked=False):
+                        load_fraction=None, stabilise=False, checked=False):
     """`search_from_guess` that also hands on Broyden's final Jacobian approximation of the scaled
     shooting map (None for Newton): Broyden starts from `jacobian` where it is finite (else from the
     exact one), so that a search can resume where another stopped. `step_cap` (traced int) stops this
     call's iterations early (`converged` False, `num_newton_steps == step_cap`: resume from
-    `shooting_unknowns` and the returned Jacobian). **Returns:** `(equilibrium, jacobian)`."""
+    `shooting_unknowns` and the returned Jacobian). `load_fraction` (traced): solve under the loads
+    times this fraction, the default guess still that of the full loads (a stage of load ramping, as
+    `ShootingSolver.load_steps` runs inside one search). **Returns:** `(equilibrium, jacobian)`."""
     return _solve_traced(robot, joints, loads, solver, guess, samples, False, stabilise=stabilise,
-                         jacobian=jacobian, step_cap=step_cap, checked=checked)
+                         jacobian=jacobian, step_cap=step_cap, load_fraction=load_fraction, checked=checked)
 
 
 def equilibrium_at_known_root(robot, joints, loads, solver, root, samples, *, stabilise=False, checked=False):
@@ -580,7 +601,7 @@ def equilibrium_at_known_root(robot, joints, loads, solver, root, samples, *, st
 
 
 def _solve_traced(robot, joints, loads, solver, guess, samples, throw, *, stabilise, jacobian=None, step_cap=None,
-                  known_root=False, checked=False):
+                  load_fraction=None, known_root=False, checked=False):
     """The core of the three entry points above (see them for the arguments)."""
     if not checked:
         joints = apply_checks(configuration_checks(robot, joints, loads), joints)
@@ -589,7 +610,11 @@ def _solve_traced(robot, joints, loads, solver, guess, samples, throw, *, stabil
         solver = solver.for_cold_search()
     problem = shooting_problem(robot, joints, loads, solver.num_steps)
     fixed = jax.lax.stop_gradient(problem)  # the search sees no derivatives; stage 3 attaches them
-    root, final_jacobian = _first_root(fixed, solver, _initial_unknowns(fixed, guess, robot.num_tubes),
+    unknowns0 = _initial_unknowns(fixed, guess, robot.num_tubes)
+    if load_fraction is not None:
+        problem = scale_loads(problem, load_fraction)
+        fixed = jax.lax.stop_gradient(problem)
+    root, final_jacobian = _first_root(fixed, solver, unknowns0,
                                        requested_method=requested_method, jacobian=jacobian, step_cap=step_cap,
                                        known_root=known_root)
     if stabilise:
