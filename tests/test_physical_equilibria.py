@@ -239,8 +239,12 @@ def test_soft_robot_sweep_finds_unstable_roots_and_ends_on_stable_equilibria():
     assert np.all(np.asarray(minima.converged & minima.stable)) and np.all(moved < 5e-4)
     # the sweep stabilises in passes of its own (the searches near the roots in its refilling slots,
     # then the descent for what is left); a single ctr.solve runs both stages in one program: the same
-    # equilibrium, at every stabilised element
-    for k in np.flatnonzero(result.start == ctr.Start.STABILISED):
+    # equilibrium, after as many iterations, at every stabilised element whose root the cold search found
+    # (ctr.solve does not retry, so a root found by a retry is another start)
+    same_start = np.flatnonzero((result.start == ctr.Start.STABILISED) & (plain.start == ctr.Start.COLD))
+    assert same_start.size >= 3
+    for k in same_start:
         single = ctr.solve(robot, ctr.Joints(joints.translation[k], joints.rotation[k]), solver=settings)
         assert bool(single.stable) and bool(single.stabilised)
         np.testing.assert_allclose(single.tip_position, result.equilibrium.tip_position[k], rtol=0, atol=1e-9)
+        assert int(single.num_newton_steps) == int(result.equilibrium.num_newton_steps[k]), k

@@ -411,7 +411,7 @@ def test_the_sweep_programs_carry_no_run_time_checks():
     unknowns = jnp.zeros((2, 4))
     programs = {
         "_solve_batch": _sweep._solve_batch.lower(robot, joints, loads, SOLVER, "tip"),
-        "_stabilise_batch": _sweep._stabilise_batch.lower(robot, joints, loads, SOLVER, "tip", unknowns, "descent"),
+        "_descent_batch": _sweep._descent_batch.lower(robot, joints, loads, SOLVER, unknowns, jnp.ones(2, bool)),
         "_solve_slots": _sweep._solve_slots.lower(robot, joints, loads, SOLVER, "tip", unknowns,
                                                   jnp.full((2, 4, 4), jnp.nan), jnp.full(2, 8), jnp.ones(2)),
         "_margin_batch": _sweep._margin_batch.lower(robot, joints, loads, SOLVER, unknowns, jnp.ones(2, bool)),

@@ -38,8 +38,8 @@ from .._rod._problem import is_stable
 from .._shooting._solve import (
     NEARBY_MAX_STEPS,
     ShootingSolver,
+    descent_start,
     energy_at_root,
-    equilibrium_at_known_root,
     search_and_jacobian,
     search_from_guess,
     stability_margin,
@@ -141,15 +141,11 @@ def _solve_batch(robot, joints, loads, solver, samples):
 
 
 @eqx.filter_jit
-def _stabilise_batch(robot, joints, loads, solver, samples, unknowns, stage):
-    """vmap over a chunk: one stage of the stabilisation (`STABILISING_STAGES`) from each root `unknowns`
-    (N m; not converged ones from the torsionally rigid shape) to a stable equilibrium
-    (`ShootingSolver.stability == "ensure"`)."""
+def _descent_batch(robot, joints, loads, solver, unknowns, converged):
+    """vmap over a chunk: the energy descent from each root `unknowns` (N m; from the torsionally rigid
+    shape where not `converged`), the start (N m) of the search that polishes its minimum."""
     solver = solver.for_batches()
-    def one(j, lo, u):
-        return equilibrium_at_known_root(robot, j, lo, solver, u, samples, stabilise=(stage,), checked=True)
-
-    return jax.vmap(one)(joints, loads, unknowns)
+    return jax.vmap(lambda j, lo, u, c: descent_start(robot, j, lo, solver, u, c))(joints, loads, unknowns, converged)
 
 
 @eqx.filter_jit
@@ -201,7 +197,10 @@ def _slot_widths(chunk: int, num_devices: int) -> tuple[int, int]:
 
 
 def _width_for(count: int, widths: tuple[int, int]) -> int:
-    return widths[0] if count > widths[1] else widths[1]
+    """The width for a pass of `count` elements: the narrow one up to a quarter of a chunk (several
+    narrow calls cost about as much as one wide call over as many elements)."""
+    wide, narrow = widths
+    return wide if count > max(narrow, wide // 4) else narrow
 
 
 def _batched(fn, inputs, count, widths, sharding):
@@ -312,11 +311,11 @@ def sweep(
     widths = _slot_widths(chunk, num_devices)
     per_call = steps_per_call or _STEPS_PER_CALL[cold.method]
 
-    def searches(tasks, advance=lambda n: None, one_stage=False):
+    def searches(tasks, advance=lambda n: None, one_stage=False, steps_per_call=per_call):
         # `one_stage`: without the load ramping of `solver.load_steps` (stages the caller runs itself)
         settings = dataclasses.replace(search, load_steps=1) if one_stage else search
-        return _search_in_slots(robot, settings, samples, flat_joints, flat_loads, tasks, widths, sharding, per_call,
-                                advance)
+        return _search_in_slots(robot, settings, samples, flat_joints, flat_loads, tasks, widths, sharding,
+                                steps_per_call, advance)
 
     bar, task = progress_bar(progress and jax.process_index() == 0, total)  # one bar per job
     with bar:
@@ -342,8 +341,8 @@ def sweep(
         if cold.stability != "off":
             eq = _test_stability(robot, eq, flat_joints, flat_loads, tested, widths, sharding, np.flatnonzero(untested))
         if solver.stability == "ensure":
-            eq, start = _stabilise(robot, eq, start, flat_joints, flat_loads, cold, tested, samples, searches, widths,
-                                   chunk, sharding)
+            eq, start = _stabilise(robot, eq, start, flat_joints, flat_loads, cold, tested, searches, widths, chunk,
+                                   sharding)
     if not valid.all():
         eq = blank_invalid(eq, ~valid)
     eq = jax.tree_util.tree_map(lambda x: from_host(np.asarray(x).reshape(batch_shape + x.shape[1:])), eq)
@@ -600,7 +599,7 @@ def _energy_possible(loads) -> np.ndarray:
             & np.all(np.asarray(loads.distributed_moment) == 0, axis=-1))
 
 
-def _stabilise(robot, eq, start, joints, loads, solver, tested, samples, searches, widths, chunk, sharding):
+def _stabilise(robot, eq, start, joints, loads, solver, tested, searches, widths, chunk, sharding):
     """The elements whose root is unstable or was not found (loads with an energy), replaced by a stable
     equilibrium as `ctr.solve` does (`_descend_to_stable`), each stage a pass of its own over the
     elements that need it: the searches near each unstable root (in the slots of the other searches:
@@ -610,16 +609,34 @@ def _stabilise(robot, eq, start, joints, loads, solver, tested, samples, searche
     if unstable.size:
         eq, start = _stable_roots_nearby(robot, eq, start, joints, loads, tested, searches, widths, sharding,
                                          unstable)
-    failed = ~np.asarray(eq.stable) & energy
-    if failed.any():
-        unknowns = np.where(np.asarray(eq.converged)[:, None], np.asarray(eq.shooting_unknowns), np.nan)
-        elements = np.flatnonzero(failed)
-        size = multiple_of(batch_size(elements.size, chunk), 1 if sharding is None else sharding.mesh.devices.size)
-        again = chunked(lambda j, lo, u: _stabilise_batch(robot, j, lo, solver, samples, u, "descent"),
-                        (*take_elements((joints, loads), elements), unknowns[elements]), elements.size, size,
-                        sharding, lambda n: None)
-        improved = np.asarray(again.stable) | (np.asarray(again.converged) & ~np.asarray(eq.converged)[elements])
-        eq, start, _ = _merge(eq, start, np.zeros(len(start), bool), elements, again, improved, STABILISED)
+    failed = np.flatnonzero(~np.asarray(eq.stable) & energy)
+    if failed.size:
+        eq, start = _descend(robot, eq, start, joints, loads, solver, tested, searches, widths, chunk, sharding,
+                             failed)
+    return eq, start
+
+
+def _descend(robot, eq, start, joints, loads, solver, tested, searches, widths, chunk, sharding, failed):
+    """`_descend_to_stable`'s second stage for the elements `failed`: the energy descent from each root
+    (from the torsionally rigid shape where none was found), its minimum polished by a search (in the
+    slots) and tested; kept where stable, or converged where the element was not."""
+    converged = np.asarray(eq.converged)[failed]
+    roots = np.where(converged[:, None], np.asarray(eq.shooting_unknowns)[failed], 0.0)
+    # a small pass: the descent's cost grows with the width (a dense Hessian per slot)
+    size = multiple_of(batch_size(failed.size, chunk), 1 if sharding is None else sharding.mesh.devices.size)
+    guess = chunked(lambda j, lo, u, c: _descent_batch(robot, j, lo, solver, u, c),
+                    (*take_elements((joints, loads), failed), roots, converged), failed.size, size, sharding,
+                    lambda n: None)
+    dtype = joints.translation.dtype
+    polished = searches(_SearchTasks(failed, guess, np.ones(failed.size, dtype),
+                                     np.full(failed.size, solver.max_steps, np.int64)))
+    polished = _test_stability(robot, polished, take_elements(joints, failed), take_elements(loads, failed),
+                               tested, widths, sharding)
+    steps = np.asarray(eq.num_newton_steps)[failed] + np.asarray(polished.num_newton_steps)
+    polished = eqx.tree_at(lambda e: (e.stabilised, e.num_newton_steps), polished,
+                           (np.ones(failed.size, bool), steps.astype(np.asarray(polished.num_newton_steps).dtype)))
+    improved = np.asarray(polished.stable) | (np.asarray(polished.converged) & ~converged)
+    eq, start, _ = _merge(eq, start, np.zeros(len(start), bool), failed, polished, improved, STABILISED)
     return eq, start
 
 
@@ -633,9 +650,11 @@ def _stable_roots_nearby(robot, eq, start, joints, loads, tested, searches, widt
                       (*take_elements((joints, loads), unstable), roots), unstable.size, widths, sharding)
     per_root = starts.shape[1]
     element = np.repeat(unstable, per_root)
+    max_steps = min(tested.max_steps, NEARBY_MAX_STEPS)
     tasks = _SearchTasks(element, starts.reshape(-1, starts.shape[-1]), np.ones(element.size, dtype),
-                         np.full(element.size, min(tested.max_steps, NEARBY_MAX_STEPS), np.int64))
-    found = searches(tasks, one_stage=True)
+                         np.full(element.size, max_steps, np.int64))
+    # short searches, all of them started at once: a slot is refilled only when its search has ended
+    found = searches(tasks, one_stage=True, steps_per_call=max_steps)
     candidates = take_elements((joints, loads), element)
     unknowns, converged = np.asarray(found.shooting_unknowns), np.asarray(found.converged)
     margin = _batched(lambda j, lo, u, c: _margin_batch(robot, j, lo, tested, u, c),

@@ -293,7 +293,8 @@ def starts_near_root(robot, joints, loads, solver, shooting_unknowns) -> jax.Arr
     in its refilling slots, at most `NEARBY_MAX_STEPS` iterations each, and keeps the stable root of
     lowest `energy_at_root` as `solve` does."""
     problem = jax.lax.stop_gradient(shooting_problem(robot, joints, loads, solver.num_steps))
-    return _nearby_starts(robot, joints, problem, solver, shooting_unknowns / problem.moment_scale) * problem.moment_scale
+    starts = _nearby_starts(robot, joints, problem, solver, shooting_unknowns / problem.moment_scale)
+    return starts * problem.moment_scale
 
 
 def energy_at_root(robot, joints, loads, solver, shooting_unknowns) -> jax.Array:
@@ -324,9 +325,10 @@ def _stable_root_nearby(robot, joints, loads, problem, solver, root: _Root) -> _
     return jax.tree_util.tree_map(lambda x: x[best], candidates)
 
 
-def _energy_descent(robot, joints, loads, problem, solver, root: _Root) -> _Root:
-    """The root reached by polishing, with the root finder, the local minimum of the energy that the
-    descent reaches from `root` (from the torsionally rigid shape where `root` did not converge)."""
+def _descent_guess(robot, joints, loads, problem, solver, root: _Root) -> jax.Array:
+    """The scaled shooting unknowns of the local minimum of the energy that the descent reaches from
+    `root` (from the torsionally rigid shape where `root` did not converge); `root`'s unknowns where
+    the descent gives no finite ones."""
     num_segments = num_breakpoints(robot, loads) - 1
     nodes = max(solver.descent_nodes, num_segments + 1)
     tolerance = _DESCENT_TOLERANCE.get(jnp.dtype(root.unknowns.dtype), 1e-10)
@@ -337,10 +339,29 @@ def _energy_descent(robot, joints, loads, problem, solver, root: _Root) -> _Root
                               rtol=tolerance, atol=tolerance, max_steps=_DESCENT_MAX_STEPS,
                               escape_saddles=False)
     guess = minimum.equilibrium.shooting_unknowns / problem.moment_scale
-    guess = jnp.where(jnp.all(jnp.isfinite(guess)), guess, root.unknowns)
+    return jnp.where(jnp.all(jnp.isfinite(guess)), guess, root.unknowns)
+
+
+def _energy_descent(robot, joints, loads, problem, solver, root: _Root) -> _Root:
+    """The root reached by polishing, with the root finder, the local minimum of the energy that the
+    descent reaches from `root` (`_descent_guess`)."""
+    guess = _descent_guess(robot, joints, loads, problem, solver, root)
     polished = _search(problem, solver, guess, None)
     return _tested_root(polished.value, polished.result, root.num_steps + polished.stats["num_steps"],
                         problem, solver, stabilised=True)
+
+
+def descent_start(robot, joints, loads, solver, shooting_unknowns, converged) -> jax.Array:
+    """The start (N m) of the search that polishes the energy descent's minimum from the root
+    `shooting_unknowns` (N m; from the torsionally rigid shape where not `converged`), as `solve`
+    runs it (`_energy_descent`); NaN (the default guess) where the descent gives none. `ctr.sweep`
+    runs the polishing search in its refilling slots."""
+    problem = jax.lax.stop_gradient(shooting_problem(robot, joints, loads, solver.num_steps))
+    unknowns = jnp.where(converged, shooting_unknowns / problem.moment_scale,
+                         _initial_unknowns(problem, None, robot.num_tubes))
+    root = _Root(unknowns=unknowns, converged=jnp.asarray(converged), result=optx.RESULTS.successful,
+                 num_steps=jnp.array(0), margin=jnp.full((), jnp.nan, unknowns.dtype), stabilised=jnp.array(False))
+    return _descent_guess(robot, joints, loads, problem, solver, root) * problem.moment_scale
 
 
 def _descend_to_stable(robot, joints, loads, problem, solver, root: _Root, stages=STABILISING_STAGES) -> _Root:
