@@ -415,7 +415,6 @@ def test_the_sweep_programs_carry_no_run_time_checks():
         "_solve_slots": _sweep._solve_slots.lower(robot, joints, loads, SOLVER, "tip", unknowns,
                                                   jnp.full((2, 4, 4), jnp.nan), jnp.full(2, 8), jnp.ones(2)),
         "_margin_batch": _sweep._margin_batch.lower(robot, joints, loads, SOLVER, unknowns, jnp.ones(2, bool)),
-        "_starts_batch": _sweep._starts_batch.lower(robot, joints, loads, SOLVER, unknowns),
         "_energy_batch": _sweep._energy_batch.lower(robot, joints, loads, SOLVER, unknowns),
     }
     for name, lowered in programs.items():

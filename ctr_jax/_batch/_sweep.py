@@ -40,10 +40,9 @@ from .._shooting._solve import (
     ShootingSolver,
     descent_start,
     energy_at_root,
+    margin_and_starts,
     search_and_jacobian,
     search_from_guess,
-    stability_margin,
-    starts_near_root,
 )
 from .._validation import from_host
 from ._batching import (
@@ -168,17 +167,11 @@ def _solve_slots(robot, joints, loads, solver, samples, guess, jacobian, step_ca
 @eqx.filter_jit
 def _margin_batch(robot, joints, loads, solver, unknowns, converged):
     """vmap over a chunk: the conjugate-point margin of each root `unknowns` (N m; NaN where not
-    `converged`)."""
+    `converged`) and the starts (N m) of the searches near it (`margin_and_starts`: one program for
+    every test of a sweep and the starts of its unstable roots)."""
     solver = solver.for_batches()
-    return jax.vmap(lambda j, lo, u, c: stability_margin(u, c, robot, j, lo, solver))(joints, loads, unknowns,
-                                                                                      converged)
-
-
-@eqx.filter_jit
-def _starts_batch(robot, joints, loads, solver, unknowns):
-    """vmap over a chunk: the starts (N m) of the searches near each unstable root `unknowns` (N m)."""
-    solver = solver.for_batches()
-    return jax.vmap(lambda j, lo, u: starts_near_root(robot, j, lo, solver, u))(joints, loads, unknowns)
+    return jax.vmap(lambda j, lo, u, c: margin_and_starts(u, c, robot, j, lo, solver))(joints, loads, unknowns,
+                                                                                       converged)
 
 
 @eqx.filter_jit
@@ -216,7 +209,7 @@ def _test_stability(robot, eq, joints, loads, solver, widths, sharding, which=No
     if which.size == 0:
         return eq
     unknowns, converged = np.asarray(eq.shooting_unknowns)[which], np.asarray(eq.converged)[which]
-    margin = _batched(lambda j, lo, u, c: _margin_batch(robot, j, lo, solver, u, c),
+    margin = _batched(lambda j, lo, u, c: _margin_batch(robot, j, lo, solver, u, c)[0],
                       (*take_elements((joints, loads), which), unknowns, converged), which.size, widths, sharding)
     stable_all, margin_all = np.array(eq.stable), np.array(eq.margin)
     stable_all[which], margin_all[which] = is_stable(converged, margin, xp=np), margin
@@ -646,8 +639,9 @@ def _stable_roots_nearby(robot, eq, start, joints, loads, tested, searches, widt
     are stable, the one of lowest potential energy kept."""
     dtype = joints.translation.dtype
     roots = np.asarray(eq.shooting_unknowns)[unstable]
-    starts = _batched(lambda j, lo, u: _starts_batch(robot, j, lo, tested, u),
-                      (*take_elements((joints, loads), unstable), roots), unstable.size, widths, sharding)
+    starts = _batched(lambda j, lo, u, c: _margin_batch(robot, j, lo, tested, u, c)[1],
+                      (*take_elements((joints, loads), unstable), roots, np.ones(unstable.size, bool)), unstable.size,
+                      widths, sharding)
     per_root = starts.shape[1]
     element = np.repeat(unstable, per_root)
     max_steps = min(tested.max_steps, NEARBY_MAX_STEPS)
@@ -657,7 +651,7 @@ def _stable_roots_nearby(robot, eq, start, joints, loads, tested, searches, widt
     found = searches(tasks, one_stage=True, steps_per_call=max_steps)
     candidates = take_elements((joints, loads), element)
     unknowns, converged = np.asarray(found.shooting_unknowns), np.asarray(found.converged)
-    margin = _batched(lambda j, lo, u, c: _margin_batch(robot, j, lo, tested, u, c),
+    margin = _batched(lambda j, lo, u, c: _margin_batch(robot, j, lo, tested, u, c)[0],
                       (*candidates, unknowns, converged), element.size, widths, sharding)
     energy = _batched(lambda j, lo, u: _energy_batch(robot, j, lo, tested, u), (*candidates, unknowns),
                       element.size, widths, sharding)

@@ -47,6 +47,12 @@ def conjugate_point_test(unknowns, problem: ShootingProblem, integrator: diffrax
     equilibrium is stable iff S(s) is positive definite on every sample s > 0 (a Cholesky
     factorisation succeeds) and det J(s) > 0 there.
     """
+    (moments, angles), residual = jacobi_fields_and_residual(unknowns, problem, integrator)
+    return *margin_of_jacobi_fields(moments, angles), residual
+
+
+def jacobi_fields_and_residual(unknowns, problem: ShootingProblem, integrator: diffrax.AbstractERK):
+    """`jacobi_fields` and the scaled boundary residual (N + 2,) at the tip, from one integration."""
     unknowns = jax.lax.stop_gradient(unknowns)
     problem = jax.lax.stop_gradient(problem)
 
@@ -54,8 +60,7 @@ def conjugate_point_test(unknowns, problem: ShootingProblem, integrator: diffrax
         states = integrate_backbone(x, problem, integrator)
         return jacobi_samples(states, problem), tip_residual(jax.tree_util.tree_map(lambda x: x[-1], states), problem)
 
-    (moments, angles), residual = jax.jacfwd(perturbations, has_aux=True)(unknowns)  # (M + 1, N + 2, N + 2) each
-    return *margin_of_jacobi_fields(moments, angles), residual
+    return jax.jacfwd(perturbations, has_aux=True)(unknowns)  # (M + 1, N + 2, N + 2) each, and (N + 2,)
 
 
 def jacobi_samples(states, problem: ShootingProblem):

@@ -54,7 +54,13 @@ from .._rod._problem import (
 )
 from .._segments import num_breakpoints
 from .._validation import error_if, is_concrete
-from ._conjugate_point import conjugate_point_test, jacobi_fields, unstable_mode
+from ._conjugate_point import (
+    conjugate_point_test,
+    jacobi_fields,
+    jacobi_fields_and_residual,
+    margin_of_jacobi_fields,
+    unstable_mode,
+)
 from ._root_finders import ShootingBroyden, ShootingNewton, attach_implicit_derivative
 
 _DEFAULT_TOLERANCE = {jnp.dtype("float64"): 1e-8, jnp.dtype("float32"): 1e-4}
@@ -281,20 +287,30 @@ def _nearby_starts(robot, joints, problem, solver, unknowns):
     tube wound by +-90 and +-180 deg more over its length (base torque +-GJ_i angle / l_i: neighbouring
     branches of a soft robot's twist differ mainly there)."""
     moments, angles = jacobi_fields(unknowns, problem, solver.integrator)
+    return _starts_from_fields(robot, joints, problem, unknowns, moments, angles)
+
+
+def _starts_from_fields(robot, joints, problem, unknowns, moments, angles):
+    """`_nearby_starts` from the root's Jacobi fields (`jacobi_fields`)."""
     mode = unstable_mode(moments, angles)
     size = jnp.asarray(_MODE_STEPS, unknowns.dtype)[:, None] * (1.0 + jnp.max(jnp.abs(unknowns)))
     return jnp.concatenate([unknowns + size * mode, unknowns - size * mode,
                             wound_unknowns(unknowns, robot, joints, problem)])
 
 
-def starts_near_root(robot, joints, loads, solver, shooting_unknowns) -> jax.Array:
-    """The starts (4 + 4 N, N + 2), N m, of the searches for a stable root near the unstable root
-    `shooting_unknowns` (N m) that `solve` runs (`_nearby_starts`); `ctr.sweep` runs those searches
-    in its refilling slots, at most `NEARBY_MAX_STEPS` iterations each, and keeps the stable root of
-    lowest `energy_at_root` as `solve` does."""
+def margin_and_starts(shooting_unknowns, converged, robot, joints, loads, solver: ShootingSolver):
+    """`stability_margin` of the root `shooting_unknowns` (N m), and, from the same Jacobi fields, the
+    starts (4 + 4 N, N + 2), N m, of the searches for a stable root near it that `solve` runs if it is
+    unstable (`_nearby_starts`; meaningless where it is stable). `ctr.sweep` tests every root with this
+    (the starts cost little beside the test) and runs the searches in its refilling slots, at most
+    `NEARBY_MAX_STEPS` iterations each, keeping the stable root of lowest `energy_at_root` as `solve`
+    does."""
     problem = jax.lax.stop_gradient(shooting_problem(robot, joints, loads, solver.num_steps))
-    starts = _nearby_starts(robot, joints, problem, solver, shooting_unknowns / problem.moment_scale)
-    return starts * problem.moment_scale
+    unknowns = shooting_unknowns / problem.moment_scale
+    (moments, angles), _ = jacobi_fields_and_residual(unknowns, problem, solver.integrator)
+    margin = margin_of_jacobi_fields(moments, angles)[1]
+    starts = _starts_from_fields(robot, joints, problem, unknowns, moments, angles)
+    return jnp.where(converged, margin, jnp.nan), starts * problem.moment_scale
 
 
 def energy_at_root(robot, joints, loads, solver, shooting_unknowns) -> jax.Array:
