@@ -305,7 +305,10 @@ def sweep(
     per_call = steps_per_call or _STEPS_PER_CALL[cold.method]
 
     def searches(tasks, advance=lambda n: None, one_stage=False, steps_per_call=per_call):
-        # `one_stage`: without the load ramping of `solver.load_steps` (stages the caller runs itself)
+        # `one_stage`: without the load ramping of `solver.load_steps` (stages the caller runs itself).
+        # Only the cold pass, whose searches differ most in length, stops them after `per_call`
+        # iterations; the other passes run each search whole. Either way fixed per pass, so that an
+        # element's iterations do not depend on the batch it is in
         settings = dataclasses.replace(search, load_steps=1) if one_stage else search
         return _search_in_slots(robot, settings, samples, flat_joints, flat_loads, tasks, widths, sharding,
                                 steps_per_call, advance)
@@ -381,8 +384,8 @@ class _SearchTasks(NamedTuple):
 
 def _search_in_slots(robot, solver, samples, joints, loads, tasks: _SearchTasks, widths, sharding, per_call,
                      advance):
-    """The searches `tasks` through slots of a fixed width: where they do not all fit, each call
-    iterates every slot at most `per_call` times; finished slots (converged, diverged, or out of their
+    """The searches `tasks` through slots of a fixed width: each call iterates every slot at most
+    `per_call` times; finished slots (converged, diverged, or out of their
     `max_steps`) take the next tasks, the others continue from their iterate (and Broyden Jacobian),
     so that the results are those of uninterrupted searches. A pass of more tasks than the narrow
     width (`_slot_widths`) runs at the wide one until what is left fits the narrow one.
@@ -393,7 +396,6 @@ def _search_in_slots(robot, solver, samples, joints, loads, tasks: _SearchTasks,
     dtype = joints.translation.dtype
     jacobian_shape = (num_unknowns, num_unknowns) if solver.method == "broyden" else (0, 0)
     width = _width_for(total, widths)
-    refilled = total > width
     slot_task = np.full(width, -1)
     guess = np.full((width, num_unknowns), np.nan, dtype)
     jacobian = np.full((width,) + jacobian_shape, np.nan, dtype)
@@ -416,9 +418,7 @@ def _search_in_slots(robot, solver, samples, joints, loads, tasks: _SearchTasks,
             active = slot_task >= 0
         task = np.maximum(slot_task, 0)
         limit = tasks.max_steps[task]
-        # a pass that fits its slots, and the narrow tail of one that did not, run to the end
-        call_cap = per_call if refilled and (width == wide or next_task < total) else limit
-        cap = np.where(active, np.minimum(call_cap, limit - used), 0).astype(np.int32)
+        cap = np.where(active, np.minimum(per_call, limit - used), 0).astype(np.int32)
         args = put_on((*take_elements((joints, loads), tasks.element[task]), guess, jacobian, cap,
                        tasks.load_fraction[task]), sharding)
         eq, final = jax.block_until_ready(_solve_slots(robot, args[0], args[1], solver, samples, *args[2:]))
@@ -572,7 +572,7 @@ def _retry_ramped(eq, start, untested, searches, robot, joints, solver, load_ste
     for stage in range(1, load_steps + 1):
         fraction = np.asarray(stage, joints.translation.dtype) / load_steps
         again = searches(_SearchTasks.cold(failed, robot, joints.translation.dtype, solver.max_steps, guess, fraction),
-                         one_stage=True)
+                         one_stage=True, steps_per_call=solver.max_steps)
         guess = again.shooting_unknowns
     return _merge(eq, start, untested, failed, again, np.asarray(again.converged), RAMPED)
 
@@ -582,7 +582,8 @@ def _retry_zero_guess(eq, start, untested, searches, robot, joints, solver):
     failed = np.flatnonzero(~np.asarray(eq.converged))
     if failed.size == 0:
         return eq, start, untested
-    again = searches(_SearchTasks.cold(failed, robot, joints.translation.dtype, solver.max_steps, 0.0))
+    again = searches(_SearchTasks.cold(failed, robot, joints.translation.dtype, solver.max_steps, 0.0),
+                     steps_per_call=solver.max_steps)
     return _merge(eq, start, untested, failed, again, np.asarray(again.converged), ZERO_GUESS)
 
 
@@ -622,7 +623,7 @@ def _descend(robot, eq, start, joints, loads, solver, tested, searches, widths, 
                     lambda n: None)
     dtype = joints.translation.dtype
     polished = searches(_SearchTasks(failed, guess, np.ones(failed.size, dtype),
-                                     np.full(failed.size, solver.max_steps, np.int64)))
+                                     np.full(failed.size, solver.max_steps, np.int64)), steps_per_call=solver.max_steps)
     polished = _test_stability(robot, polished, take_elements(joints, failed), take_elements(loads, failed),
                                tested, widths, sharding)
     steps = np.asarray(eq.num_newton_steps)[failed] + np.asarray(polished.num_newton_steps)
@@ -647,7 +648,6 @@ def _stable_roots_nearby(robot, eq, start, joints, loads, tested, searches, widt
     max_steps = min(tested.max_steps, NEARBY_MAX_STEPS)
     tasks = _SearchTasks(element, starts.reshape(-1, starts.shape[-1]), np.ones(element.size, dtype),
                          np.full(element.size, max_steps, np.int64))
-    # short searches, all of them started at once: a slot is refilled only when its search has ended
     found = searches(tasks, one_stage=True, steps_per_call=max_steps)
     candidates = take_elements((joints, loads), element)
     unknowns, converged = np.asarray(found.shooting_unknowns), np.asarray(found.converged)
