@@ -320,7 +320,7 @@ def sweep(
                 eq = chunked(lambda j, lo: _solve_batch(robot, j, lo, search, samples), (flat_joints, flat_loads),
                              total, chunk, sharding, lambda n: bar.advance(task, n))
             else:
-                eq = searches(_SearchTasks.cold(np.arange(total), robot, flat_joints.translation.dtype, cold.max_steps),
+                eq = searches(_SearchTasks.of(np.arange(total), robot, flat_joints.translation.dtype, cold.max_steps),
                               lambda n: bar.advance(task, n))
             start = np.full(total, COLD)
             untested = np.ones(total, bool)
@@ -376,7 +376,8 @@ class _SearchTasks(NamedTuple):
     max_steps: np.ndarray  # (T,) int
 
     @classmethod
-    def cold(cls, element, robot, dtype, max_steps, guess=np.nan, load_fraction=1.0):
+    def of(cls, element, robot, dtype, max_steps, guess=np.nan, load_fraction=1.0):
+        """The same settings for every task (`guess` N m, broadcast to every task)."""
         count = element.size
         return cls(element, np.broadcast_to(np.asarray(guess, dtype), (count, robot.num_tubes + 2)),
                    np.full(count, load_fraction, dtype), np.full(count, max_steps, np.int64))
@@ -571,7 +572,7 @@ def _retry_ramped(eq, start, untested, searches, robot, joints, solver, load_ste
     guess = np.nan
     for stage in range(1, load_steps + 1):
         fraction = np.asarray(stage, joints.translation.dtype) / load_steps
-        again = searches(_SearchTasks.cold(failed, robot, joints.translation.dtype, solver.max_steps, guess, fraction),
+        again = searches(_SearchTasks.of(failed, robot, joints.translation.dtype, solver.max_steps, guess, fraction),
                          one_stage=True, steps_per_call=solver.max_steps)
         guess = again.shooting_unknowns
     return _merge(eq, start, untested, failed, again, np.asarray(again.converged), RAMPED)
@@ -582,7 +583,7 @@ def _retry_zero_guess(eq, start, untested, searches, robot, joints, solver):
     failed = np.flatnonzero(~np.asarray(eq.converged))
     if failed.size == 0:
         return eq, start, untested
-    again = searches(_SearchTasks.cold(failed, robot, joints.translation.dtype, solver.max_steps, 0.0),
+    again = searches(_SearchTasks.of(failed, robot, joints.translation.dtype, solver.max_steps, 0.0),
                      steps_per_call=solver.max_steps)
     return _merge(eq, start, untested, failed, again, np.asarray(again.converged), ZERO_GUESS)
 
