@@ -370,8 +370,8 @@ def _energy_descent(robot, joints, loads, problem, solver, root: _Root) -> _Root
 def descent_start(robot, joints, loads, solver, shooting_unknowns, converged) -> jax.Array:
     """The start (N m) of the search that polishes the energy descent's minimum from the root
     `shooting_unknowns` (N m; from the torsionally rigid shape where not `converged`), as `solve`
-    runs it (`_energy_descent`); NaN (the default guess) where the descent gives none. `ctr.sweep`
-    runs the polishing search in its refilling slots."""
+    runs it (`_energy_descent`); the root itself (the default guess where not `converged`) where the
+    descent gives no finite minimum. `ctr.sweep` runs the polishing search in its refilling slots."""
     problem = jax.lax.stop_gradient(shooting_problem(robot, joints, loads, solver.num_steps))
     unknowns = jnp.where(converged, shooting_unknowns / problem.moment_scale,
                          _initial_unknowns(problem, None, robot.num_tubes))
