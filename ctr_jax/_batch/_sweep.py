@@ -546,9 +546,9 @@ def _set_lines(lines, index, new):
     return lines
 
 
-def _merge(eq, start, untested, elements, again, improved, code):
-    """`eq` with the equilibria `again` of `elements` where `improved`, marked `code` in `start` (and
-    `untested`: their stability is still to be tested)."""
+def _merge(eq, start, elements, again, improved, code, untested=None):
+    """`eq` with the equilibria `again` of `elements` where `improved`, marked `code` in `start` (and, if
+    given, in `untested`: their stability is still to be tested; then returned as a third value)."""
     chosen = elements[improved]
 
     def merge(old, new):
@@ -557,8 +557,12 @@ def _merge(eq, start, untested, elements, again, improved, code):
         return old
 
     eq = jax.tree_util.tree_map(merge, eq, again)
-    start, untested = start.copy(), untested.copy()
-    start[chosen], untested[chosen] = code, True
+    start = start.copy()
+    start[chosen] = code
+    if untested is None:
+        return eq, start
+    untested = untested.copy()
+    untested[chosen] = True
     return eq, start, untested
 
 
@@ -575,7 +579,7 @@ def _retry_ramped(eq, start, untested, searches, robot, joints, solver, load_ste
         again = searches(_SearchTasks.of(failed, robot, joints.translation.dtype, solver.max_steps, guess, fraction),
                          one_stage=True, steps_per_call=solver.max_steps)
         guess = again.shooting_unknowns
-    return _merge(eq, start, untested, failed, again, np.asarray(again.converged), RAMPED)
+    return _merge(eq, start, failed, again, np.asarray(again.converged), RAMPED, untested)
 
 
 def _retry_zero_guess(eq, start, untested, searches, robot, joints, solver):
@@ -585,7 +589,7 @@ def _retry_zero_guess(eq, start, untested, searches, robot, joints, solver):
         return eq, start, untested
     again = searches(_SearchTasks.of(failed, robot, joints.translation.dtype, solver.max_steps, 0.0),
                      steps_per_call=solver.max_steps)
-    return _merge(eq, start, untested, failed, again, np.asarray(again.converged), ZERO_GUESS)
+    return _merge(eq, start, failed, again, np.asarray(again.converged), ZERO_GUESS, untested)
 
 
 def _energy_possible(loads) -> np.ndarray:
@@ -627,11 +631,8 @@ def _descend(robot, eq, start, joints, loads, solver, tested, searches, widths, 
                                      np.full(failed.size, solver.max_steps, np.int64)), steps_per_call=solver.max_steps)
     polished = _test_stability(robot, polished, take_elements(joints, failed), take_elements(loads, failed),
                                tested, widths, sharding)
-    steps = np.asarray(eq.num_newton_steps)[failed] + np.asarray(polished.num_newton_steps)
-    polished = eqx.tree_at(lambda e: (e.stabilised, e.num_newton_steps), polished,
-                           (np.ones(failed.size, bool), steps.astype(np.asarray(polished.num_newton_steps).dtype)))
     improved = np.asarray(polished.stable) | (np.asarray(polished.converged) & ~converged)
-    eq, start, _ = _merge(eq, start, np.zeros(len(start), bool), failed, polished, improved, STABILISED)
+    eq, start = _merge(eq, start, failed, _stabilised(polished, eq, failed), improved, STABILISED)
     return eq, start
 
 
@@ -641,6 +642,8 @@ def _stable_roots_nearby(robot, eq, start, joints, loads, tested, searches, widt
     are stable, the one of lowest potential energy kept."""
     dtype = joints.translation.dtype
     roots = np.asarray(eq.shooting_unknowns)[unstable]
+    # the test program again, for the starts of the unstable roots only: the sweep's test keeps no
+    # (4 + 4 N, N + 2) starts per element
     starts = _batched(lambda j, lo, u, c: _margin_batch(robot, j, lo, tested, u, c)[1],
                       (*take_elements((joints, loads), unstable), roots, np.ones(unstable.size, bool)), unstable.size,
                       widths, sharding)
@@ -651,19 +654,20 @@ def _stable_roots_nearby(robot, eq, start, joints, loads, tested, searches, widt
                          np.full(element.size, max_steps, np.int64))
     found = searches(tasks, one_stage=True, steps_per_call=max_steps)
     candidates = take_elements((joints, loads), element)
-    unknowns, converged = np.asarray(found.shooting_unknowns), np.asarray(found.converged)
-    margin = _batched(lambda j, lo, u, c: _margin_batch(robot, j, lo, tested, u, c)[0],
-                      (*candidates, unknowns, converged), element.size, widths, sharding)
-    energy = _batched(lambda j, lo, u: _energy_batch(robot, j, lo, tested, u), (*candidates, unknowns),
-                      element.size, widths, sharding)
-    stable = is_stable(converged, margin, xp=np)
+    found = _test_stability(robot, found, *candidates, tested, widths, sharding)
+    energy = _batched(lambda j, lo, u: _energy_batch(robot, j, lo, tested, u),
+                      (*candidates, np.asarray(found.shooting_unknowns)), element.size, widths, sharding)
+    stable = np.asarray(found.stable)
     score = np.where(stable & np.isfinite(energy), energy, np.inf).reshape(-1, per_root)
     best = np.arange(unstable.size) * per_root + np.argmin(score, axis=1)
-    improved = stable[best]
-    chosen = jax.tree_util.tree_map(lambda x: np.asarray(x)[best], found)
-    steps = np.asarray(eq.num_newton_steps)[unstable] + np.asarray(chosen.num_newton_steps)
-    chosen = eqx.tree_at(lambda e: (e.stable, e.margin, e.stabilised, e.num_newton_steps), chosen,
-                         (stable[best], margin[best], np.ones(unstable.size, bool),
-                          steps.astype(np.asarray(chosen.num_newton_steps).dtype)))
-    eq, start, _ = _merge(eq, start, np.zeros(len(start), bool), unstable, chosen, improved, STABILISED)
+    chosen = _stabilised(jax.tree_util.tree_map(lambda x: np.asarray(x)[best], found), eq, unstable)
+    eq, start = _merge(eq, start, unstable, chosen, stable[best], STABILISED)
     return eq, start
+
+
+def _stabilised(found, eq, elements):
+    """`found`, equilibria of `elements` reached from their roots in `eq`, marked stabilised and with the
+    iterations of the search that found those roots added (as `ctr.solve` counts them)."""
+    steps = np.asarray(eq.num_newton_steps)[elements] + np.asarray(found.num_newton_steps)
+    return eqx.tree_at(lambda e: (e.stabilised, e.num_newton_steps), found,
+                       (np.ones(elements.size, bool), steps.astype(np.asarray(found.num_newton_steps).dtype)))
