@@ -206,13 +206,15 @@ def _test_stability(robot, eq, joints, loads, solver, widths, sharding, which=No
     elements `which`), each root tested once (a search in refilling slots that tested inside would
     test every slot after every call)."""
     which = np.arange(joints.translation.shape[0]) if which is None else which
-    if which.size == 0:
-        return eq
-    unknowns, converged = np.asarray(eq.shooting_unknowns)[which], np.asarray(eq.converged)[which]
-    margin = _batched(lambda j, lo, u, c: _margin_batch(robot, j, lo, solver, u, c)[0],
-                      (*take_elements((joints, loads), which), unknowns, converged), which.size, widths, sharding)
+    converged = np.asarray(eq.converged)
     stable_all, margin_all = np.array(eq.stable), np.array(eq.margin)
-    stable_all[which], margin_all[which] = is_stable(converged, margin, xp=np), margin
+    stable_all[which], margin_all[which] = False, np.nan  # the verdict where no root was found
+    which = which[converged[which]]
+    if which.size:
+        margin = _batched(lambda j, lo, u, c: _margin_batch(robot, j, lo, solver, u, c)[0],
+                          (*take_elements((joints, loads), which), np.asarray(eq.shooting_unknowns)[which],
+                           converged[which]), which.size, widths, sharding)
+        stable_all[which], margin_all[which] = is_stable(converged[which], margin, xp=np), margin
     return eqx.tree_at(lambda e: (e.stable, e.margin), eq, (stable_all, margin_all))
 
 
@@ -655,9 +657,13 @@ def _stable_roots_nearby(robot, eq, start, joints, loads, tested, searches, widt
     found = searches(tasks, one_stage=True, steps_per_call=max_steps)
     candidates = take_elements((joints, loads), element)
     found = _test_stability(robot, found, *candidates, tested, widths, sharding)
-    energy = _batched(lambda j, lo, u: _energy_batch(robot, j, lo, tested, u),
-                      (*candidates, np.asarray(found.shooting_unknowns)), element.size, widths, sharding)
     stable = np.asarray(found.stable)
+    energy = np.full(element.size, np.inf, dtype)  # only the stable candidates compete
+    which = np.flatnonzero(stable)
+    if which.size:
+        energy[which] = _batched(lambda j, lo, u: _energy_batch(robot, j, lo, tested, u),
+                                 (*take_elements(candidates, which), np.asarray(found.shooting_unknowns)[which]),
+                                 which.size, widths, sharding)
     score = np.where(stable & np.isfinite(energy), energy, np.inf).reshape(-1, per_root)
     best = np.arange(unstable.size) * per_root + np.argmin(score, axis=1)
     chosen = _stabilised(jax.tree_util.tree_map(lambda x: np.asarray(x)[best], found), eq, unstable)
