@@ -80,7 +80,7 @@ _MODE_STEPS = (0.1, 0.3)
 NEARBY_MAX_STEPS = 16
 # how an unstable root is replaced, in this order (`_descend_to_stable`)
 STABILISING_STAGES = ("nearby", "descent")
-_DEFAULT_DESCENT_NODES = 17
+_DEFAULT_DESCENT_NODES = 13
 
 
 def _plain(value):
