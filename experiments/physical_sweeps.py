@@ -10,7 +10,8 @@ only ratios from one run count).
 
 With a baseline, each workload runs there first and here right after it (the machine's speed drifts
 within minutes too). Per workload and stability setting: the first call (compile + one run) and the
-steady state (the fastest of `--repeats` calls after it), equilibria per second, the share converged and
+steady state (the fastest of `--repeats` calls after it; with `--rounds K` the best of K alternations of the
+two checkouts), equilibria per second, the share converged and
 stable, how many were stabilised. With `--baseline`, the ratio of the throughputs and how many answers
 moved: tips of elements converged in both that differ by more than 1e-9 m (and by more than 1 um), and of
 those the ones this checkout did not stabilise (start codes other than STABILISED: the same equilibrium
@@ -92,6 +93,14 @@ def run_in_process(repo, names, stabilities, repeats, devices=1):
     return json.loads(pathlib.Path(out + ".json").read_text()), out + ".npz"
 
 
+def _best(kept, rows):
+    """Per row, the faster steady state and the shorter first call of `kept` (earlier rounds) and `rows`."""
+    if not kept:
+        return rows
+    return [dict(old, per_s=max(old["per_s"], new["per_s"]), steady_s=min(old["steady_s"], new["steady_s"]),
+                 first_call_s=min(old["first_call_s"], new["first_call_s"])) for old, new in zip(kept, rows)]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--workloads", nargs="+", default=["table1", "three_tube", "comet_nylon", "continuation"])
@@ -99,6 +108,9 @@ def main() -> None:
                         help="stability settings to run (a version without the setting runs its only one)")
     parser.add_argument("--baseline", default=None, help="a checkout (git worktree) to run the same workloads on")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--rounds", type=int, default=1,
+                        help="with --baseline: alternate the two checkouts this many times per workload and keep "
+                             "each one's best figures (the machine's speed drifts within minutes)")
     parser.add_argument("--devices", type=int, default=1,
                         help="CPU devices (jax_num_cpu_devices) to shard each chunk over (ctr.sweep's devices=)")
     parser.add_argument("--measure", default=None, help=argparse.SUPPRESS)
@@ -115,13 +127,17 @@ def main() -> None:
     # workload by workload, the baseline then this checkout, so that both see the machine of the same minutes
     head_rows, base_rows, head, ref = [], [], {}, {}
     for name in args.workloads:
-        rows, tips = run_in_process(pathlib.Path(args.baseline).resolve(), [name], ["ensure"], args.repeats,
-                                    args.devices)
-        base_rows += rows
-        ref.update(np.load(tips))
-        rows, tips = run_in_process(ROOT, [name], args.stability, args.repeats, args.devices)
-        head_rows += rows
-        head.update(np.load(tips))
+        best_base, best_head = [], []
+        for _ in range(args.rounds):
+            rows, tips = run_in_process(pathlib.Path(args.baseline).resolve(), [name], ["ensure"], args.repeats,
+                                        args.devices)
+            best_base = _best(best_base, rows)
+            ref.update(np.load(tips))
+            rows, tips = run_in_process(ROOT, [name], args.stability, args.repeats, args.devices)
+            best_head = _best(best_head, rows)
+            head.update(np.load(tips))
+        base_rows += best_base
+        head_rows += best_head
     base = {row["workload"]: row for row in base_rows}
     print(f"\n{'workload':14s} {'stability':9s} {'baseline/s':>11s} {'this/s':>9s} {'ratio':>6s} "
           f"{'first call (base, this)':>24s} {'stable':>7s} {'moved >1e-9 m':>14s} {'>1 um':>6s} "
