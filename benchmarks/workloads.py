@@ -3,7 +3,7 @@
 Each workload is a robot, a batch of joints and loads, solver settings and sweep options, made from a
 fixed random seed so that two checkouts solve exactly the same problems. The module imports only what
 `ctr_jax` has exposed since its first sweeps (`Tube`, `Robot`, `Joints`, `Loads`, `ShootingSolver`,
-`sweep`, `load_robot`), so the asv suite (`benchmarks/benchmarks.py`) and
+`sweep`, `load_robot`; `Broyden` where it exists), so the asv suite (`benchmarks/benchmarks.py`) and
 `experiments/physical_sweeps.py` can time old commits with it.
 
 - `table1`: the paper's Table 1 robot (two identical tubes), random base rotations with a relative angle
@@ -44,11 +44,17 @@ class Workload:
         return ctr.sweep(self.robot, self.joints, self.loads, solver=self.solver, progress=False, **self.options)
 
 
-def _solver(ctr, stability, **settings):
+def _solver(ctr, stability, broyden=False, **settings):
     """`ctr.ShootingSolver(**settings)` with `stability` where this version has the setting (None: its
-    default)."""
-    if stability is not None and "stability" in inspect.signature(ctr.ShootingSolver).parameters:
+    default), and Broyden's iteration from a guess if `broyden` (`root_finder=ctr.Broyden()`, or
+    `method="broyden"` in versions that chose it by name)."""
+    parameters = inspect.signature(ctr.ShootingSolver).parameters
+    if stability is not None and "stability" in parameters:
         settings["stability"] = stability
+    if broyden and "root_finder" in parameters:
+        settings["root_finder"] = ctr.Broyden()
+    elif broyden:
+        settings["method"] = "broyden"
     return ctr.ShootingSolver(**settings)
 
 
@@ -70,7 +76,7 @@ def table1(ctr, jnp, size=None, stability=None) -> Workload:
     return Workload("table1", ctr.Robot(tubes=(tube, tube)),
                     ctr.Joints(jnp.zeros(rotation.shape), jnp.asarray(rotation)),
                     ctr.Loads(tip_force=jnp.asarray(forces)),
-                    _solver(ctr, stability, num_steps=8, rtol=1e-6, atol=1e-6, method="broyden"), {})
+                    _solver(ctr, stability, num_steps=8, rtol=1e-6, atol=1e-6, broyden=True), {})
 
 
 def three_tube_robot(ctr):
@@ -95,7 +101,7 @@ def three_tube(ctr, jnp, size=None, stability=None) -> Workload:
     return Workload("three_tube", three_tube_robot(ctr),
                     ctr.Joints(jnp.asarray(np.stack([beta1, beta2, beta3], 1)), jnp.asarray(rotation)),
                     ctr.Loads(tip_force=jnp.asarray(forces)),
-                    _solver(ctr, stability, num_steps=24, rtol=1e-6, atol=1e-6, method="broyden", max_step=0.3),
+                    _solver(ctr, stability, num_steps=24, rtol=1e-6, atol=1e-6, broyden=True, max_step=0.3),
                     {})
 
 
@@ -122,7 +128,7 @@ def continuation(ctr, jnp, size=None, stability=None) -> Workload:
     return Workload("continuation", ctr.Robot(tubes=(tube, tube)),
                     ctr.Joints(jnp.zeros(rotation.shape), jnp.asarray(rotation)),
                     ctr.Loads(tip_force=jnp.asarray(force)),
-                    _solver(ctr, stability, num_steps=8, rtol=1e-6, atol=1e-6, method="broyden"),
+                    _solver(ctr, stability, num_steps=8, rtol=1e-6, atol=1e-6, broyden=True),
                     {"continuation_axis": 0})
 
 

@@ -52,7 +52,9 @@ from ._rod._integrate import RK4 as RK4
 from ._shooting._derivatives import compliance as compliance
 from ._shooting._derivatives import jacobian as jacobian
 from ._shooting._derivatives import stiffness as stiffness
-from ._shooting._solve import ShootingSolver as ShootingSolver
+from ._shooting._root_finders import Broyden as Broyden
+from ._shooting._root_finders import Newton as Newton
+from ._shooting._settings import ShootingSolver as ShootingSolver
 from ._shooting._solve import solve as solve
 from ._shooting._stability import Stability as Stability
 from ._shooting._stability import stability as stability

@@ -3,7 +3,7 @@
 Workload (issue 7): the paper's Table 1 robot, random base rotations with relative angle within +/-120
 deg, random tip forces up to 2 N, cold starts; the same with continuation along a grid axis; a 3-tube
 robot with staggered transitions (and whether Broyden and Newton end on the same stable equilibrium
-there, with the default `cold_method` and with Broyden's iteration from cold too), and inverse
+there, with the default `cold_root_finder` and with Broyden's iteration from cold too), and inverse
 kinematics there under a 0.5 N tip force next to the forward sweep of the same joints; one solve; the
 SciPy implementation of the same model (`tests/scipy_reference.py`) as the baseline, measured in the
 same run. Compile time and steady state are timed separately, outputs blocked with
@@ -97,8 +97,9 @@ def main() -> None:
                     torsional_stiffness=0.0156)
     robot = ctr.Robot(tubes=(tube, tube))
     # every solver names its stability setting ("ensure" is ctr.ShootingSolver's default)
-    fast = ctr.ShootingSolver(num_steps=args.num_steps, rtol=args.tol, atol=args.tol, method=args.method,
-                              stability="ensure")
+    root_finders = {"newton": ctr.Newton(), "broyden": ctr.Broyden()}
+    fast = ctr.ShootingSolver(num_steps=args.num_steps, rtol=args.tol, atol=args.tol,
+                              root_finder=root_finders[args.method], stability="ensure")
     other_method = "newton" if args.method == "broyden" else "broyden"
     # the fine reference solves: tolerance 1e-12 in float64; float32 cannot reach it (its default, 1e-4)
     fine_tol = None if args.float32 else 1e-12
@@ -198,11 +199,11 @@ def main() -> None:
           f"{error:.2e} mm ({reference_count} samples); iterations mean "
           f"{float(np.mean(second.equilibrium.num_newton_steps)):.2f}")
     cold_rate = args.batch / second.seconds
-    # the other method, and Broyden's iteration from the default guess too (cold_method="broyden": faster
+    # the other method, and Broyden's iteration from the default guess too (cold_root_finder: faster
     # from cold, but the equilibrium found may then depend on the method)
-    for label, variant in ((other_method, dataclasses.replace(fast, method=other_method)),
-                           ("broyden, cold_method=broyden", dataclasses.replace(fast, method="broyden",
-                                                                                cold_method="broyden"))):
+    broyden_everywhere = dict(root_finder=ctr.Broyden(), cold_root_finder=ctr.Broyden())
+    for label, variant in ((other_method, dataclasses.replace(fast, root_finder=root_finders[other_method])),
+                           ("broyden, also from cold", dataclasses.replace(fast, **broyden_everywhere))):
         other = run_sweep(variant)[1]
         error = np.max(np.linalg.norm(np.asarray(other.equilibrium.tip_position[:500] - reference.tip_position),
                                       axis=1)) * 1e3
@@ -279,9 +280,9 @@ def main() -> None:
                                                            solver=three_fine, samples="tip")))(
         translation[:count3], rotation3[:count3], forces[:count3])
     results3 = {}
-    variants3 = {three_fast.method: three_fast, other_method: dataclasses.replace(three_fast, method=other_method),
-                 "broyden, cold_method=broyden": dataclasses.replace(three_fast, method="broyden",
-                                                                     cold_method="broyden")}
+    variants3 = {args.method: three_fast,
+                 other_method: dataclasses.replace(three_fast, root_finder=root_finders[other_method]),
+                 "broyden, also from cold": dataclasses.replace(three_fast, **broyden_everywhere)}
     for label, solver3 in variants3.items():
         first_seconds = ctr.sweep(three, joints3, loads3, solver=solver3, chunk_size=chunk, progress=False,
                                   devices=devices).seconds
@@ -303,7 +304,7 @@ def main() -> None:
               f"{np.median(distance):.1e} mm")
     # do Broyden and Newton end on the same (stable) equilibrium? The sweeps above, default retries
     newton3 = results3["newton"]
-    for label in ("broyden", "broyden, cold_method=broyden"):
+    for label in ("broyden", "broyden, also from cold"):
         broyden3 = results3[label]
         both3 = np.asarray(broyden3.converged) & np.asarray(newton3.converged)
         apart = np.linalg.norm(np.asarray(broyden3.equilibrium.tip_position - newton3.equilibrium.tip_position),
@@ -319,7 +320,7 @@ def main() -> None:
               f"stable; tips apart median {np.median(apart[differ3]) * 1e3 if differ3.any() else 0.0:.2f} mm)")
 
     # inverse kinematics (issue 13) on the same robot, against the forward sweep of the same joints
-    ik_solver = dataclasses.replace(three_fast, method="newton")
+    ik_solver = dataclasses.replace(three_fast, root_finder=ctr.Newton())
     ik_count = min(args.ik, args.batch)
     ik_loads = ctr.Loads(tip_force=jnp.asarray([0.0, 0.5, 0.0], dtype))
     ik_joints = jax.tree_util.tree_map(lambda x: x[:ik_count], joints3)

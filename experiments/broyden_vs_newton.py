@@ -1,13 +1,15 @@
 """Do Broyden's and Newton's iterations from the default guess end on the same equilibrium? The
 benchmark's 3-tube workload, and what it would take to make them agree. (They need not: by default
-`ShootingSolver(cold_method="newton")` searches from the default guess with Newton's iteration whatever
-`method` says; this script measures Broyden's own iteration from cold, `cold_method="broyden"`.)
+`ShootingSolver(cold_root_finder=ctr.Newton())` searches from the default guess with Newton's iteration
+whatever `root_finder` is; this script measures Broyden's own iteration from cold too,
+`cold_root_finder=ctr.Broyden()`.)
 
 1. `ctr.sweep` of the benchmark's 3-tube workload (`experiments/benchmark.py`: same seed, 24 RK4
    steps, step tolerance 1e-6, max_step 0.3, default retries, stability="ensure") with
-   method="broyden" and method="newton": where both converged and their tips differ by more than
-   1e-6 m, each such element is listed (relative rotations, translations, force, start codes,
-   iterations, which one was stabilised, tip distance) with the verdict of both results.
+   Broyden's and Newton's iteration (`root_finder` and `cold_root_finder` both): where both converged
+   and their tips differ by more than 1e-6 m, each such element is listed (relative rotations,
+   translations, force, start codes, iterations, which one was stabilised, tip distance) with the
+   verdict of both results.
 2. The raw root search (no retries, no stability) from the default guess on those elements and on
    the first 1,000 others: Newton, Broyden, and Broyden after k = 1, 2, 3 exact Newton steps, with
    the share of roots equal to Newton's (max |difference| of the scaled unknowns < 1e-4) and the
@@ -87,9 +89,10 @@ def main() -> None:
     loads = ctr.Loads(tip_force=jnp.asarray(forces))
     fast = ctr.ShootingSolver(num_steps=NUM_STEPS, rtol=TOL, atol=TOL, max_step=MAX_STEP, stability="ensure")
     results = {}
-    for method in ("broyden", "newton"):
+    for method, root_finder in (("broyden", ctr.Broyden()), ("newton", ctr.Newton())):
         results[method] = ctr.sweep(robot, joints, loads, progress=False,
-                                    solver=dataclasses.replace(fast, method=method, cold_method=method))
+                                    solver=dataclasses.replace(fast, root_finder=root_finder,
+                                                               cold_root_finder=root_finder))
         r = results[method]
         print(f"sweep, {method}: {r.seconds:.1f} s (compile included), converged {np.mean(r.converged):.2%}, "
               f"stable {np.mean(r.stable):.2%}", flush=True)

@@ -48,7 +48,8 @@ def worker(process_id: int, num_processes: int, port: int, batch: int, repeats: 
     forces = direction * rng.uniform(0, 2.0, (batch, 1))
     joints = ctr.Joints(jnp.zeros((batch, 2)), jnp.asarray(np.stack([base, base + relative], 1)))
     loads = ctr.Loads(tip_force=jnp.asarray(forces))
-    solver = ctr.ShootingSolver(num_steps=8, rtol=1e-6, atol=1e-6, method="broyden", stability="ensure")
+    solver = ctr.ShootingSolver(num_steps=8, rtol=1e-6, atol=1e-6, root_finder=ctr.Broyden(),
+                                stability="ensure")
 
     def call():
         start = time.perf_counter()

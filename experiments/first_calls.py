@@ -40,7 +40,7 @@ def main() -> None:
     for name, robot, n, count in (("2 tubes", reference_robot(), 2, 4000), ("3 tubes", three_tube_robot(), 3, 400)):
         tol = 1e-6 if n == 2 else None
         solver = ctr.ShootingSolver(num_steps=8 if n == 2 else 32, rtol=tol, atol=tol,
-                                    method="broyden" if n == 2 else "newton")
+                                    root_finder=ctr.Broyden() if n == 2 else ctr.Newton())
         rotation = rng.uniform(-np.pi, np.pi, (count, n))
         translation = np.zeros((count, n))
         if n == 3:

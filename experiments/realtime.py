@@ -11,7 +11,7 @@ argument makes every field an input: the last row); outputs are blocked (`jax.bl
 p50 / p99 / max over `--calls` calls, after compilation, for
 - the per-call dispatch overhead (a jitted function that returns its input, same arguments),
 - warm solve (tip position + shooting unknowns; stability "off" and "check"; and "off" with
-  `method="broyden"`),
+  `root_finder=ctr.Broyden()`),
 - warm solve + 6 x 2N tip Jacobian (`ctr.solve_with_jacobian`, stability "off" and "check"; and
   `ctr.solve` then `ctr.jacobian`, the differentiable pair),
 - one `ctr.ik_step` (stability "off" and "check"; and "check" with `ctr.Joints` / `ctr.Loads` arguments).
@@ -200,8 +200,9 @@ def latencies(robot, loop, steps, calls):
         rows.append((f"warm solve, stability {stability}", timed_calls(
             make_warm_solve(dataclasses.replace(base, stability=stability)), first, along_path, calls)))
     # Broyden from the warm start: the exact Jacobian once, then one integration per iteration
-    rows.append(("warm solve, off, method broyden", timed_calls(
-        make_warm_solve(dataclasses.replace(base, stability="off", method="broyden")), first, along_path, calls)))
+    rows.append(("warm solve, off, Broyden", timed_calls(
+        make_warm_solve(dataclasses.replace(base, stability="off", root_finder=ctr.Broyden())), first, along_path,
+        calls)))
 
     def make_solve_with_jacobian(solver):
         def warm_solve_jacobian(q, force, unknowns):

@@ -63,7 +63,7 @@ def main() -> None:
     direction = rng.normal(size=(args.batch, 3))
     direction /= np.linalg.norm(direction, axis=1, keepdims=True)
     force = jnp.asarray(direction * rng.uniform(0, 2.0, (args.batch, 1)))
-    fast = ctr.ShootingSolver(num_steps=8, rtol=1e-6, atol=1e-6, method="broyden")
+    fast = ctr.ShootingSolver(num_steps=8, rtol=1e-6, atol=1e-6, root_finder=ctr.Broyden())
     if not args.skip_cost:
         print(f"Table 1 robot, {args.batch} cold solves (8 RK4 steps, Broyden, tol 1e-6), jax {jax.__version__}:")
         timed_sweeps(paper, ctr.Joints(jnp.zeros_like(rotation), rotation), ctr.Loads(tip_force=force), fast,

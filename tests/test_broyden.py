@@ -1,8 +1,8 @@
-"""ShootingSolver(method="broyden"): the same equilibria and derivatives as Newton's method.
+"""ShootingSolver(root_finder=ctr.Broyden()): the same equilibria and derivatives as Newton's method.
 
-`NEWTON` iterates with Newton's method from the default guess too (`cold_method="newton"`), so that these
-tests compare the two iterations; by default a search from the default guess is Broyden's, whatever
-`method` says (tested last)."""
+`NEWTON` iterates with Newton's method from the default guess too (`cold_root_finder=ctr.Newton()`), so that
+these tests compare the two iterations; by default a search from the default guess is Broyden's, whatever
+`root_finder` is (tested last)."""
 
 import jax.numpy as jnp
 import numpy as np
@@ -11,15 +11,15 @@ import pytest
 import ctr_jax as ctr
 from helpers import REFERENCE, joints_deg, reference_robot, three_tube_robot
 
-NEWTON = ctr.ShootingSolver(num_steps=32, cold_method="newton")
-BROYDEN = ctr.ShootingSolver(num_steps=32, method="broyden", cold_method="broyden")
+NEWTON = ctr.ShootingSolver(num_steps=32, cold_root_finder=ctr.Newton())
+BROYDEN = ctr.ShootingSolver(num_steps=32, root_finder=ctr.Broyden(), cold_root_finder=ctr.Broyden())
 
 
-def test_method_is_validated():
-    with pytest.raises(ValueError, match=r"ShootingSolver\.method"):
-        ctr.ShootingSolver(method="secant")
-    with pytest.raises(ValueError, match=r"ShootingSolver\.cold_method"):
-        ctr.ShootingSolver(method="broyden", cold_method="chord")
+def test_root_finder_is_validated():
+    with pytest.raises(TypeError, match=r"ShootingSolver\.root_finder"):
+        ctr.ShootingSolver(root_finder="secant")
+    with pytest.raises(TypeError, match=r"ShootingSolver\.cold_root_finder"):
+        ctr.ShootingSolver(root_finder=ctr.Broyden(), cold_root_finder="chord")
 
 
 def test_reference_table_with_broyden():
@@ -58,16 +58,16 @@ def test_broyden_continuation_reuses_the_neighbours_jacobian_and_agrees():
     loads = ctr.Loads(tip_force=jnp.array([[0.0, 0.0, 0.0], [1.0, -1.5, 0.5]]))
     no_retry = {"retry_with_load_steps": 0, "retry_from_zero_guess": False, "progress": False}
     # the search is tested here (stability="check": no energy descent compiled into the line)
-    broyden, newton = (ctr.ShootingSolver(num_steps=32, method=m, cold_method=m, stability="check")
-                       for m in ("broyden", "newton"))
+    broyden, newton = (ctr.ShootingSolver(num_steps=32, root_finder=m, cold_root_finder=m, stability="check")
+                       for m in (ctr.Broyden(), ctr.Newton()))
     warm = ctr.sweep(robot, joints, loads, solver=broyden, continuation_axis=0, **no_retry)
     cold = ctr.sweep(robot, joints, loads, solver=newton, **no_retry)
     assert bool(np.all(warm.converged)) and np.all(warm.start[1:] == ctr.Start.NEIGHBOUR)
     np.testing.assert_allclose(warm.equilibrium.tip_position, cold.equilibrium.tip_position, rtol=0, atol=1e-10)
     # without a continuation axis every search starts from the default guess: with the default
-    # cold_method both settings iterate Broyden's, the same equilibria and iterations
-    default_newton, default_broyden = (ctr.ShootingSolver(num_steps=32, method=m, stability="check")
-                                       for m in ("newton", "broyden"))
+    # cold_root_finder both settings iterate Broyden's, the same equilibria and iterations
+    default_newton, default_broyden = (ctr.ShootingSolver(num_steps=32, root_finder=m, stability="check")
+                                       for m in (ctr.Newton(), ctr.Broyden()))
     cold_default = ctr.sweep(robot, joints, loads, solver=default_newton, **no_retry)
     cold_broyden = ctr.sweep(robot, joints, loads, solver=default_broyden, **no_retry)
     np.testing.assert_array_equal(cold_default.equilibrium.tip_position, cold_broyden.equilibrium.tip_position)
@@ -119,8 +119,8 @@ def test_broyden_and_newton_end_on_the_same_stable_equilibrium_with_stability_en
 def test_a_search_from_the_default_guess_does_not_depend_on_the_method():
     """Configurations of the benchmark's 3-tube workload (`experiments/broyden_vs_newton.py`, elements 5,
     262 and 612 of its 4,000) with several stable equilibria: Broyden's iteration from the default guess
-    (`cold_method="broyden"`) and Newton's end on different stable ones (measured: tips 32, 18 and 43 mm
-    apart); with the default `cold_method` a Newton solver's search from the default guess is Broyden's,
+    (`cold_root_finder=ctr.Broyden()`) and Newton's end on different stable ones (measured: tips 32, 18 and
+    43 mm apart); with the default `cold_root_finder` a Newton solver's search from the default guess is Broyden's,
     so both settings return the same equilibrium (the same compiled program), stable."""
     robot = three_tube_robot()
     cases = [  # translations (m), rotations (rad), tip force (N)
@@ -134,7 +134,7 @@ def test_a_search_from_the_default_guess_does_not_depend_on_the_method():
          [1.2291240909297763, -0.4660618192291961, 2.687335109465705],
          [-0.25386008907852803, 0.2860087735247766, -0.0144419681402967]),
     ]
-    default_newton = ctr.ShootingSolver(num_steps=32)  # method "newton", cold_method "broyden"
+    default_newton = ctr.ShootingSolver(num_steps=32)  # root_finder Newton, cold_root_finder Broyden
     apart = []
     for translation, rotation, force in cases:
         joints = ctr.Joints(jnp.asarray(translation), jnp.asarray(rotation))

@@ -127,9 +127,10 @@ def test_elements_the_default_guess_misses_are_retried_from_the_zero_guess():
     rotation = jnp.stack([jnp.zeros(3), jnp.asarray([0.0, 0.5, -0.5])], axis=1)
     joints = ctr.Joints(jnp.broadcast_to(translation, (3, 2)), rotation)
     # not even the load-ramping retry finds these two from Newton's iteration (Broyden's, the default
-    # cold_method, finds them); the retries are tested here, so the descent to a stable equilibrium (the
+    # cold_root_finder, finds them); the retries are tested here, so the descent to a stable equilibrium (the
     # last pass of a default sweep) is left out
-    search_only = ctr.ShootingSolver(num_steps=SOLVER.num_steps, stability="check", cold_method="newton")
+    search_only = ctr.ShootingSolver(num_steps=SOLVER.num_steps, stability="check",
+                                      cold_root_finder=ctr.Newton())
     without = ctr.sweep(robot, joints, solver=search_only, retry_from_zero_guess=False, progress=False)
     missed = ~np.asarray(without.converged)
     np.testing.assert_array_equal(missed, [False, True, True])  # the planar one converges from either guess
@@ -291,7 +292,7 @@ def test_sharded_sweep_over_four_cpu_devices_changes_nothing():
         # continuation: the lines are sharded
         lines = ctr.Joints(jnp.zeros((10, 3, 2)), jnp.broadcast_to(rotation[:, None, :], (10, 3, 2)))
         loads = ctr.Loads(tip_force=jnp.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 0.0, -1.0]]))
-        broyden = ctr.ShootingSolver(num_steps=16, method="broyden", stability="check")
+        broyden = ctr.ShootingSolver(num_steps=16, root_finder=ctr.Broyden(), stability="check")
         path_one = ctr.sweep(robot, lines, loads, solver=broyden, progress=False, continuation_axis=0)
         path_four = ctr.sweep(robot, lines, loads, solver=broyden, progress=False, continuation_axis=0,
                               devices=jax.devices())
@@ -325,9 +326,10 @@ def test_refilling_slots_change_nothing_but_speed():
     translation = np.stack([beta1, beta2, beta2 - rng.uniform(0, 0.04, 24)], 1)
     joints = ctr.Joints(jnp.asarray(translation), jnp.asarray(rng.uniform(-2.0, 2.0, (24, 3))))
     loads = ctr.Loads(tip_force=jnp.asarray(rng.normal(size=(24, 3))))
-    for method in ("newton", "broyden"):
-        # the search is tested here; cold_method too, so that Broyden's Jacobian goes from call to call
-        solver = ctr.ShootingSolver(num_steps=24, method=method, cold_method=method, stability="check")
+    for root_finder in (ctr.Newton(), ctr.Broyden()):
+        # the search is tested here; cold_root_finder too, so that Broyden's Jacobian goes from call to call
+        solver = ctr.ShootingSolver(num_steps=24, root_finder=root_finder, cold_root_finder=root_finder,
+                                    stability="check")
         whole = ctr.sweep(robot, joints, loads, solver=solver, chunk_size=24, steps_per_call=100,
                           retry_with_load_steps=0, retry_from_zero_guess=False, progress=False)
         pieces = ctr.sweep(robot, joints, loads, solver=solver, chunk_size=8, steps_per_call=2,

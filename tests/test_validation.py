@@ -387,7 +387,6 @@ SOLVER_FIELD_ERRORS = [
     (dict(rtol=0.0), "rtol"), (dict(rtol=-1e-8), "rtol"), (dict(atol=math.nan), "atol"), (dict(atol="1e-8"), "atol"),
     (dict(max_step=0.0), "max_step"), (dict(max_step=math.inf), "max_step"),
     (dict(stability="always"), "stability"), (dict(descent_nodes=2), "descent_nodes"),
-    (dict(method="secant"), "method"), (dict(cold_method="chord"), "cold_method"),
 ]
 
 
@@ -396,6 +395,16 @@ SOLVER_FIELD_ERRORS = [
 def test_solver_settings_are_checked_when_made(settings, name):
     """A bad ShootingSolver field fails where the solver is made, naming the field (not inside a solve)."""
     with pytest.raises(ValueError, match=field(f"ShootingSolver.{name}")):
+        ctr.ShootingSolver(**settings)
+
+
+@pytest.mark.parametrize("settings, name", [(dict(root_finder="secant"), "root_finder"),
+                                            (dict(cold_root_finder="chord"), "cold_root_finder"),
+                                            (dict(root_finder="broyden"), "root_finder")])
+def test_solver_root_finders_are_objects(settings, name):
+    """A root finder given as anything but `ctr.Newton()` / `ctr.Broyden()` (a name string included) fails
+    where the solver is made, naming the field."""
+    with pytest.raises(TypeError, match=field(f"ShootingSolver.{name}")):
         ctr.ShootingSolver(**settings)
 
 

@@ -19,7 +19,8 @@ from .._joints import Joints
 from .._loads import Loads
 from .._robot import Robot
 from .._rod._problem import rigid_guess, shooting_problem, wound_unknowns
-from .._shooting._solve import ShootingSolver, search_from_guess
+from .._shooting._settings import ShootingSolver
+from .._shooting._solve import search_from_guess
 from ._batching import progress_bar
 from ._grid import grid_fields
 

@@ -22,7 +22,8 @@ from .._equilibrium import Equilibrium
 from .._joints import Joints
 from .._loads import Loads
 from .._robot import Robot
-from .._shooting._solve import ShootingSolver, solve
+from .._shooting._settings import ShootingSolver
+from .._shooting._solve import solve
 
 
 class Snap(eqx.Module):

@@ -11,6 +11,11 @@ Every element reports how it was started (`Sweep.start`): from the default guess
 its neighbour's solution along the continuation axis (`NEIGHBOUR`), by load ramping (`RAMPED`) or
 from the zero guess (`ZERO_GUESS`, no base moments); the last two are retried automatically, in that
 order, for the elements that did not converge otherwise.
+
+One module for the passes of a sweep (search, retries, test, stabilisation, continuation): they are
+steps of one algorithm over the same host-side state (the equilibria so far, start codes, what is still
+untested) and call the same compiled batch programs; split, each module would take that state and
+those programs from the others.
 """
 
 from __future__ import annotations
@@ -35,9 +40,9 @@ from .._joints import Joints
 from .._loads import Loads
 from .._robot import Robot
 from .._rod._problem import is_stable
+from .._shooting._settings import ShootingSolver
 from .._shooting._solve import (
     NEARBY_MAX_STEPS,
-    ShootingSolver,
     descent_start,
     energy_at_root,
     margin_and_starts,
@@ -80,7 +85,7 @@ COLD, NEIGHBOUR, RAMPED, ZERO_GUESS, STABILISED = (Start.COLD, Start.NEIGHBOUR, 
 
 # iterations per compiled call of a cold sweep: most equilibria of the benchmark robots converge
 # within these (`experiments/benchmark.py`)
-_STEPS_PER_CALL = {"newton": 8, "broyden": 12}
+_STEPS_PER_CALL = {False: 8, True: 12}  # Newton, Broyden
 
 class Sweep(eqx.Module):
     """Result of `sweep`: arrays with the broadcast batch shape S in front.
@@ -153,7 +158,7 @@ def _solve_slots(robot, joints, loads, solver, samples, guess, jacobian, step_ca
     `step_cap` (per slot) more times from `guess` (N m; NaN: the default guess) and, for Broyden,
     `jacobian` (NaN: the exact one), under its loads times `load_fraction`.
     **Returns:** the equilibria and the final Jacobian approximations (empty for Newton)."""
-    broyden = solver.method == "broyden"
+    broyden = solver.broyden
     solver = solver.for_batches()
 
     def one(j, lo, g, jac, cap, fraction):
@@ -268,7 +273,7 @@ def sweep(
     - `steps_per_call`: cold sweeps run at most this many Newton (Broyden) iterations per compiled
       call; an element that needs more keeps its slot and continues from its iterate in the next
       call while the finished slots take new elements (default 8 for Newton, 12 for Broyden, as
-      `solver.cold_method` says). A
+      `solver.cold_root_finder` says). A
       vmapped loop runs as long as its slowest element, so this keeps a few hard elements from
       holding up the whole chunk; the iterates, hence the results, are those of single solves (to
       round-off: the unknowns pass through N m between calls).
@@ -294,8 +299,8 @@ def sweep(
     chunk = multiple_of(batch_size(total, chunk_size or default_chunk_size(devices)), num_devices)
 
     # everything but the continuation lines searches as from the default guess (the retries' fixed
-    # starts and the stabilising polish included): with `cold_method`, so that these elements do not
-    # depend on `solver.method`
+    # starts and the stabilising polish included): with `cold_root_finder`, so that these elements do not
+    # depend on `solver.root_finder`
     cold = solver.for_cold_search()
 
     # every search runs with the test off (the same programs as an unchecked sweep, shared by the cold
@@ -304,7 +309,7 @@ def sweep(
     tested = cold.for_search()
     search = dataclasses.replace(tested, stability="off")
     widths = _slot_widths(chunk, num_devices)
-    per_call = steps_per_call or _STEPS_PER_CALL[cold.method]
+    per_call = steps_per_call or _STEPS_PER_CALL[cold.broyden]
 
     def searches(tasks, advance=lambda n: None, one_stage=False, steps_per_call=per_call):
         # `one_stage`: without the load ramping of `solver.load_steps` (stages the caller runs itself).
@@ -397,7 +402,7 @@ def _search_in_slots(robot, solver, samples, joints, loads, tasks: _SearchTasks,
     total = tasks.element.size
     num_unknowns = robot.num_tubes + 2
     dtype = joints.translation.dtype
-    jacobian_shape = (num_unknowns, num_unknowns) if solver.method == "broyden" else (0, 0)
+    jacobian_shape = (num_unknowns, num_unknowns) if solver.broyden else (0, 0)
     width = _width_for(total, widths)
     slot_task = np.full(width, -1)
     guess = np.full((width, num_unknowns), np.nan, dtype)
@@ -453,11 +458,11 @@ def _follow_lines(robot, joints, loads, solver, samples):
     """Solve lines of equilibria (arrays (length, lines, ...)), each element started from a linear
     extrapolation of its two predecessors; module-level so that repeated sweeps reuse the compilation.
 
-    With `solver.method == "broyden"` each solve also starts from the Jacobian approximation its
+    With `solver.root_finder` Broyden's each solve also starts from the Jacobian approximation its
     predecessor ended with (the last converged one's after a failure), so that along a line no exact
-    Jacobian is formed after the first element (a cold search with `solver.cold_method`, which hands
+    Jacobian is formed after the first element (a cold search with `solver.cold_root_finder`, which hands
     on its final Jacobian, exact after a Newton search): a warm solve costs a few integrations."""
-    broyden = solver.method == "broyden"
+    broyden = solver.broyden
     solver = solver.for_batches()
 
     def solve_one(j, lo, guess=None, jacobian=None):

@@ -206,7 +206,7 @@ class _Setup:
         import ctr_jax._io._robot_file as files
         from ctr_jax._joints import Joints
         from ctr_jax._loads import STANDARD_GRAVITY, Loads, gravity_force
-        from ctr_jax._shooting._solve import ShootingSolver
+        from ctr_jax._shooting._settings import ShootingSolver
 
         self.file = files.load_robot_file(robot_source)
         robot = self.file.robot

@@ -44,7 +44,8 @@ from .._loads import Loads
 from .._robot import Robot
 from .._rod._problem import shooting_problem, tip_pose_derivatives
 from .._rotation import rotation_from_vector
-from .._shooting._solve import ShootingSolver, search_from_guess
+from .._shooting._settings import ShootingSolver
+from .._shooting._solve import search_from_guess
 
 #: Robot parameters `calibrate` can fit, per tube (`"name"`: every tube, `"name[i]"`: tube i only,
 #: `"name[i,j]"`: one parameter shared by tubes i and j).

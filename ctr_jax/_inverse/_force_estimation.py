@@ -44,7 +44,8 @@ from .._loads import Loads, with_tip_wrench
 from .._robot import Robot
 from .._rotation import skew_vee
 from .._shooting._derivatives import rotation_vector_rates, wrench_derivatives
-from .._shooting._solve import ShootingSolver, equilibrium_at_known_root, search_from_guess, with_stability_test
+from .._shooting._settings import ShootingSolver
+from .._shooting._solve import equilibrium_at_known_root, search_from_guess, with_stability_test
 from .._validation import as_float_array, require_rotations
 
 # a measurement whose trial solve failed gets this whitened residual per component (LM rejects the step)

@@ -11,7 +11,7 @@ from .._equilibrium import Equilibrium
 from .._joints import Joints
 from .._loads import Loads
 from .._robot import Robot
-from .._shooting._solve import ShootingSolver
+from .._shooting._settings import ShootingSolver
 from .._shooting._warm_solve import control_solve
 from ._inverse_kinematics import angle_between, constrained_step, pose_residual
 from ._joint_limits import JointLimits, feasible_joints

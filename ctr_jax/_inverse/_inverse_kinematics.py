@@ -54,7 +54,8 @@ from .._loads import Loads
 from .._robot import Robot
 from .._rotation import skew_vee
 from .._shooting._derivatives import joint_derivatives, rotation_vector_rates
-from .._shooting._solve import ShootingSolver, equilibrium_at_known_root, search_from_guess
+from .._shooting._settings import ShootingSolver
+from .._shooting._solve import equilibrium_at_known_root, search_from_guess
 from .._small_linalg import solve as small_solve
 from .._validation import as_float_array, require_rotations
 from ._joint_limits import FeasibleJoints, JointLimits, feasible_joints

@@ -15,7 +15,7 @@ from .._batch._sweep import sweep
 from .._joints import Joints
 from .._loads import Loads
 from .._robot import Robot
-from .._shooting._solve import ShootingSolver
+from .._shooting._settings import ShootingSolver
 from ._joint_limits import JointLimits, feasible_joints
 
 

@@ -55,7 +55,7 @@ def solve_with_tip_partials(problem_of, parameters, guess, solver, residual_limi
     """Newton from `guess` (N m, (N + 2,); None or non-finite: the torsionally rigid guess) on the
     residual of `problem_of(parameters)`, with `solver`'s tolerances, step limit and iteration limit
     (`ShootingSolver`: `rtol`, `atol`, `max_step`, `max_steps`; one Newton iteration per pass,
-    whatever `method` says; no load ramping). `along`: as in `tip_partials`, for every full pass. No
+    whatever `root_finder` says; no load ramping). `along`: as in `tip_partials`, for every full pass. No
     derivatives flow through the iterations."""
     if solver.max_steps < 2:
         # the first pass only steps; a root is accepted on a later one (a full pass)

@@ -22,7 +22,8 @@ from .._loads import Loads, with_tip_wrench
 from .._robot import Robot
 from .._rod._problem import shooting_problem, tip_pose_derivatives
 from .._rotation import skew_vee
-from ._solve import ShootingSolver, solve
+from ._settings import ShootingSolver
+from ._solve import solve
 
 
 def rotation_vector_rates(rotation, rotation_rates):

@@ -1,4 +1,5 @@
-"""Newton's method for the shooting residual, as an optimistix root finder.
+"""Newton's and Broyden's methods for the shooting residual, as optimistix root finders, and the objects
+that choose between them in `ShootingSolver` (`Newton()`, `Broyden()`).
 
 `optx.Newton` forms its Jacobian through `jax.linearize` and a lineax operator; for our small dense
 systems (N + 2 unknowns) a forward-mode `jax.jacfwd` (one primal pass plus N + 2 tangents, batched)
@@ -158,6 +159,30 @@ class ShootingBroyden(optx.AbstractRootFinder):
     def postprocess(self, fn, y, aux, args, options, state, tags, result) -> tuple[Any, Any, dict]:
         del fn, args, options, state, tags, result
         return y, aux, {}
+
+
+class Newton(eqx.Module):
+    """The root finder of `ShootingSolver(root_finder=ctr.Newton())`: Newton's iteration, an exact
+    forward-mode Jacobian (N + 2 tangents of one integration) every iteration, quadratic convergence.
+    Its tolerances and step limit are the solver's (`rtol`, `atol`, `max_step`)."""
+
+    def optimistix_root_finder(self, rtol: float, atol: float, max_step: float) -> ShootingNewton:
+        """The optimistix root finder of this iteration with these tolerances and step limit."""
+        return ShootingNewton(rtol=rtol, atol=atol, max_step=max_step)
+
+
+class Broyden(eqx.Module):
+    """The root finder of `ShootingSolver(root_finder=ctr.Broyden())`: an exact forward-mode Jacobian
+    once, then Broyden's rank-one updates, one integration per iteration, superlinear convergence.
+    A search that resumes (a sweep's refilling slots, a continuation line) starts from the Jacobian
+    approximation handed on to it. Its tolerances and step limit are the solver's."""
+
+    def optimistix_root_finder(self, rtol: float, atol: float, max_step: float) -> ShootingBroyden:
+        """The optimistix root finder of this iteration with these tolerances and step limit."""
+        return ShootingBroyden(rtol=rtol, atol=atol, max_step=max_step)
+
+
+ROOT_FINDERS = (Newton, Broyden)
 
 
 def _is_none(x) -> bool:

@@ -2,7 +2,7 @@
 hold, a stability verdict on every root, and a stable equilibrium in place of an unstable root.
 
 The problem (unknowns, residual) is defined in `_rod/_problem.py`. A solve has three stages:
-1. search: a root finder (`ShootingNewton` or `ShootingBroyden`) from the guess, optionally after
+1. search: a root finder (`ctr.Newton()` or `ctr.Broyden()`, `_root_finders.py`) from the guess, optionally after
    load ramping;
 2. physics: the conjugate-point test (`_conjugate_point.py`) on the root; with `stability="ensure"` an
    unstable root is replaced by the stable root of lowest energy that searches from starts around it
@@ -15,15 +15,11 @@ The problem (unknowns, residual) is defined in `_rod/_problem.py`. A solve has t
 from __future__ import annotations
 
 import dataclasses
-import math
-import numbers
 from typing import Literal
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 import optimistix as optx
 
 from .._configuration import (
@@ -38,7 +34,6 @@ from .._equilibrium import Equilibrium
 from .._joints import Joints
 from .._loads import Loads
 from .._robot import Robot
-from .._rod._integrate import RK4, with_flat_state
 from .._rod._problem import (
     ShootingProblem,
     equilibrium_from_states,
@@ -61,9 +56,9 @@ from ._conjugate_point import (
     margin_of_jacobi_fields,
     unstable_mode,
 )
-from ._root_finders import ShootingBroyden, ShootingNewton, attach_implicit_derivative
+from ._root_finders import attach_implicit_derivative
+from ._settings import ShootingSolver
 
-_DEFAULT_TOLERANCE = {jnp.dtype("float64"): 1e-8, jnp.dtype("float32"): 1e-4}
 # `converged` also requires the returned boundary residual (scaled) below this multiple of atol.
 _RESIDUAL_FACTOR = 100.0
 # the energy descent of the stabilisation stops at this Newton step on its dimensionless unknowns
@@ -80,132 +75,6 @@ _MODE_STEPS = (0.1, 0.3)
 NEARBY_MAX_STEPS = 16
 # how an unstable root is replaced, in this order (`_descend_to_stable`)
 STABILISING_STAGES = ("nearby", "descent")
-_DEFAULT_DESCENT_NODES = 13
-
-
-def _plain(value):
-    """A NumPy scalar (e.g. an int from a NumPy grid) as the Python number it holds: the static fields
-    must be hashable Python values."""
-    return value.item() if isinstance(value, np.generic) else value
-
-
-def _is_int(value) -> bool:
-    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
-
-
-def _is_real(value) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, bool)
-
-
-class ShootingSolver(eqx.Module):
-    """Settings of the shooting solve.
-
-    - `num_steps`: integration steps over [0, tip], spread over the segments (static).
-    - `integrator`: a diffrax explicit Runge-Kutta solver whose tableau is used (default: classic
-      RK4, order 4; e.g. `diffrax.Tsit5()` for order 5 with 6 stages).
-    - `rtol`, `atol`: Newton stops when its step on the scaled unknowns is below
-      `atol + rtol |unknowns|` (dimensionless; the reference moment is sum(EI) / tip arc length).
-      Newton converges quadratically, so the answer is then much more accurate than this.
-      None: 1e-8 in float64, 1e-4 in float32. `converged` also requires the scaled boundary residual
-      below 100 atol.
-    - `max_steps`: root-finder iterations (Newton or Broyden) before giving up (then `converged` is False).
-    - `max_step`: largest Newton step, relative to 1 + |unknowns| (max norms, scaled unknowns).
-    - `method`: "newton" (exact forward-mode Jacobian every iteration, quadratic convergence) or
-      "broyden" (exact Jacobian once, then Broyden's rank-one updates: one integration per
-      iteration, several times cheaper per iteration, superlinear; along a sweep's continuation
-      axis the neighbour's Jacobian is reused, so no exact Jacobian is formed at all). It applies
-      to searches from a guess (`guess=`, a sweep's continuation axis, inverse kinematics, control
-      loops); a search from the default guess iterates with `cold_method`.
-    - `cold_method`: the iteration of a search from the default guess (`ctr.solve` without `guess`,
-      and every element of a `ctr.sweep` that is not continued from its neighbour, retries and
-      stabilising polish included). One iteration for either `method`, so that the equilibrium found
-      from the default guess does not depend on `method`: where a configuration has several stable
-      equilibria, the two iterations' paths can end on different ones (`experiments/broyden_vs_newton.py`
-      counts them). "broyden" (default): one exact
-      Jacobian, then one integration per iteration; "newton": an exact Jacobian every iteration
-      (quadratic convergence, but N + 2 tangents per iteration: slower in a cold sweep).
-    - `load_steps`: K > 1 ramps the loads: solve at 1/K, 2/K, ... of every load, each solve starting
-      from the previous one (for large loads that do not converge from the default guess).
-    - `stability`: what is done about the elastic stability of the root found.
-      "ensure" (default): the conjugate-point test on every root; an unstable root is replaced by
-      the stable root of lowest potential energy among those that searches from starts around it
-      find (displaced along its unstable mode, both signs; one tube wound by +-90 or +-180 deg);
-      where they find none, or the search failed, by the stable equilibrium reached by descending
-      the potential energy from it (from the torsionally rigid shape when the search failed),
-      polished by shooting; tested again (`Equilibrium.stabilised`). Needs loads with an energy (no tip or distributed
-      moment); otherwise the root is only tested. "check": the test only (`Equilibrium.stable`,
-      `.margin`). "off": neither (`stable` False, `margin` NaN: stability not established).
-    - `descent_nodes`: grid nodes of the energy descent of "ensure" (at least one element per
-      segment is added where needed). Its minimum only seeds the shooting polish, so a coarse grid
-      does.
-    """
-
-    num_steps: int = eqx.field(static=True, default=32, converter=_plain)
-    integrator: diffrax.AbstractERK = RK4()
-    rtol: float | None = eqx.field(static=True, default=None, converter=_plain)
-    atol: float | None = eqx.field(static=True, default=None, converter=_plain)
-    max_steps: int = eqx.field(static=True, default=30, converter=_plain)
-    max_step: float = eqx.field(static=True, default=1.0, converter=_plain)
-    load_steps: int = eqx.field(static=True, default=1, converter=_plain)
-    method: Literal["newton", "broyden"] = eqx.field(static=True, default="newton")
-    cold_method: Literal["newton", "broyden"] = eqx.field(static=True, default="broyden")
-    stability: Literal["ensure", "check", "off"] = eqx.field(static=True, default="ensure")
-    descent_nodes: int = eqx.field(static=True, default=_DEFAULT_DESCENT_NODES, converter=_plain)
-
-    def __check_init__(self):
-        if self.method not in ("newton", "broyden"):
-            raise ValueError(f"ShootingSolver.method: expected 'newton' or 'broyden', got {self.method!r}")
-        if self.cold_method not in ("newton", "broyden"):
-            raise ValueError("ShootingSolver.cold_method: expected 'newton' or 'broyden', got "
-                             f"{self.cold_method!r}")
-        if self.stability not in ("ensure", "check", "off"):
-            raise ValueError("ShootingSolver.stability: expected 'ensure', 'check' or 'off', got "
-                             f"{self.stability!r}")
-        if not _is_int(self.descent_nodes) or self.descent_nodes < 3:
-            raise ValueError(f"ShootingSolver.descent_nodes: expected an int >= 3, got {self.descent_nodes!r}")
-        for name in ("num_steps", "max_steps", "load_steps"):
-            value = getattr(self, name)
-            if not _is_int(value) or value < 1:
-                raise ValueError(f"ShootingSolver.{name}: expected an int >= 1, got {value!r}")
-        for name in ("rtol", "atol"):
-            value = getattr(self, name)
-            if value is not None and not (_is_real(value) and math.isfinite(value) and value > 0):
-                raise ValueError(f"ShootingSolver.{name}: expected None or a finite number > 0, got {value!r}")
-        if not (_is_real(self.max_step) and math.isfinite(self.max_step) and self.max_step > 0):
-            raise ValueError(f"ShootingSolver.max_step: expected a finite number > 0, got {self.max_step!r}")
-        explicit = getattr(self.integrator, "integrator", self.integrator)  # a FlatState holds one
-        if not (isinstance(explicit, diffrax.AbstractERK) and isinstance(explicit.tableau, diffrax.ButcherTableau)):
-            raise TypeError("ShootingSolver.integrator: expected an explicit Runge-Kutta diffrax solver with a "
-                            f"single Butcher tableau (e.g. ctr.RK4(), diffrax.Tsit5()), got {self.integrator!r}")
-
-    def for_cold_search(self) -> ShootingSolver:
-        """These settings for a search from the default guess: `method` becomes `cold_method` (settings
-        that differ only in `method` share the compiled cold programs)."""
-        return self if self.method == self.cold_method else dataclasses.replace(self, method=self.cold_method)
-
-    def for_search(self) -> ShootingSolver:
-        """These settings for a program that searches and tests but does not stabilise: "ensure"
-        becomes "check" and `descent_nodes` its default (settings that differ only in what is done
-        about an unstable root share the compiled search and test)."""
-        if self.stability != "ensure" and self.descent_nodes == _DEFAULT_DESCENT_NODES:
-            return self
-        stability = "check" if self.stability == "ensure" else self.stability
-        return dataclasses.replace(self, stability=stability, descent_nodes=_DEFAULT_DESCENT_NODES)
-
-    def for_batches(self) -> ShootingSolver:
-        """These settings for vmapped batches: the integrations carry the rod state as one vector
-        (`_rod._integrate.FlatState`; the same results, faster there, slower in a single solve)."""
-        return dataclasses.replace(self, integrator=with_flat_state(self.integrator))
-
-    def root_finder(self, dtype) -> optx.AbstractRootFinder:
-        rtol, atol = self.tolerances(dtype)
-        kind = ShootingNewton if self.method == "newton" else ShootingBroyden
-        return kind(rtol=rtol, atol=atol, max_step=self.max_step)
-
-    def tolerances(self, dtype) -> tuple[float, float]:
-        default = _DEFAULT_TOLERANCE.get(jnp.dtype(dtype), 1e-10)
-        return (default if self.rtol is None else self.rtol,
-                default if self.atol is None else self.atol)
 
 
 def _ramp_loads(problem: ShootingProblem, solver: ShootingSolver, newton, unknowns0):
@@ -259,7 +128,7 @@ def boundary_residual_limit(solver: ShootingSolver, dtype) -> float:
 
 def _search(problem, solver, unknowns0, options):
     """Root finding from `unknowns0` (no derivatives: `problem` carries none here)."""
-    finder = solver.root_finder(unknowns0.dtype)
+    finder = solver.optimistix_root_finder(unknowns0.dtype)
     if solver.load_steps > 1:
         unknowns0 = _ramp_loads(problem, solver, finder, unknowns0)
     solution = optx.root_find(shooting_residual, finder, unknowns0, args=(problem, solver.integrator),
@@ -449,7 +318,7 @@ def solve(
       equilibrium was found (else see `converged` and `stable`).
 
     **Which equilibrium:** the root reached by the root finder from the guess (from the default
-    guess with `solver.cold_method`, Broyden's iteration unless set otherwise), if it is stable;
+    guess with `solver.cold_root_finder`, Broyden's iteration unless set otherwise), if it is stable;
     else (default `stability="ensure"`) the stable root of lowest potential energy that searches
     from starts around that root find (displaced along its unstable mode, both signs, and with one
     tube wound by +-90 or +-180 deg), and where they find none the local minimum of the energy
@@ -568,17 +437,18 @@ def _initial_unknowns(problem: ShootingProblem, guess, num_tubes: int) -> jax.Ar
     return jnp.where(jnp.all(jnp.isfinite(guess)), guess, default)
 
 
-def _first_root(problem: ShootingProblem, solver: ShootingSolver, unknowns0, *, requested_method=None,
+def _first_root(problem: ShootingProblem, solver: ShootingSolver, unknowns0, *, hand_on_jacobian=False,
                 jacobian=None, step_cap=None, known_root=False):
     """Stages 1 and the test of 2: the root (`_Root`) searched from `unknowns0`, or `unknowns0` itself
-    with `known_root`, and Broyden's final Jacobian (None unless `requested_method` is "broyden")."""
+    with `known_root`, and Broyden's final Jacobian (None unless `hand_on_jacobian`: the caller's
+    settings iterate with Broyden's method)."""
     if known_root:
         found, result, num_steps, final_jacobian = unknowns0, optx.RESULTS.successful, jnp.array(0), None
     else:
         search = _search(problem, solver, unknowns0, _root_options(jacobian, step_cap))
         found, result, num_steps = search.value, search.result, search.stats["num_steps"]
         final_jacobian = getattr(search.state, "jacobian", None)
-        if final_jacobian is None and requested_method == "broyden":
+        if final_jacobian is None and hand_on_jacobian:
             # a cold Newton search for Broyden settings: the exact Jacobian at its root lets Broyden
             # continue from it (along a continuation line; removed from programs that do not use it)
             final_jacobian = jax.jacfwd(lambda u: shooting_residual(u, (problem, solver.integrator)))(found)
@@ -606,7 +476,7 @@ def _equilibrium_at_root(problem: ShootingProblem, integrator, root: _Root, samp
 
 def search_from_guess(robot, joints, loads, solver, guess, samples, *, stabilise, throw=False, checked=False):
     """The traced `solve`: the equilibrium found by a search from `guess` (N m; None, or a NaN: the
-    default guess, searched with `solver.cold_method`), tested and, with `stabilise`, stabilised.
+    default guess, searched with `solver.cold_root_finder`), tested and, with `stabilise`, stabilised.
 
     `stabilise`: replace an unstable root by a stable equilibrium (see `ShootingSolver.stability`); True
     runs every stage of `_descend_to_stable`, a tuple of `STABILISING_STAGES` only those. `throw`:
@@ -642,7 +512,7 @@ def _solve_traced(robot, joints, loads, solver, guess, samples, throw, *, stabil
     """The core of the three entry points above (see them for the arguments)."""
     if not checked:
         joints = apply_checks(configuration_checks(robot, joints, loads), joints)
-    requested_method = solver.method
+    hand_on_jacobian = solver.broyden
     if guess is None and jacobian is None and not known_root:
         solver = solver.for_cold_search()
     problem = shooting_problem(robot, joints, loads, solver.num_steps)
@@ -652,7 +522,7 @@ def _solve_traced(robot, joints, loads, solver, guess, samples, throw, *, stabil
         problem = scale_loads(problem, load_fraction)
         fixed = jax.lax.stop_gradient(problem)
     root, final_jacobian = _first_root(fixed, solver, unknowns0,
-                                       requested_method=requested_method, jacobian=jacobian, step_cap=step_cap,
+                                       hand_on_jacobian=hand_on_jacobian, jacobian=jacobian, step_cap=step_cap,
                                        known_root=known_root)
     if stabilise:
         stages = STABILISING_STAGES if stabilise is True else stabilise

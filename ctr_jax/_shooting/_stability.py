@@ -14,7 +14,8 @@ from .._loads import Loads
 from .._robot import Robot
 from .._rod._problem import is_stable, shooting_problem
 from ._conjugate_point import conjugate_point_test
-from ._solve import ShootingSolver, solve
+from ._settings import ShootingSolver
+from ._solve import solve
 
 
 class Stability(eqx.Module):

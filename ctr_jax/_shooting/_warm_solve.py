@@ -28,7 +28,8 @@ from .._rod._problem import (
 from ._conjugate_point import jacobi_samples, margin_of_jacobi_fields
 from ._control import ControlRoot, solve_with_tip_partials
 from ._derivatives import pose_rows
-from ._solve import ShootingSolver, boundary_residual_limit, search_from_guess
+from ._settings import ShootingSolver
+from ._solve import boundary_residual_limit, search_from_guess
 
 
 class EquilibriumWithJacobian(NamedTuple):
