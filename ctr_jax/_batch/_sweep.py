@@ -40,6 +40,7 @@ from .._joints import Joints
 from .._loads import Loads
 from .._robot import Robot
 from .._rod._problem import is_stable
+from .._shooting._root_finders import Broyden, Newton
 from .._shooting._settings import ShootingSolver
 from .._shooting._solve import (
     NEARBY_MAX_STEPS,
@@ -85,7 +86,7 @@ COLD, NEIGHBOUR, RAMPED, ZERO_GUESS, STABILISED = (Start.COLD, Start.NEIGHBOUR, 
 
 # iterations per compiled call of a cold sweep: most equilibria of the benchmark robots converge
 # within these (`experiments/benchmark.py`)
-_STEPS_PER_CALL = {False: 8, True: 12}  # Newton, Broyden
+_STEPS_PER_CALL = {Newton: 8, Broyden: 12}
 
 class Sweep(eqx.Module):
     """Result of `sweep`: arrays with the broadcast batch shape S in front.
@@ -309,7 +310,7 @@ def sweep(
     tested = cold.for_search()
     search = dataclasses.replace(tested, stability="off")
     widths = _slot_widths(chunk, num_devices)
-    per_call = steps_per_call or _STEPS_PER_CALL[cold.broyden]
+    per_call = steps_per_call or _STEPS_PER_CALL[type(cold.root_finder)]
 
     def searches(tasks, advance=lambda n: None, one_stage=False, steps_per_call=per_call):
         # `one_stage`: without the load ramping of `solver.load_steps` (stages the caller runs itself).
@@ -458,7 +459,7 @@ def _follow_lines(robot, joints, loads, solver, samples):
     """Solve lines of equilibria (arrays (length, lines, ...)), each element started from a linear
     extrapolation of its two predecessors; module-level so that repeated sweeps reuse the compilation.
 
-    With `solver.root_finder` Broyden's each solve also starts from the Jacobian approximation its
+    With Broyden's `solver.root_finder` each solve also starts from the Jacobian approximation its
     predecessor ended with (the last converged one's after a failure), so that along a line no exact
     Jacobian is formed after the first element (a cold search with `solver.cold_root_finder`, which hands
     on its final Jacobian, exact after a Newton search): a warm solve costs a few integrations."""
