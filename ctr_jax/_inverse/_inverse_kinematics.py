@@ -21,6 +21,9 @@ equilibria continuously.
   `margin > min_margin`; else the element counts as failed and the next start is tried.
 - Starts: the `guess` joints when given, then the nearest entries (tip space) of a seed table: a
   `ctr.sweep` of quasi-random feasible joints under the loads, keeping its stable equilibria.
+
+One module for the solve: the iteration, its slots and the attempts from the starts share the private
+target, settings and state records (`_Target`, `_Settings`, `_State`).
 """
 
 from __future__ import annotations
