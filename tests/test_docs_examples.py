@@ -104,9 +104,13 @@ def check_calibration(ns, tmp_path):
     assert float(ns["cal"].rms) < 1e-6
     if (SHARED / "datasets" / "comet-ctr-ndi").is_dir():  # the fit on the recordings, default solver ("ensure")
         assert bool(ns["lab_cal"].converged)
-        # a regression pin: this session fits to 2.58 mm RMS in-sample (16 points); a change of the model
-        # or the solver that moves it past 4 mm is a change of results to explain
-        assert float(ns["lab_cal"].rms) < 4e-3
+        # regression pins with the documented figures (docs/guides/calibration.md) plus margins: the first
+        # half of the session fits to 2.17 mm RMS, the held-out second half is predicted to 4.40 mm; a
+        # change of the model or the solver that moves them past 3 mm / 5.5 mm is a change of results to
+        # explain. Every held-out configuration is predicted (no NaN: a failed or unstable solve).
+        assert float(ns["lab_cal"].rms) < 3e-3
+        assert bool(jnp.all(jnp.isfinite(ns["predicted"])))
+        assert ns["held_out_rms"] < 5.5e-3
 
 
 def check_cli(ns, tmp_path):
