@@ -385,7 +385,8 @@ class _SearchTasks(NamedTuple):
 
     @classmethod
     def of(cls, element, robot, dtype, max_steps, guess=np.nan, load_fraction=1.0):
-        """The same settings for every task (`guess` N m, broadcast to every task)."""
+        """Tasks with the same load fraction and iteration limit (`guess` N m, one per task or
+        broadcast to every task)."""
         count = element.size
         return cls(element, np.broadcast_to(np.asarray(guess, dtype), (count, robot.num_tubes + 2)),
                    np.full(count, load_fraction, dtype), np.full(count, max_steps, np.int64))
@@ -635,8 +636,7 @@ def _descend(robot, eq, start, joints, loads, solver, tested, searches, widths, 
                     (*take_elements((joints, loads), failed), roots, converged), failed.size, size, sharding,
                     lambda n: None)
     dtype = joints.translation.dtype
-    polished = searches(_SearchTasks(failed, guess, np.ones(failed.size, dtype),
-                                     np.full(failed.size, solver.max_steps, np.int64)), steps_per_call=solver.max_steps)
+    polished = searches(_SearchTasks.of(failed, robot, dtype, solver.max_steps, guess), steps_per_call=solver.max_steps)
     polished = _test_stability(robot, polished, take_elements(joints, failed), take_elements(loads, failed),
                                tested, widths, sharding)
     improved = np.asarray(polished.stable) | (np.asarray(polished.converged) & ~converged)
@@ -658,8 +658,7 @@ def _stable_roots_nearby(robot, eq, start, joints, loads, tested, searches, widt
     per_root = starts.shape[1]
     element = np.repeat(unstable, per_root)
     max_steps = min(tested.max_steps, NEARBY_MAX_STEPS)
-    tasks = _SearchTasks(element, starts.reshape(-1, starts.shape[-1]), np.ones(element.size, dtype),
-                         np.full(element.size, max_steps, np.int64))
+    tasks = _SearchTasks.of(element, robot, dtype, max_steps, starts.reshape(-1, starts.shape[-1]))
     found = searches(tasks, one_stage=True, steps_per_call=max_steps)
     candidates = take_elements((joints, loads), element)
     found = _test_stability(robot, found, *candidates, tested, widths, sharding)
@@ -670,7 +669,7 @@ def _stable_roots_nearby(robot, eq, start, joints, loads, tested, searches, widt
         energy[which] = _batched(lambda j, lo, u: _energy_batch(robot, j, lo, tested, u),
                                  (*take_elements(candidates, which), np.asarray(found.shooting_unknowns)[which]),
                                  which.size, widths, sharding)
-    score = np.where(stable & np.isfinite(energy), energy, np.inf).reshape(-1, per_root)
+    score = np.where(np.isfinite(energy), energy, np.inf).reshape(-1, per_root)
     best = np.arange(unstable.size) * per_root + np.argmin(score, axis=1)
     chosen = _stabilised(jax.tree_util.tree_map(lambda x: np.asarray(x)[best], found), eq, unstable)
     eq, start = _merge(eq, start, unstable, chosen, stable[best], STABILISED)
