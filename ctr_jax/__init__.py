@@ -16,6 +16,14 @@ from ._batch._snapping import trace_path as trace_path
 from ._batch._sweep import Start as Start
 from ._batch._sweep import Sweep as Sweep
 from ._batch._sweep import sweep as sweep
+from ._design._certificate import SnapCertificate as SnapCertificate
+from ._design._certificate import snap_free_certificate as snap_free_certificate
+from ._design._design import Design as Design
+from ._design._design import design as design
+from ._design._space import NITINOL as NITINOL
+from ._design._space import Material as Material
+from ._design._task import DesignTask as DesignTask
+from ._design._task import KeepOut as KeepOut
 from ._diagnostics import diagnose as diagnose
 from ._energy._minimise import EnergySolution as EnergySolution
 from ._energy._minimise import SaddleFreeNewton as SaddleFreeNewton
