@@ -3,7 +3,7 @@ problem with exact derivatives through the loaded equilibria.
 
 Unknowns: the free tube parameters x (scaled onto [0, 1] by their bounds) and the joints q_k of every
 target k. Constraints (scaled so that 1 is about a unit violation):
-- reach: tip(x, q_k) - target_k = 0 (in mm);
+- reach: tip(x, q_k) - target_k = 0 (in mm; an objective where no other is given, see below);
 - approach: the tip tangent within the cone: cos(cone) - t . d_k <= 0 (about degrees beyond the cone);
 - stability at every target: min_margin - margin(x, q_k) <= 0 (in 0.1 of the margin);
 - keep-out: the backbone outside every region (in mm);
@@ -12,7 +12,10 @@ target k. Constraints (scaled so that 1 is about a unit violation):
   equilibrium) has margin >= snap_margin;
 - manufacturing (`DesignSpace.constraints`): recoverable strain, wall, nesting with clearance;
 - bounds on x and the joint range with the nesting rules: by projection after every step.
-Objective: none (a feasibility problem), or maximise / minimise one free parameter. Solved by an
+Objective: without `maximise` / `minimise`, the squared reach errors (so that where the task is
+feasible every target is reached exactly, and where it is not the closest design that meets every
+other constraint is returned); with one, that free parameter subject to reaching every target.
+Solved by an
 augmented Lagrangian with Levenberg-Marquardt inner iterations (`_optimise.py`); afterwards the
 design is checked independently: every target solved again from the default guess's branch search of
 `ctr.solve` warm-started at the answer, and the snap-free certificate (`_certificate.py`).
@@ -104,7 +107,7 @@ class _Layout(eqx.Module):
         x = space.lower + (space.upper - space.lower) * y[:p]
         return x, y[p:].reshape(self.num_targets, 2 * self.num_tubes)
 
-    def per_target(self, rows, d_x, d_q, space: DesignSpace):
+    def per_target(self, d_x, d_q, space: DesignSpace):
         """The Jacobian (K * R, size) of per-target rows with derivatives d_x (K, R, P), d_q (K, R, 2N)."""
         k, r = d_x.shape[:2]
         p, w = self.num_parameters, 2 * self.num_tubes
@@ -213,7 +216,6 @@ def design(
             jnp.asarray(np.array([r.end for r in task.keep_out]).reshape(-1, 3)),
             jnp.asarray(np.array([r.radius for r in task.keep_out], float)))
     base = robot
-    stabilise = solver.stability == "ensure"
     guesses = [np.full((k_targets, n + 2), np.nan)]
     cos_cone, sin_cone = math.cos(math.radians(task.cone_deg)), math.sin(math.radians(task.cone_deg))
     approach = task.approach
@@ -237,37 +239,37 @@ def design(
         tic = time.perf_counter()
         targets, snaps, manufacturing, d_manufacturing = jax.tree_util.tree_map(np.asarray, evaluate(
             x_j, jnp.asarray(q), jnp.asarray(guesses[0]), forces, keep, jnp.asarray(sq), Loads(), space, base,
-            solver, stabilise))
+            solver))
         timing.setdefault("first", time.perf_counter() - tic)
         p = layout.num_parameters
         scale = space.upper - space.lower
-        # objective
-        if objective is None:
-            r, dr = np.zeros(0), np.zeros((0, layout.size))
-        else:
+        reach = ((targets.position - task.targets) / _MM).ravel()
+        d_reach = layout.per_target(targets.d_position[..., :p] / _MM, targets.d_position[..., p:] / _MM, space)
+        if objective is None:  # reach as well as the constraints allow: exactly where the task is feasible
+            r, dr = reach, d_reach
+            h, dh = np.zeros(0), np.zeros((0, layout.size))
+        else:  # the objective subject to reaching every target
             index, up = objective
             r = np.array([1.0 - y[index] if up else y[index]])
             dr = np.zeros((1, layout.size))
             dr[0, index] = -1.0 if up else 1.0
-        # reach
-        h = ((targets.position - task.targets) / _MM).ravel()
-        dh = layout.per_target(None, targets.d_position[..., :p] / _MM, targets.d_position[..., p:] / _MM, space)
+            h, dh = reach, d_reach
         g_parts, dg_parts, names = [], [], []
         if k_targets and approach is not None:
             unit = 1.0 / (sin_cone * math.pi / 180)
             g_parts.append((cos_cone - np.sum(targets.tangent * approach, axis=1)) * unit)
             d = -np.einsum("ki,kiz->kz", approach, targets.d_tangent)[:, None] * unit
-            dg_parts.append(layout.per_target(None, d[..., :p], d[..., p:], space))
+            dg_parts.append(layout.per_target(d[..., :p], d[..., p:], space))
             names += [f"approach[{i}]" for i in range(k_targets)]
         if k_targets:
             g_parts.append((task.min_margin - targets.margin) / _MARGIN_UNIT)
             d = -targets.d_margin[:, None] / _MARGIN_UNIT
-            dg_parts.append(layout.per_target(None, d[..., :p], d[..., p:], space))
+            dg_parts.append(layout.per_target(d[..., :p], d[..., p:], space))
             names += [f"margin[{i}]" for i in range(k_targets)]
         if k_targets and task.keep_out:
             g_parts.append((targets.keep_out / _MM).ravel())
             d = targets.d_keep_out / _MM
-            dg_parts.append(layout.per_target(None, d[..., :p], d[..., p:], space))
+            dg_parts.append(layout.per_target(d[..., :p], d[..., p:], space))
             names += [f"keep_out[{i}][{c}]" for i in range(k_targets) for c in range(len(task.keep_out))]
         if sq.shape[0]:
             ok_snap = snaps.converged & np.isfinite(snaps.margin)
@@ -343,14 +345,15 @@ def _concrete_robot(robot: Robot) -> Robot:
 
 
 def _check_targets(robot: Robot, joints: Joints, task: DesignTask, solver: ShootingSolver, unknowns):
-    """Every target solved again at the designed robot (`ctr.solve`, warm-started at the design's
-    equilibrium, stability tested and ensured as the solver says): errors, margins, verdicts."""
+    """Every target solved again at the designed robot (`ctr.solve` warm-started at the design's
+    equilibrium, its stability tested): errors, margins, verdicts."""
     k = task.num_targets
     if k == 0:
         empty = np.zeros(0)
         return {"position_error": empty, "orientation_error": empty, "margin": empty, "stable": empty.astype(bool),
                 "reached": empty.astype(bool)}
-    eqs = jax.vmap(lambda j, f, u: solve(robot, j, Loads(tip_force=f), solver=solver, guess=u, samples="tip"))(
+    check = solver.for_search()  # a warm start from a tested root: "ensure" would only add a program
+    eqs = jax.vmap(lambda j, f, u: solve(robot, j, Loads(tip_force=f), solver=check, guess=u, samples="tip"))(
         joints, jnp.asarray(task.tip_forces), jnp.asarray(unknowns))
     position_error = np.linalg.norm(np.asarray(eqs.tip_position) - task.targets, axis=1)
     tangent = np.asarray(eqs.tip_rotation)[:, :, 2]

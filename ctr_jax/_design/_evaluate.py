@@ -101,14 +101,14 @@ def _problem_of(space: DesignSpace, base: Robot, loads: Loads, num_steps: int, n
     return problem_of
 
 
-def target_rows(x, q, guess, force, keep_out, space: DesignSpace, base: Robot, solver: ShootingSolver,
-                stabilise: bool) -> TargetRows:
+def target_rows(x, q, guess, force, keep_out, space: DesignSpace, base: Robot, solver: ShootingSolver) -> TargetRows:
     """`TargetRows` of one target: joints q (2N,), warm start `guess` (N + 2,) N m (NaN: the default
-    guess), tip force `force` (3,) N, keep-out capsules `keep_out` = (starts (C, 3), ends (C, 3), radii (C,))."""
+    guess), tip force `force` (3,) N, keep-out capsules `keep_out` = (starts (C, 3), ends (C, 3), radii (C,)).
+    The root is tested, not stabilised: the design's margin constraint keeps it stable."""
     n = base.num_tubes
     robot = space.robot(x, base)
     loads = Loads(tip_force=force)
-    eq = search_from_guess(robot, Joints(q[:n], q[n:]), loads, solver, guess, "tip", stabilise=stabilise,
+    eq = search_from_guess(robot, Joints(q[:n], q[n:]), loads, solver, guess, "tip", stabilise=False,
                            checked=True)
     unknowns = jax.lax.stop_gradient(eq.shooting_unknowns)
     problem_of = _problem_of(space, base, loads, solver.num_steps, x.shape[0], n)
@@ -151,12 +151,14 @@ def snap_rows(x, q, loads: Loads, space: DesignSpace, base: Robot, solver: Shoot
 
 
 @eqx.filter_jit
-def evaluate(x, joints, guesses, forces, keep_out, snap_joints, snap_loads, space, base, solver, stabilise):
+def evaluate(x, joints, guesses, forces, keep_out, snap_joints, snap_loads, space, base, solver):
     """Every target's `TargetRows` (vmapped over joints (K, 2N), guesses, forces) and every snap
-    sample's `SnapRows` (over snap_joints (S, 2N)), the manufacturing constraints and their Jacobian."""
-    targets = jax.vmap(lambda q, u, f: target_rows(x, q, u, f, keep_out, space, base, solver, stabilise))(
+    sample's `SnapRows` (over snap_joints (S, 2N)), the manufacturing constraints and their Jacobian.
+    Roots are tested, never stabilised (`solver.for_search()`)."""
+    solver = solver.for_search()
+    targets = jax.vmap(lambda q, u, f: target_rows(x, q, u, f, keep_out, space, base, solver))(
         joints, guesses, forces)
-    snaps = jax.vmap(lambda q: snap_rows(x, q, snap_loads, space, base, solver.for_search()))(snap_joints)
+    snaps = jax.vmap(lambda q: snap_rows(x, q, snap_loads, space, base, solver))(snap_joints)
 
     def manufacturing(params):
         return space.constraints(space.robot(params, base))[0]
