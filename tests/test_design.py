@@ -125,7 +125,7 @@ def test_derivatives_of_the_constraints_agree_with_central_finite_differences():
     solver = ctr.ShootingSolver(num_steps=48, rtol=1e-13, atol=1e-13)
 
     def run(x, q, guesses):
-        return evaluate(x, q, guesses, force, keep, snap_q, loads, space, robot, solver)
+        return evaluate(x, q, guesses, force, keep, snap_q, loads, space.map, robot, solver)
 
     targets, snaps, _, _ = run(x0, q0, jnp.full((1, 4), jnp.nan))
     assert bool(targets.converged[0]) and bool(targets.stable[0]) and bool(snaps.converged[0])

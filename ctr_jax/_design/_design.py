@@ -10,7 +10,7 @@ target k. Constraints (scaled so that 1 is about a unit violation):
 - snap-free surrogate: at sampled translations x relative rotations (pi included), the root that a
   cold search finds (the branch through the half-turn, where a design that snaps has its unstable
   equilibrium) has margin >= snap_margin;
-- manufacturing (`DesignSpace.constraints`): recoverable strain, wall, nesting with clearance;
+- manufacturing (`ParameterMap.constraints`): recoverable strain, wall, nesting with clearance;
 - bounds on x and the joint range with the nesting rules: by projection after every step.
 Objective: without `maximise` / `minimise`, the squared reach errors (so that where the task is
 feasible every target is reached exactly, and where it is not the closest design that meets every
@@ -227,18 +227,18 @@ def design(
         y[:layout.num_parameters] = np.clip(y[:layout.num_parameters], 0.0, 1.0)
         if k_targets:
             x, q = layout.split(y, space)
-            y[layout.num_parameters:] = np.asarray(_clamp(space.robot(jnp.asarray(x), base), limits,
+            y[layout.num_parameters:] = np.asarray(_clamp(space.map.robot(jnp.asarray(x), base), limits,
                                                           jnp.asarray(q))).ravel()
         return y
 
     def model(y) -> Evaluation:
         x, q = layout.split(y, space)
         x_j = jnp.asarray(x)
-        current = space.robot(x_j, base)
+        current = space.map.robot(x_j, base)
         sq = np.asarray(_clamp(current, limits, jnp.asarray(snap_q)))
         tic = time.perf_counter()
         targets, snaps, manufacturing, d_manufacturing = jax.tree_util.tree_map(np.asarray, evaluate(
-            x_j, jnp.asarray(q), jnp.asarray(guesses[0]), forces, keep, jnp.asarray(sq), Loads(), space, base,
+            x_j, jnp.asarray(q), jnp.asarray(guesses[0]), forces, keep, jnp.asarray(sq), Loads(), space.map, base,
             solver))
         timing.setdefault("first", time.perf_counter() - tic)
         p = layout.num_parameters
@@ -282,12 +282,15 @@ def design(
         d = np.zeros((manufacturing.shape[0], layout.size))
         d[:, :p] = d_manufacturing * scale
         dg_parts.append(d)
-        names += list(space.constraints(space.robot(x_j, base))[1])
+        names += list(space.map.constraint_names())
         names_of_g[:] = names
         g = np.concatenate(g_parts)
         dg = np.concatenate(dg_parts, axis=0)
-        ok = bool(np.all(targets.converged)) and all(np.all(np.isfinite(a)) for a in (h, dh, g, dg))
-        return Evaluation(r=r, dr=dr, h=h, dh=dh, g=g, dg=dg, ok=ok, extra=targets.unknowns)
+        failed = np.flatnonzero(~np.asarray(targets.converged, bool))
+        finite = all(np.all(np.isfinite(a)) for a in (r, dr, h, dh, g, dg))
+        reason = (f"the equilibrium did not converge at target(s) {failed.tolist()}" if failed.size else
+                  "" if finite else "a constraint or its derivative is not finite")
+        return Evaluation(r=r, dr=dr, h=h, dh=dh, g=g, dg=dg, ok=not reason, extra=targets.unknowns, reason=reason)
 
     def accept(ev: Evaluation):
         guesses[0] = ev.extra
@@ -302,13 +305,13 @@ def design(
                                          callback=report, on_accept=accept)
     seconds = time.perf_counter() - started
     x, q = layout.split(outcome.y, space)
-    designed = _concrete_robot(space.robot(jnp.asarray(x), base))
+    designed = _concrete_robot(space.map.robot(jnp.asarray(x), base))
     final_joints = Joints(jnp.asarray(q[:, :n]), jnp.asarray(q[:, n:]))
     check = _check_targets(designed, final_joints, task, solver, guesses[0])
     violated = tuple(name for name, value in zip(names_of_g, outcome.evaluation.g) if value > tolerance
                      and not name.startswith(("approach", "margin", "keep_out")))
     violated += tuple(f"reach[{i}]" for i in np.flatnonzero(~check["reached"]))
-    manufacturing_values, manufacturing_names = space.constraints(designed)
+    manufacturing_values, manufacturing_names = space.map.constraints(designed), space.map.constraint_names()
     constraints = dict(zip(manufacturing_names, np.asarray(manufacturing_values).tolist()))
     certificate = None
     if certify:

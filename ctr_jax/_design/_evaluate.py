@@ -22,7 +22,7 @@ from .._rod._problem import integrate_backbone, shooting_problem, tip_partials
 from .._shooting._conjugate_point import jacobi_samples, margin_of_jacobi_fields
 from .._shooting._settings import ShootingSolver
 from .._shooting._solve import search_from_guess
-from ._space import DesignSpace
+from ._space import ParameterMap
 
 
 class TargetRows(eqx.Module):
@@ -93,7 +93,7 @@ def _capsule_gap(positions, start, end, radius):
     return radius - jnp.min(distance)
 
 
-def _problem_of(space: DesignSpace, base: Robot, loads: Loads, num_steps: int, num_parameters: int, n: int):
+def _problem_of(space: ParameterMap, base: Robot, loads: Loads, num_steps: int, num_parameters: int, n: int):
     def problem_of(z):
         joints = Joints(z[num_parameters:num_parameters + n], z[num_parameters + n:])
         return shooting_problem(space.robot(z[:num_parameters], base), joints, loads, num_steps)
@@ -101,7 +101,7 @@ def _problem_of(space: DesignSpace, base: Robot, loads: Loads, num_steps: int, n
     return problem_of
 
 
-def target_rows(x, q, guess, force, keep_out, space: DesignSpace, base: Robot, solver: ShootingSolver) -> TargetRows:
+def target_rows(x, q, guess, force, keep_out, space: ParameterMap, base: Robot, solver: ShootingSolver) -> TargetRows:
     """`TargetRows` of one target: joints q (2N,), warm start `guess` (N + 2,) N m (NaN: the default
     guess), tip force `force` (3,) N, keep-out capsules `keep_out` = (starts (C, 3), ends (C, 3), radii (C,)).
     The root is tested, not stabilised: the design's margin constraint keeps it stable."""
@@ -134,7 +134,7 @@ def target_rows(x, q, guess, force, keep_out, space: DesignSpace, base: Robot, s
                       d_margin=d_margin, keep_out=gap, d_keep_out=d_gap)
 
 
-def snap_rows(x, q, loads: Loads, space: DesignSpace, base: Robot, solver: ShootingSolver) -> SnapRows:
+def snap_rows(x, q, loads: Loads, space: ParameterMap, base: Robot, solver: ShootingSolver) -> SnapRows:
     """`SnapRows` at joints q (2N,): the root the cold search finds (no stabilisation) and its margin."""
     n = base.num_tubes
     robot = space.robot(x, base)
@@ -151,7 +151,7 @@ def snap_rows(x, q, loads: Loads, space: DesignSpace, base: Robot, solver: Shoot
 
 
 @eqx.filter_jit
-def evaluate(x, joints, guesses, forces, keep_out, snap_joints, snap_loads, space, base, solver):
+def evaluate(x, joints, guesses, forces, keep_out, snap_joints, snap_loads, space: ParameterMap, base, solver):
     """Every target's `TargetRows` (vmapped over joints (K, 2N), guesses, forces) and every snap
     sample's `SnapRows` (over snap_joints (S, 2N)), the manufacturing constraints and their Jacobian.
     Roots are tested, never stabilised (`solver.for_search()`)."""
@@ -161,6 +161,6 @@ def evaluate(x, joints, guesses, forces, keep_out, snap_joints, snap_loads, spac
     snaps = jax.vmap(lambda q: snap_rows(x, q, snap_loads, space, base, solver))(snap_joints)
 
     def manufacturing(params):
-        return space.constraints(space.robot(params, base))[0]
+        return space.constraints(space.robot(params, base))
 
     return targets, snaps, manufacturing(x), jax.jacfwd(manufacturing)(x)

@@ -35,6 +35,7 @@ class Evaluation:
     dg: np.ndarray
     ok: bool
     extra: object = None
+    reason: str = ""  # why `ok` is False
 
     @property
     def violation(self) -> float:
@@ -76,7 +77,7 @@ def solve_augmented_lagrangian(evaluate: Callable[[np.ndarray], Evaluation], y0:
     ev = evaluate(y)
     evaluations = 1
     if not ev.ok:
-        return Outcome(y, ev, False, [], evaluations, "the model could not be evaluated at the start")
+        return Outcome(y, ev, False, [], evaluations, f"the model could not be evaluated at the start: {ev.reason}")
     lam, nu = np.zeros(ev.h.shape), np.zeros(ev.g.shape)
     damping = 1e-3
     history = []

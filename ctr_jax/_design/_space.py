@@ -16,6 +16,7 @@ import re
 from collections.abc import Mapping, Sequence
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -56,22 +57,98 @@ def _value(robot: Robot, kind: str, tube: int) -> float:
     return float(np.asarray(getattr(t, kind)))
 
 
+class ParameterMap(eqx.Module):
+    """The traced half of a `DesignSpace`: how a parameter vector x (P,) sets the tubes, as arrays only,
+    so that designs with other free parameters of the same count share one compiled model.
+
+    `masks` (5, P, N): masks[k, p, i] = 1 where x[p] sets `DESIGN_PARAMETERS[k]` of tube i. Materials
+    per tube: `youngs_modulus` (N,) Pa, `poisson_ratio` (N,), `max_strain` (N,); `clearance`, `min_wall` m.
+    """
+
+    masks: jax.Array
+    youngs_modulus: jax.Array
+    poisson_ratio: jax.Array
+    max_strain: jax.Array
+    clearance: jax.Array
+    min_wall: jax.Array
+    # per tube: whether the starting robot gives its (outer, inner) diameter (which constraints apply)
+    known_diameters: tuple[tuple[bool, bool], ...] = eqx.field(static=True)
+
+    def robot(self, x, base: Robot) -> Robot:
+        """`base` with the free parameters set to `x` (P,) (traceable)."""
+        x = jnp.asarray(x)
+        assigned = jnp.einsum("p,kpn->kn", x, self.masks.astype(x.dtype))
+        free = jnp.any(self.masks > 0, axis=1)  # (5, N)
+        index = {kind: k for k, kind in enumerate(DESIGN_PARAMETERS)}
+        tubes = []
+        for i, tube in enumerate(base.tubes):
+            def pick(kind, default):
+                return jnp.where(free[index[kind], i], assigned[index[kind], i], default)
+
+            length = pick("length", tube.length)
+            # a free length moves the profile with the distal end (the curved length kept)
+            starts = tube.section_starts.at[1:].add(length - tube.length)
+            curved = pick("curved_length", tube.length - tube.section_starts[-1])
+            starts = jnp.where(free[index["curved_length"], i], starts.at[-1].set(length - curved), starts)
+            curvatures = tube.section_curvatures.at[-1, 0].set(pick("curvature", tube.section_curvatures[-1, 0]))
+            od, id_ = pick("outer_diameter", tube.outer_diameter), pick("inner_diameter", tube.inner_diameter)
+            from_geometry = free[index["outer_diameter"], i] | free[index["inner_diameter"], i]
+            second_moment = jnp.pi * (jnp.where(from_geometry, od, 1.0)**4 - jnp.where(from_geometry, id_, 0.5)**4) / 64
+            ei = jnp.where(from_geometry, self.youngs_modulus[i] * second_moment, tube.bending_stiffness)
+            gj = jnp.where(from_geometry, self.youngs_modulus[i] / (1 + self.poisson_ratio[i]) * second_moment,
+                           tube.torsional_stiffness)
+            tubes.append(eqx.tree_at(
+                lambda t: (t.length, t.section_starts, t.section_curvatures, t.outer_diameter, t.inner_diameter,
+                           t.bending_stiffness, t.torsional_stiffness),
+                tube, (length, starts, curvatures, od, id_, ei, gj)))
+        return Robot(tubes)
+
+    def constraint_names(self) -> tuple[str, ...]:
+        names = []
+        n = len(self.known_diameters)
+        for i, (outer, inner) in enumerate(self.known_diameters):
+            names += [f"strain[{i}]"] * outer + [f"wall[{i}]"] * (outer and inner)
+            names += [f"curved_length_within_length[{i}]", f"curved_length_positive[{i}]"]
+        names += [f"nesting[{i},{i + 1}]" for i in range(n - 1)
+                  if self.known_diameters[i][1] and self.known_diameters[i + 1][0]]
+        return tuple(names)
+
+    def constraints(self, robot: Robot):
+        """Manufacturing constraints g <= 0 of `robot` (traceable; order: `constraint_names`), scaled so that
+        1 is about a unit violation (strain in % of the limit, lengths in 0.1 mm)."""
+        values = []
+        n = robot.num_tubes
+        for i, tube in enumerate(robot.tubes):
+            od, id_ = tube.outer_diameter, tube.inner_diameter
+            outer, inner = self.known_diameters[i]
+            if outer:
+                squared = jnp.sum(tube.section_curvatures**2, axis=1)  # |kappa| with a finite derivative at 0
+                kappa = jnp.max(jnp.where(squared > 0, jnp.sqrt(jnp.where(squared > 0, squared, 1.0)), 0.0))
+                values.append(100 * (kappa * od / 2 - self.max_strain[i]) / self.max_strain[i])
+                if inner:
+                    values.append((self.min_wall - (od - id_) / 2) / 1e-4)
+            # the curved part starts within the tube: 0 <= L - L_c <= L
+            values.append(-tube.section_starts[-1] / 1e-4)
+            values.append((tube.section_starts[-1] - tube.length) / 1e-4)
+        for i in range(n - 1):
+            if self.known_diameters[i][1] and self.known_diameters[i + 1][0]:
+                values.append((robot.tubes[i + 1].outer_diameter + self.clearance - robot.tubes[i].inner_diameter)
+                              / 1e-4)
+        return jnp.stack(values)
+
+
 class DesignSpace(eqx.Module):
     """The free parameters of a design, in vector order, with their bounds (see the module docstring).
 
     `entries[k] = (kind, tubes)`; `lower`, `upper` (P,) in the parameter's unit; `start` (P,) the starting
-    robot's values; `materials` one per tube; `clearance` (m) and `min_wall` (m) of the nesting rules.
+    robot's values; `map`: the `ParameterMap` that builds the robot from a parameter vector.
     """
 
     entries: tuple[tuple[str, tuple[int, ...]], ...] = eqx.field(static=True)
     lower: np.ndarray
     upper: np.ndarray
     start: np.ndarray
-    materials: tuple[Material, ...]
-    clearance: float
-    min_wall: float
-    # per tube: whether the starting robot gives its (outer, inner) diameter (which constraints apply)
-    known_diameters: tuple[tuple[bool, bool], ...] = eqx.field(static=True)
+    map: ParameterMap
 
     @property
     def size(self) -> int:
@@ -79,61 +156,6 @@ class DesignSpace(eqx.Module):
 
     def names(self) -> tuple[str, ...]:
         return tuple(f"{kind}[{','.join(map(str, tubes))}]" for kind, tubes in self.entries)
-
-    def robot(self, x, base: Robot) -> Robot:
-        """`base` with the free parameters set to `x` (P,) (traceable)."""
-        values = {(kind, tube): x[k] for k, (kind, tubes) in enumerate(self.entries) for tube in tubes}
-        tubes = []
-        for i, tube in enumerate(base.tubes):
-            curved = values.get(("curved_length", i), tube.length - tube.section_starts[-1])
-            length = values.get(("length", i), tube.length)
-            curvatures = tube.section_curvatures
-            if ("curvature", i) in values:
-                curvatures = curvatures.at[-1, 0].set(values["curvature", i])
-            new = eqx.tree_at(lambda t: (t.length, t.section_starts, t.section_curvatures), tube,
-                              (length, tube.section_starts.at[-1].set(length - curved), curvatures))
-            if any((kind, i) in values for kind in _DIAMETERS):
-                od = values.get(("outer_diameter", i), tube.outer_diameter)
-                id_ = values.get(("inner_diameter", i), tube.inner_diameter)
-                material = self.materials[i]
-                second_moment = jnp.pi * (od**4 - id_**4) / 64
-                ei = material.youngs_modulus * second_moment
-                gj = material.youngs_modulus / (1 + material.poisson_ratio) * second_moment
-                new = eqx.tree_at(lambda t: (t.outer_diameter, t.inner_diameter, t.bending_stiffness,
-                                             t.torsional_stiffness), new, (od, id_, ei, gj))
-            tubes.append(new)
-        return Robot(tubes)
-
-    def constraints(self, robot: Robot):
-        """Manufacturing constraints g <= 0 of `robot` (traceable), scaled so that 1 is about a unit
-        violation (strain in % of the limit, lengths in 0.1 mm), and their names."""
-        values, names = [], []
-        n = robot.num_tubes
-        for i, tube in enumerate(robot.tubes):
-            od, id_ = tube.outer_diameter, tube.inner_diameter
-            kappa = jnp.abs(tube.section_curvatures[-1, 0])
-            if self.has_diameter(i, "outer_diameter"):
-                limit = self.materials[i].max_strain
-                values.append(100 * (kappa * od / 2 - limit) / limit)
-                names.append(f"strain[{i}]")
-                if self.has_diameter(i, "inner_diameter"):
-                    values.append((self.min_wall - (od - id_) / 2) / 1e-4)
-                    names.append(f"wall[{i}]")
-            # the curved part starts within the tube: 0 <= L - L_c <= L
-            values.append(-tube.section_starts[-1] / 1e-4)
-            names.append(f"curved_length_within_length[{i}]")
-            values.append((tube.section_starts[-1] - tube.length) / 1e-4)
-            names.append(f"curved_length_positive[{i}]")
-        for i in range(n - 1):
-            if self.has_diameter(i, "inner_diameter") and self.has_diameter(i + 1, "outer_diameter"):
-                values.append((robot.tubes[i + 1].outer_diameter + self.clearance - robot.tubes[i].inner_diameter)
-                              / 1e-4)
-                names.append(f"nesting[{i},{i + 1}]")
-        return jnp.stack(values), tuple(names)
-
-    def has_diameter(self, tube: int, kind: str) -> bool:
-        """Whether the starting robot gives this diameter (the constraints on it apply)."""
-        return self.known_diameters[tube][_DIAMETERS.index(kind)]
 
 
 def design_space(robot: Robot, free: Sequence[str], bounds: Mapping[str, tuple[float, float]], *,
@@ -197,8 +219,15 @@ def design_space(robot: Robot, free: Sequence[str], bounds: Mapping[str, tuple[f
         lower.append(lo)
         upper.append(hi)
         start.append(float(np.clip(value, lo, hi)))
-    known = tuple((not np.isnan(np.asarray(t.outer_diameter)), not np.isnan(np.asarray(t.inner_diameter)))
+    known = tuple((bool(np.isfinite(np.asarray(t.outer_diameter))), bool(np.isfinite(np.asarray(t.inner_diameter))))
                   for t in robot.tubes)
+    masks = np.zeros((len(DESIGN_PARAMETERS), len(entries), n))
+    for p, (kind, tubes, _) in enumerate(entries):
+        masks[DESIGN_PARAMETERS.index(kind), p, list(tubes)] = 1.0
+    parameter_map = ParameterMap(
+        masks=jnp.asarray(masks), youngs_modulus=jnp.asarray([m.youngs_modulus for m in materials], float),
+        poisson_ratio=jnp.asarray([m.poisson_ratio for m in materials], float),
+        max_strain=jnp.asarray([m.max_strain for m in materials], float), clearance=jnp.asarray(float(clearance)),
+        min_wall=jnp.asarray(float(min_wall)), known_diameters=known)
     return DesignSpace(entries=tuple((kind, tubes) for kind, tubes, _ in entries), lower=np.array(lower),
-                       upper=np.array(upper), start=np.array(start), materials=materials,
-                       clearance=float(clearance), min_wall=float(min_wall), known_diameters=known)
+                       upper=np.array(upper), start=np.array(start), map=parameter_map)
