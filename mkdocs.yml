@@ -20,6 +20,7 @@ nav:
       - Inverse kinematics and control: guides/inverse-kinematics.md
       - Tip-force estimation: guides/force-estimation.md
       - Calibration: guides/calibration.md
+      - Tube design: guides/design.md
       - Command line and robot files: guides/cli.md
   - Benchmarks: benchmarks.md
   - Architecture: architecture.md
@@ -33,6 +34,7 @@ nav:
       - Derivatives: api/derivatives.md
       - Sweeps: api/sweeps.md
       - Inverse problems: api/inverse.md
+      - Design: api/design.md
       - Robot files: api/robot-files.md
       - Plotting: api/plotting.md
       - Datasets: api/datasets.md

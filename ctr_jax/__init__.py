@@ -20,6 +20,8 @@ from ._design._certificate import SnapCertificate as SnapCertificate
 from ._design._certificate import snap_free_certificate as snap_free_certificate
 from ._design._design import Design as Design
 from ._design._design import design as design
+from ._design._file import DesignFile as DesignFile
+from ._design._file import load_design_file as load_design_file
 from ._design._space import NITINOL as NITINOL
 from ._design._space import Material as Material
 from ._design._task import DesignTask as DesignTask
@@ -71,7 +73,7 @@ from ._shooting._warm_solve import solve_with_jacobian as solve_with_jacobian
 
 __version__ = importlib.metadata.version("ctr_jax")
 
-_PLOTTING = ("plot_backbone", "plot_tube_profiles", "plot_workspace", "plot_sweep", "plot_snap_risk")
+_PLOTTING = ("plot_backbone", "plot_design", "plot_tube_profiles", "plot_workspace", "plot_sweep", "plot_snap_risk")
 
 
 def __getattr__(name):  # the plotting functions import matplotlib on first use, not at `import ctr_jax`

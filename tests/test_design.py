@@ -198,3 +198,30 @@ def test_task_from_toml(tmp_path):
     with pytest.raises(ValueError, match="unknown key"):
         ctr.DesignTask.from_toml(path)
 
+
+
+def test_cli_designs_from_a_design_file_and_writes_the_robot_report_and_figure(tmp_path):
+    """`ctr-jax design`: the circular-arc task from a design file (robot file beside it, inverse kinematics
+    for the starting joints): exit 0, the designed robot file with curvature 8/m and the target's joints,
+    a report that says the task is met, a PNG."""
+    from typer.testing import CliRunner
+
+    from ctr_jax._cli._app import app
+
+    ctr.save_robot(one_tube(5.0), tmp_path / "start.toml")
+    target = arc_tip(8.0, 0.1, 0.3)
+    (tmp_path / "task.toml").write_text(
+        f"targets = [{', '.join(map(repr, target.tolist()))}]\ntranslation_min = [0.0]\ntranslation_max = [0.0]\n"
+        "position_tolerance = 1e-6\n[design]\nrobot = \"start.toml\"\nfree = [\"curvature\"]\n"
+        "[design.bounds]\ncurvature = [2.0, 20.0]\n")
+    result = CliRunner().invoke(app, ["design", str(tmp_path / "task.toml"), "--out", str(tmp_path / "out"),
+                                      "--num-steps", "48", "--no-certify", "--no-progress"])
+    assert result.exit_code == 0, result.output
+    assert "design meets the task: 1 / 1 targets reached" in result.output
+    designed = ctr.load_robot_file(tmp_path / "out" / "designed.toml")
+    np.testing.assert_allclose(float(designed.robot.tubes[0].curvature), 8.0, rtol=1e-6)
+    assert "target_0" in designed.joints
+    assert (tmp_path / "out" / "design.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "reached" in (tmp_path / "out" / "report.txt").read_text()
+    missing = CliRunner().invoke(app, ["design", str(tmp_path / "start.toml"), "--out", str(tmp_path / "x")])
+    assert missing.exit_code == 1 and "missing the [design] table" in missing.output + str(missing.stderr)

@@ -113,6 +113,13 @@ def check_calibration(ns, tmp_path):
         assert ns["held_out_rms"] < 5.5e-3
 
 
+def check_design(ns, tmp_path):
+    expected = np.pi / 2 / (ns["L"] * np.sqrt(ns["EI"] / ns["GJ"]))
+    assert ns["result"].converged and not ns["result"].violated
+    assert abs(ns["kappa"] / expected - 1) < 1e-3
+    assert ns["at_limit"].fraction == 1.0 and ns["beyond"].fraction < 1.0
+
+
 def check_cli(ns, tmp_path):
     assert (tmp_path / "my_robot.toml").is_file()
     assert ns["loaded"].robot.num_tubes == 2 and "home" in ns["loaded"].joints
@@ -130,6 +137,7 @@ PAGES = {
     "guides/inverse-kinematics.md": check_inverse_kinematics,
     "guides/force-estimation.md": check_force_estimation,
     "guides/calibration.md": check_calibration,
+    "guides/design.md": check_design,
     "guides/cli.md": check_cli,
 }
 

@@ -4,6 +4,7 @@
     ctr-jax sweep huang2017 --grid "rotation_deg[1]=-180:180:73" --out results.nc
     ctr-jax plot results.nc --color tube_twist_deg[1] --out workspace.png
     ctr-jax demo --out demo/
+    ctr-jax design task.toml --out designed/
 
 The process runs JAX in float64 (`jax_enable_x64`). Inputs and JSON outputs are in SI units (m, rad, N,
 N m); the human-readable output shows mm and degrees. Bad input ends with a one-line `Error: ...` on
@@ -982,6 +983,67 @@ def demo(
 
 
 # ---------------------------------------------------------------------------------- presets, info
+
+@app.command("design")
+@_cli_errors
+def design_command(
+    task_file: Annotated[Path, typer.Argument(help="A design file: a task in TOML with a [design] table.",
+                                              show_default=False)],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for designed.toml, report.txt, design.png.",
+                                      show_default=False)],
+    num_steps: Annotated[int, typer.Option("--num-steps", help="Integration steps of every equilibrium.")] = 24,
+    certify: Annotated[bool, typer.Option("--certify/--no-certify", help="Run the snap-free certificate.")] = True,
+    certificate_rotations: Annotated[int, typer.Option("--certificate-rotations",
+                                                       help="Relative rotations per tube checked.")] = 12,
+    max_evaluations: Annotated[int, typer.Option("--max-evaluations", help="Model evaluations allowed.")] = 300,
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Print each iteration on stderr.")
+                        ] = True,
+) -> None:
+    """Design tubes for a task: the free tube parameters and every target's joints (ctr.design).
+
+    Example: ctr-jax design task.toml --out designed/
+
+    The file holds a DesignTask (targets, loads, cones, joint range, margins) and a [design] table (the
+    starting robot, the free parameters and their bounds); see docs/guides/design.md. Writes
+    designed.toml (the robot, with the joints of each target), report.txt and design.png. Exit code 3 when
+    the design does not meet the task (the report says what is violated).
+    """
+    from ctr_jax._design._design import design, design_report
+    from ctr_jax._design._file import load_design_file
+    from ctr_jax._io._plot import plot_design, save_figure
+    from ctr_jax._io._robot_file import save_robot
+    from ctr_jax._shooting._settings import ShootingSolver
+    from ctr_jax._shooting._solve import solve
+
+    import jax
+
+    if num_steps < 1:
+        raise CLIError(f"--num-steps: must be >= 1, got {num_steps}")
+    loaded = load_design_file(task_file)
+    solver = ShootingSolver(num_steps=num_steps)
+    result = design(loaded.robot, loaded.task, solver=solver, certify=certify,
+                    certificate_rotations=certificate_rotations, max_evaluations=max_evaluations,
+                    progress=progress, **loaded.options)
+    out.mkdir(parents=True, exist_ok=True)
+    joints = {f"target_{k}": jax.tree_util.tree_map(lambda x, k=k: x[k], result.joints)
+              for k in range(loaded.task.num_targets)}
+    save_robot(result.robot, out / "designed.toml", joints=joints)
+    report = design_report(result, loaded.task)
+    (out / "report.txt").write_text(report, encoding="utf-8")
+    backbones = None
+    if loaded.task.num_targets:
+        import jax.numpy as jnp
+
+        from ctr_jax._loads import Loads
+
+        backbones = jax.vmap(lambda j, f: solve(result.robot, j, Loads(tip_force=f), solver=solver))(
+            result.joints, jnp.asarray(loaded.task.tip_forces))
+    save_figure(plot_design(result, loaded.task, backbones, title=f"{loaded.robot_name}: designed"), out / "design.png")
+    typer.echo(report, nl=False)
+    typer.echo(f"wrote {out / 'designed.toml'}, {out / 'report.txt'}, {out / 'design.png'}")
+    if not result.feasible:
+        raise typer.Exit(EXIT_NOT_CONVERGED)
+
 
 @app.command()
 @_cli_errors

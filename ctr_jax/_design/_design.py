@@ -371,3 +371,23 @@ def _check_targets(robot: Robot, joints: Joints, task: DesignTask, solver: Shoot
     reached = stable & (position_error <= task.position_tolerance) & in_cone & (margin >= task.min_margin * (1 - 1e-6))
     return {"position_error": position_error, "orientation_error": orientation_error, "margin": margin,
             "stable": stable, "reached": reached}
+
+
+def design_report(result: Design, task: DesignTask) -> str:
+    """A plain-text report of `result` for `task`: the verdict, the parameters, the constraints, each target."""
+    reached = int(np.sum(result.reached))
+    lines = [f"design {'meets' if result.feasible else 'does NOT meet'} the task: {reached} / {task.num_targets} "
+             f"targets reached; snap-free {'certified' if result.snap_free else 'NOT certified'}"
+             + (f" ({result.certificate.fraction:.4f} of {result.certificate.resolution})" if result.certificate else
+                " (certificate not run)"),
+             f"violated: {', '.join(result.violated) if result.violated else 'none'}",
+             f"optimiser: {result.message}; {result.model_evaluations} model evaluations, {result.seconds:.1f} s "
+             f"(first evaluation, compilation included, {result.compile_seconds:.1f} s)", "", "parameters:"]
+    lines += [f"  {name:24s} {value:.6g}" for name, value in result.parameters.items()]
+    lines += ["", "manufacturing constraints (<= 0 met; strain in % of the limit, lengths in 0.1 mm):"]
+    lines += [f"  {name:34s} {value:+.4g}" for name, value in result.constraints.items()]
+    lines += ["", "target  error (mm)  cone (deg)  margin   stable  reached"]
+    for k in range(task.num_targets):
+        lines.append(f"{k:6d}  {result.position_error[k] * 1e3:10.4f}  {result.orientation_error[k]:10.2f}  "
+                     f"{result.margin[k]:7.4f}  {str(bool(result.stable[k])):6s}  {bool(result.reached[k])}")
+    return "\n".join(lines) + "\n"

@@ -149,6 +149,7 @@ class DesignTask(eqx.Module):
         end = [0.0, 0.02, 0.07]                             # omit for a sphere
         radius = 0.005
         ```
+        A `[design]` table (the robot and the free parameters, read by `ctr-jax design`) is ignored here.
         """
         text = Path(path).read_text()
         try:
@@ -157,6 +158,7 @@ class DesignTask(eqx.Module):
             raise ValueError(f"{path}: not valid TOML: {error}") from error
         known = {"targets", "approach", "cone_deg", "tip_forces", "translation_min", "translation_max",
                  "keep_out", "min_margin", "snap_margin", "position_tolerance"}
+        data.pop("design", None)
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"{path}: unknown key(s) {unknown}; expected some of {sorted(known)}")

@@ -19,7 +19,7 @@ from .._equilibrium import Equilibrium
 from .._loads import Loads
 from .._robot import Robot
 
-__all__ = ["plot_backbone", "plot_snap_risk", "plot_sweep", "plot_tube_profiles", "plot_workspace", "save_figure",
+__all__ = ["plot_backbone", "plot_design", "plot_snap_risk", "plot_sweep", "plot_tube_profiles", "plot_workspace", "save_figure",
            "unbatch"]
 
 _TUBE_STYLES = ("-", "--", ":", "-.")
@@ -515,4 +515,53 @@ def plot_snap_risk(dataset, *, title: str | None = None) -> Figure:
     ax.set_xlabel(xlabel)
     num_starts = dataset.attrs.get("num_starts")
     ax.set_title(title or f"snap risk: >= 2 stable shapes ({num_starts} starts per point)")
+    return fig
+
+
+def plot_design(design, task, backbones: Equilibrium | None = None, *, title: str | None = None) -> Figure:
+    """A `ctr.Design` for its `ctr.DesignTask`: the targets and the backbones that reach them (3-D, mm;
+    reached targets in green, missed ones in red), the margin at each target against the task's, and the
+    snap-free certificate (the fraction of relative rotations with one stable equilibrium, per
+    translation checked). `backbones`: the designed robot's equilibria at the targets, solved with
+    `samples="backbone"` (batched over the targets; none drawn when None). **Returns:** the `Figure`."""
+    fig = Figure(figsize=(13.0, 4.6), layout="constrained")
+    ax = fig.add_subplot(1, 3, 1, projection="3d")
+    if backbones is not None:
+        for eq in unbatch(backbones):
+            p = np.asarray(eq.positions) * _MM
+            ax.plot(p[:, 0], p[:, 1], p[:, 2], color="0.45", lw=0.8)
+    targets = np.asarray(task.targets) * _MM
+    reached = np.asarray(design.reached, bool)
+    for mask, color, label in ((reached, "C2", "reached"), (~reached, "C3", "missed")):
+        if np.any(mask):
+            ax.scatter(*targets[mask].T, color=color, s=14, label=f"{label} ({int(mask.sum())})")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_zlabel("z (mm)")
+    ax.legend(loc="upper left", fontsize=8)
+    ax = fig.add_subplot(1, 3, 2)
+    index = np.arange(targets.shape[0])
+    ax.bar(index, np.asarray(design.margin), color=np.where(reached, "C2", "C3"))
+    ax.axhline(task.min_margin, color="0.3", ls="--", lw=0.8, label=f"required {task.min_margin:g}")
+    ax.set_xlabel("target")
+    ax.set_ylabel("conjugate-point margin")
+    ax.legend(fontsize=8)
+    ax = fig.add_subplot(1, 3, 3)
+    certificate = design.certificate
+    if certificate is None:
+        ax.text(0.5, 0.5, "snap-free certificate not run", ha="center", va="center", transform=ax.transAxes)
+        ax.set_axis_off()
+    else:
+        counts = np.asarray(certificate.num_stable)
+        valid = counts >= 0
+        share = np.where(valid.any(axis=1), np.sum((counts == 1) & valid, axis=1) / np.maximum(valid.sum(axis=1), 1),
+                         np.nan)
+        ax.bar(np.arange(share.shape[0]), share, color=np.where(share == 1, "C2", "C3"))
+        ax.set_ylim(0, 1.05)
+        ax.set_xlabel("translation checked")
+        ax.set_ylabel("fraction with one stable equilibrium")
+        ax.set_title(f"certificate {certificate.fraction:.3f} ({certificate.rotations.shape[0]} rotations each)",
+                     fontsize=9)
+    if title:
+        fig.suptitle(title)
     return fig
