@@ -85,7 +85,7 @@ def test_a_task_no_design_in_the_bounds_meets_is_reported_infeasible_naming_the_
     the tube length): not reached, the violated constraint named, the closest design returned."""
     task = ctr.DesignTask([0.09, 0.0, 0.05], **ONE_TUBE_TASK_RANGE)
     result = ctr.design(one_tube(5.0), task, free=["curvature"], bounds={"curvature": (2.0, 20.0)}, solver=SOLVER,
-                        certify=False, max_evaluations=60, joints=START)
+                        certify=False, max_evaluations=60, joints=START, reseed_joints=0)
     assert not result.feasible and not result.reached[0]
     assert "reach[0]" in result.violated
     assert result.position_error[0] > 0.01
@@ -97,7 +97,7 @@ def test_the_strain_limit_binds_where_the_target_asks_for_more_curvature():
     task = ctr.DesignTask(arc_tip(8.0, 0.1, 0.3), **ONE_TUBE_TASK_RANGE)
     material = ctr.Material(max_strain=5.0 * 1.2e-3 / 2)
     result = ctr.design(one_tube(3.0), task, free=["curvature"], bounds={"curvature": (2.0, 20.0)}, solver=SOLVER,
-                        materials=material, certify=False, max_evaluations=60, joints=START)
+                        materials=material, certify=False, max_evaluations=60, joints=START, reseed_joints=0)
     assert result.parameters["curvature[0]"] <= 5.0 * (1 + 1e-4)
     assert not result.feasible and "reach[0]" in result.violated
     assert result.constraints["strain[0]"] <= 1e-2

@@ -63,7 +63,9 @@ class Design(eqx.Module):
     - `certificate`: the `SnapCertificate` (None when not asked for); `snap_free`: certified at its
       resolution (False when not checked).
     - `feasible`: every target reached, every constraint met (and certified snap-free where checked).
-    - `converged`: the optimiser ended feasible and stationary; `message` says why it stopped.
+    - `converged`: the optimiser ended stationary with every constraint met (a local solution: where
+      reach is the objective, a stationary point can still miss targets; `reached` says);
+      `message` says why it stopped.
     - `history`: one dict per outer iteration (objective, violation, penalty, evaluations);
       `model_evaluations`: evaluations of the whole model (every target's equilibrium and derivatives);
       `seconds`: wall time of the optimisation, compilation included; `compile_seconds`: of the first
@@ -160,6 +162,7 @@ def design(
     certificate_starts: int = 16,
     tolerance: float = 1e-3,
     max_evaluations: int = 300,
+    reseed_joints: int = 4,
     progress: bool = False,
 ) -> Design:
     """Design the tubes of `robot` for `task`: the free parameters and every target's joints together.
@@ -180,6 +183,9 @@ def design(
       afterwards on `certificate_*` points per tube with `certificate_starts` starts each.
     - `tolerance`: the largest scaled violation accepted (1e-3: 1 um of reach, 1e-4 of margin);
       `max_evaluations`: of the whole model.
+    - `reseed_joints`: how many times the joints of the targets still missed may be started afresh by
+      `ctr.inverse_kinematics` on the current design (its seed table searches the whole joint range:
+      the local steps cannot leave a branch of the joints that no longer reaches the target).
 
     **Returns:** a `Design`. A design that does not meet the task says so (`feasible`, `violated`).
     """
@@ -216,7 +222,8 @@ def design(
             jnp.asarray(np.array([r.end for r in task.keep_out]).reshape(-1, 3)),
             jnp.asarray(np.array([r.radius for r in task.keep_out], float)))
     base = robot
-    guesses = [np.full((k_targets, n + 2), np.nan)]
+    guesses = [np.full((k_targets, n + 2), np.nan)]  # warm starts: the last accepted point's roots
+    pending = [None]
     cos_cone, sin_cone = math.cos(math.radians(task.cone_deg)), math.sin(math.radians(task.cone_deg))
     approach = task.approach
     timing = {}
@@ -237,8 +244,10 @@ def design(
         current = space.map.robot(x_j, base)
         sq = np.asarray(_clamp(current, limits, jnp.asarray(snap_q)))
         tic = time.perf_counter()
+        warm = guesses[0] if pending[0] is None else pending[0]
+        pending[0] = None
         targets, snaps, manufacturing, d_manufacturing = jax.tree_util.tree_map(np.asarray, evaluate(
-            x_j, jnp.asarray(q), jnp.asarray(guesses[0]), forces, keep, jnp.asarray(sq), Loads(), space.map, base,
+            x_j, jnp.asarray(q), jnp.asarray(warm), forces, keep, jnp.asarray(sq), Loads(), space.map, base,
             solver))
         timing.setdefault("first", time.perf_counter() - tic)
         p = layout.num_parameters
@@ -290,10 +299,32 @@ def design(
         finite = all(np.all(np.isfinite(a)) for a in (r, dr, h, dh, g, dg))
         reason = (f"the equilibrium did not converge at target(s) {failed.tolist()}" if failed.size else
                   "" if finite else "a constraint or its derivative is not finite")
-        return Evaluation(r=r, dr=dr, h=h, dh=dh, g=g, dg=dg, ok=not reason, extra=targets.unknowns, reason=reason)
+        return Evaluation(r=r, dr=dr, h=h, dh=dh, g=g, dg=dg, ok=not reason, extra=(targets.unknowns, targets.position),
+                          reason=reason)
 
     def accept(ev: Evaluation):
-        guesses[0] = ev.extra
+        guesses[0] = ev.extra[0]
+
+    reseeds = [reseed_joints]
+
+    def reseed(y, ev: Evaluation):
+        errors = np.linalg.norm(ev.extra[1] - task.targets, axis=1) if k_targets else np.zeros(0)
+        missed = errors > task.position_tolerance
+        if reseeds[0] <= 0 or not np.any(missed):
+            return None
+        reseeds[0] -= 1
+        x, q = layout.split(y, space)
+        ik = inverse_kinematics(space.map.robot(jnp.asarray(x), base), jnp.asarray(task.targets),
+                                Loads(tip_force=forces), limits=limits, solver=solver)
+        better = missed & (np.asarray(ik.position_error) < errors) & np.asarray(ik.stable)
+        if not np.any(better):
+            return None
+        q = q.copy()
+        q[better] = np.concatenate([np.asarray(ik.joints.translation), np.asarray(ik.joints.rotation)], axis=1)[better]
+        start = np.array(guesses[0])
+        start[better] = np.asarray(ik.equilibrium.shooting_unknowns)[better]
+        pending[0] = start  # the warm starts of the proposal's evaluation, which follows at once
+        return np.concatenate([y[:layout.num_parameters], q.ravel()])
 
     def report(entry):
         if progress:
@@ -302,7 +333,7 @@ def design(
                   f"evaluations {entry['evaluations']}", flush=True)
 
     outcome = solve_augmented_lagrangian(model, y0, project, tolerance=tolerance, max_evaluations=max_evaluations,
-                                         callback=report, on_accept=accept)
+                                         callback=report, on_accept=accept, reseed=reseed)
     seconds = time.perf_counter() - started
     x, q = layout.split(outcome.y, space)
     designed = _concrete_robot(space.map.robot(jnp.asarray(x), base))

@@ -67,11 +67,14 @@ def solve_augmented_lagrangian(evaluate: Callable[[np.ndarray], Evaluation], y0:
                                step_tolerance: float = 1e-9, mu: float = 10.0, max_outer: int = 40,
                                max_inner: int = 15, max_evaluations: int = 400,
                                callback: Callable[[dict], None] | None = None,
-                               on_accept: Callable[[Evaluation], None] | None = None) -> Outcome:
+                               on_accept: Callable[[Evaluation], None] | None = None,
+                               reseed: Callable[[np.ndarray, Evaluation], np.ndarray | None] | None = None) -> Outcome:
     """Minimise as in the module docstring from `y0`; `tolerance`: the largest constraint violation
     accepted (in the constraints' own scaled units); `step_tolerance`: an inner minimisation ends when
     the step's max norm falls below it; `callback(entry)` after every outer iteration (its history
-    entry), `on_accept(evaluation)` at every accepted point (e.g. to warm-start the next). **Returns:** `Outcome` (`converged`: feasible to `tolerance`
+    entry), `on_accept(evaluation)` at every accepted point (e.g. to warm-start the next); `reseed(y,
+    evaluation)` after an outer iteration that did not end the solve: another point to go on from (None:
+    none), taken where its augmented Lagrangian is lower (a global move the local steps cannot make). **Returns:** `Outcome` (`converged`: feasible to `tolerance`
     and stationary)."""
     y = project(np.asarray(y0, float))
     ev = evaluate(y)
@@ -120,16 +123,31 @@ def solve_augmented_lagrangian(evaluate: Callable[[np.ndarray], Evaluation], y0:
         history.append(entry)
         if callback is not None:
             callback(entry)
-        if violation <= tolerance and stationary:
-            converged, message = True, "feasible and stationary"
-            break
-        if evaluations >= max_evaluations:
+        done = violation <= tolerance and stationary
+        if evaluations >= max_evaluations and not done:
             message = "reached the evaluation limit"
             break
-        lam = lam + mu * ev.h
-        nu = np.maximum(0.0, nu + mu * ev.g)
-        if violation > 0.25 * previous_violation:
-            mu *= 10.0
-        previous_violation = violation
-        damping = max(damping, 1e-6)
+        if not done:
+            lam = lam + mu * ev.h
+            nu = np.maximum(0.0, nu + mu * ev.g)
+            if violation > 0.25 * previous_violation:
+                mu *= 10.0
+            previous_violation = violation
+        proposal = None if reseed is None or evaluations >= max_evaluations else reseed(y, ev)
+        moved = False
+        if proposal is not None:
+            trial = evaluate(project(proposal))
+            evaluations += 1
+            if trial.ok:
+                now, _ = _merit(ev, lam, nu, mu)
+                then, _ = _merit(trial, lam, nu, mu)
+                if then @ then < now @ now:
+                    y, ev, moved = project(proposal), trial, True
+                    if on_accept is not None:
+                        on_accept(ev)
+                    entry["reseeded"] = True
+        if done and not moved:
+            converged, message = True, "stationary with the constraints met"
+            break
+        damping = 1e-3  # a new merit function: start the trust region afresh
     return Outcome(y, ev, converged, history, evaluations, message)
