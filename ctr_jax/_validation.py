@@ -8,6 +8,8 @@ more than the check itself.
 
 from __future__ import annotations
 
+import re
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -92,3 +94,25 @@ def error_if(x, condition, message: str):
 def branched_error_if(x, condition, index, messages):
     """`eqx.branched_error_if`: one run-time check raising `messages[index]` where `condition` holds."""
     return eqx.branched_error_if(x, condition, index, messages)
+
+
+_PARAMETER_NAME = re.compile(r"\s*([a-z_]+)\s*(?:\[([\d\s,]+)\])?\s*")
+
+
+def split_parameter_name(item) -> tuple[str | None, str | None]:
+    """A tube parameter's name as `calibrate` and `design` take it: `"name"`, `"name[i]"` or `"name[i,j]"`
+    -> (name, the index text or None); (None, None) for anything else."""
+    match = _PARAMETER_NAME.fullmatch(str(item))
+    return (match.group(1), match.group(2)) if match else (None, None)
+
+
+def tube_groups(index: str | None, num_tubes: int, argument: str, item) -> list[tuple[int, ...]]:
+    """The tubes a parameter name covers: without an index each tube on its own, with one the listed tubes
+    together (one shared value); a ValueError naming `argument` where an index is out of range or repeated."""
+    groups = ([(tube,) for tube in range(num_tubes)] if index is None
+              else [tuple(int(i) for i in index.split(",") if i.strip())])
+    for tubes in groups:
+        if not tubes or not all(0 <= t < num_tubes for t in tubes) or len(set(tubes)) != len(tubes):
+            raise ValueError(f"{argument}: {item!r}: tube index out of range (or repeated) for a robot of "
+                             f"{num_tubes} tubes")
+    return groups

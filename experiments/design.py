@@ -38,7 +38,8 @@ APPROACH_DEG = 17.0  # the hidden design's tip tangents at the targets: within t
 
 def make_targets(robot: ctr.Robot, count: int, seed: int = 0):
     """Tips of `robot` at random joints under random 0.2 N forces with the tip tangent within 15 deg of
-    +z (`APPROACH_DEG`), 60-120 mm from the base, stable with margin >= 0.05; `count` of them by farthest-point sampling."""
+    +z (`APPROACH_DEG`), 60-120 mm from the base, stable with margin >= 0.05; `count` of them by
+    farthest-point sampling."""
     rng = np.random.default_rng(seed)
     m = 16384
     lengths = np.asarray(robot.lengths)
@@ -54,7 +55,8 @@ def make_targets(robot: ctr.Robot, count: int, seed: int = 0):
     tips = np.asarray(eqs.tip_position)
     tangent = np.asarray(eqs.tip_rotation)[:, :, 2]
     distance = np.linalg.norm(tips, axis=1)
-    keep = (np.asarray(eqs.stable) & (np.asarray(eqs.margin) >= 0.05) & (tangent[:, 2] >= np.cos(np.radians(APPROACH_DEG)))
+    keep = (np.asarray(eqs.stable) & (np.asarray(eqs.margin) >= 0.05)
+            & (tangent[:, 2] >= np.cos(np.radians(APPROACH_DEG)))
             & (distance >= 0.06) & (distance <= 0.12))
     index = np.flatnonzero(keep)
     chosen = [index[np.argmax(tips[index, 2])]]
@@ -156,19 +158,20 @@ def main():
     tic = time.perf_counter()
     error, cone, stable, start_joints = reached_by(start, task)
     ok = (error <= task.position_tolerance) & (cone <= task.cone_deg) & stable
-    print(f"start design reaches {ok.sum()} / {len(ok)} targets (inverse kinematics, {time.perf_counter() - tic:.1f} s)", flush=True)
+    print(f"start design reaches {ok.sum()} / {len(ok)} targets (inverse kinematics, "
+          f"{time.perf_counter() - tic:.1f} s)")
     result = ctr.design(start, task, free=FREE, bounds=BOUNDS, solver=SOLVER, progress=True, joints=start_joints,
                         certificate_rotations=args.certify_rotations, max_evaluations=400)
     print(f"design: {result.message}; {result.model_evaluations} model evaluations, {result.seconds:.1f} s "
           f"(first evaluation, compilation included: {result.compile_seconds:.1f} s)")
-    print("parameters:", {k: round(v, 5) for k, v in result.parameters.items()}, flush=True)
+    print("parameters:", {k: round(v, 5) for k, v in result.parameters.items()})
     print(f"reached {int(result.reached.sum())} / {len(result.reached)}; max position error "
           f"{result.position_error.max() * 1e3:.4f} mm; max cone angle {np.nanmax(result.orientation_error):.2f} deg; "
           f"min margin {result.margin.min():.4f}")
     if result.certificate is not None:
         print(f"snap-free certificate: {result.certificate.fraction:.4f} ({result.certificate.resolution})")
-    print("constraints:", {k: round(v, 4) for k, v in result.constraints.items()}, flush=True)
-    print("violated:", result.violated or "none", "; feasible:", result.feasible, flush=True)
+    print("constraints:", {k: round(v, 4) for k, v in result.constraints.items()})
+    print("violated:", result.violated or "none", "; feasible:", result.feasible)
     if args.baseline_budget > 0:
         budget = args.baseline_budget * (result.seconds - result.compile_seconds)
         print(f"derivative-free baseline (Nelder-Mead, IK inside), budget {budget:.0f} s ...")

@@ -1,7 +1,6 @@
 """`ctr.design` against analytic design answers (the twin-tube snap thresholds, a circular arc), its
 derivatives against central finite differences, infeasible tasks and bad input."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -66,7 +65,8 @@ def one_tube(curvature):
 
 
 ONE_TUBE_TASK_RANGE = dict(translation_min=[0.0], translation_max=[0.0])
-START = ctr.Joints([[0.0]], [[0.0]])  # one target's starting joints (the default, inverse kinematics, has tests of its own)
+# one target's starting joints (the default, inverse kinematics, has tests of its own)
+START = ctr.Joints([[0.0]], [[0.0]])
 
 
 def test_one_tube_task_whose_answer_is_a_circular_arc_recovers_the_curvature():

@@ -1008,14 +1008,14 @@ def design_command(
     designed.toml (the robot, with the joints of each target), report.txt and design.png. Exit code 3 when
     the design does not meet the task (the report says what is violated).
     """
+    import jax
+
     from ctr_jax._design._design import design, design_report
     from ctr_jax._design._file import load_design_file
     from ctr_jax._io._plot import plot_design, save_figure
     from ctr_jax._io._robot_file import save_robot
     from ctr_jax._shooting._settings import ShootingSolver
     from ctr_jax._shooting._solve import solve
-
-    import jax
 
     if num_steps < 1:
         raise CLIError(f"--num-steps: must be >= 1, got {num_steps}")

@@ -74,7 +74,8 @@ def solve_augmented_lagrangian(evaluate: Callable[[np.ndarray], Evaluation], y0:
     the step's max norm falls below it; `callback(entry)` after every outer iteration (its history
     entry), `on_accept(evaluation)` at every accepted point (e.g. to warm-start the next); `reseed(y,
     evaluation)` after an outer iteration that did not end the solve: another point to go on from (None:
-    none), taken where its augmented Lagrangian is lower (a global move the local steps cannot make). **Returns:** `Outcome` (`converged`: feasible to `tolerance`
+    none), taken where its augmented Lagrangian is lower (a global move the local steps cannot make).
+    **Returns:** `Outcome` (`converged`: feasible to `tolerance`
     and stationary)."""
     y = project(np.asarray(y0, float))
     ev = evaluate(y)

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import difflib
 import math
-import re
 from collections.abc import Mapping, Sequence
 
 import equinox as eqx
@@ -21,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._robot import Robot
+from .._validation import split_parameter_name, tube_groups
 
 #: Tube parameters `ctr.design` can change.
 DESIGN_PARAMETERS = ("curvature", "curved_length", "length", "outer_diameter", "inner_diameter")
@@ -168,18 +168,14 @@ def design_space(robot: Robot, free: Sequence[str], bounds: Mapping[str, tuple[f
     n = robot.num_tubes
     entries = []
     for item in free:
-        match = re.fullmatch(r"\s*([a-z_]+)\s*(?:\[([\d\s,]+)\])?\s*", str(item))
-        kind = match.group(1) if match else str(item)
+        kind, index = split_parameter_name(item)
+        kind = str(item) if kind is None else kind
         if kind not in DESIGN_PARAMETERS:
             close = difflib.get_close_matches(kind, DESIGN_PARAMETERS, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise ValueError(f"free: unknown parameter {item!r}{hint}; expected one of {DESIGN_PARAMETERS}, "
                              "optionally with tube indices, e.g. 'curvature[1]', 'curved_length[0,1]'")
-        groups = ([(tube,) for tube in range(n)] if match.group(2) is None
-                  else [tuple(int(i) for i in match.group(2).split(",") if i.strip())])
-        for tubes in groups:
-            if not tubes or not all(0 <= t < n for t in tubes) or len(set(tubes)) != len(tubes):
-                raise ValueError(f"free: {item!r}: tube index out of range (or repeated) for a robot of {n} tubes")
+        for tubes in tube_groups(index, n, "free", item):
             entries.append((kind, tubes, str(item).strip()))
     fitted = [(kind, t) for kind, tubes, _ in entries for t in tubes]
     if len(set(fitted)) != len(fitted):
@@ -207,7 +203,8 @@ def design_space(robot: Robot, free: Sequence[str], bounds: Mapping[str, tuple[f
     lower, upper, start = [], [], []
     for kind, tubes, item in entries:
         if item not in bounds:
-            raise ValueError(f"bounds: no bounds for the free parameter {item!r} (give bounds[{item!r}] = (lower, upper))")
+            raise ValueError(f"bounds: no bounds for the free parameter {item!r} "
+                             f"(give bounds[{item!r}] = (lower, upper))")
         lo, hi = (float(v) for v in bounds[item])
         if not (math.isfinite(lo) and math.isfinite(hi)):
             raise ValueError(f"bounds[{item!r}]: expected finite numbers, got {bounds[item]!r}")

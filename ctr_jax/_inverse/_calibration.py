@@ -26,7 +26,6 @@ pass those between modules.
 
 from __future__ import annotations
 
-import re
 from collections.abc import Sequence
 from functools import partial
 
@@ -46,6 +45,7 @@ from .._rod._problem import shooting_problem, tip_pose_derivatives
 from .._rotation import rotation_from_vector
 from .._shooting._settings import ShootingSolver
 from .._shooting._solve import search_from_guess
+from .._validation import split_parameter_name, tube_groups
 
 #: Robot parameters `calibrate` can fit, per tube (`"name"`: every tube, `"name[i]"`: tube i only,
 #: `"name[i,j]"`: one parameter shared by tubes i and j).
@@ -157,14 +157,13 @@ def _parse_fit(fit: Sequence[str], robot: Robot, has_gravity: bool) -> _Spec:
     n = robot.num_tubes
     entries = []
     for item in fit:
-        match = re.fullmatch(r"\s*([a-z_]+)\s*(?:\[([\d\s,]+)\])?\s*", str(item))
-        kind = match.group(1) if match else None
-        if kind == GRAVITY_DIRECTION and match.group(2) is None:
+        kind, index = split_parameter_name(item)
+        if kind == GRAVITY_DIRECTION and index is None:
             if not has_gravity:
                 raise ValueError(f"fit: {GRAVITY_DIRECTION!r} needs gravity= (the starting acceleration)")
             entries += [(GRAVITY_DIRECTION, (0,)), (GRAVITY_DIRECTION, (1,))]
             continue
-        if kind == TIP_MASS and match.group(2) is None:
+        if kind == TIP_MASS and index is None:
             if not has_gravity:
                 raise ValueError(f"fit: {TIP_MASS!r} needs gravity= (its weight is tip_mass * gravity)")
             entries.append((TIP_MASS, (0,)))
@@ -176,13 +175,7 @@ def _parse_fit(fit: Sequence[str], robot: Robot, has_gravity: bool) -> _Spec:
                              f"(optionally "
                              f"with tube indices, e.g. 'curvature[1]', 'torsion_ratio[0,1,2]') or "
                              f"{GRAVITY_DIRECTION!r} or {TIP_MASS!r}")
-        if match.group(2) is None:
-            groups = [(tube,) for tube in range(n)]
-        else:
-            groups = [tuple(int(i) for i in match.group(2).split(",") if i.strip())]
-        for tubes in groups:
-            if not tubes or not all(0 <= tube < n for tube in tubes) or len(set(tubes)) != len(tubes):
-                raise ValueError(f"fit: {item!r}: tube index out of range (or repeated) for a robot of {n} tubes")
+        for tubes in tube_groups(index, n, "fit", item):
             entries += [(k, tubes) for k in (_TIP_OFFSET if kind == "tip_offset" else (kind,))]
     fitted = [(kind, tube) for kind, tubes in entries for tube in tubes]
     if len(set(fitted)) != len(fitted):

@@ -19,7 +19,8 @@ from .._equilibrium import Equilibrium
 from .._loads import Loads
 from .._robot import Robot
 
-__all__ = ["plot_backbone", "plot_design", "plot_snap_risk", "plot_sweep", "plot_tube_profiles", "plot_workspace", "save_figure",
+__all__ = ["plot_backbone", "plot_design", "plot_snap_risk", "plot_sweep", "plot_tube_profiles", "plot_workspace",
+           "save_figure",
            "unbatch"]
 
 _TUBE_STYLES = ("-", "--", ":", "-.")
