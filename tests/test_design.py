@@ -159,6 +159,8 @@ def test_derivatives_of_the_constraints_agree_with_central_finite_differences():
         (dict(free=["curvature"], bounds={"curvature": (1.0, 9.0), "length": (0.1, 0.2)}), "not free parameters"),
         (dict(free=["curvature"], bounds={"curvature": (1.0, 9.0)}, maximise="length"), "is not one free parameter"),
         (dict(free=["curvature"], bounds={"curvature": (1.0, 9.0)}, clearance=-1e-4), "clearance"),
+        (dict(free=["curvature"], bounds={"curvature": (1.0, 9.0)}, snap_rotations=0), "design.snap_rotations"),
+        (dict(free=["outer_diameter"], bounds={"outer_diameter": (-1.0, 9.0)}), "must be > 0 m"),
     ],
 )
 def test_bad_design_arguments_raise_errors_naming_the_field(kwargs, message):

@@ -168,7 +168,9 @@ def design(
     """Design the tubes of `robot` for `task`: the free parameters and every target's joints together.
 
     **Arguments:**
-    - `free`: the parameters to design (see `DesignSpace`), e.g. `("curvature", "curved_length[1]")`;
+    - `free`: the parameters to design (names as in `ctr.calibrate`: `curvature`, `curved_length`, `length`,
+      `outer_diameter`, `inner_diameter`, each alone, `[i]` or shared `[i,j]`), e.g.
+      `("curvature", "curved_length[1]")`;
       `bounds`: (lower, upper) for each of them by the same name (1/m or m).
     - `maximise` / `minimise`: one free parameter's name to optimise (default: any design that meets
       the task, found from the starting one).
@@ -176,8 +178,8 @@ def design(
       strain limit; `clearance` (m) between nested tubes and `min_wall` (m): the nesting rules.
     - `joints`: starting joints (K, N) for the targets (default: `ctr.inverse_kinematics` on the
       starting robot under each target's load).
-    - `solver`: the shooting settings of every equilibrium (its `stability="ensure"` keeps each target
-      on a stable equilibrium).
+    - `solver`: the shooting settings of every equilibrium (inside the optimisation the roots are tested,
+      not stabilised: the margin constraint keeps every target on a stable equilibrium).
     - `snap_translations`, `snap_rotations`: the surrogate's grid per tube (translations over the task's
       range; relative rotations over the circle, pi included when even); `certify`: run the certificate
       afterwards on `certificate_*` points per tube with `certificate_starts` starts each.
@@ -196,6 +198,13 @@ def design(
         raise ValueError(f"DesignTask.translation_min: has {task.num_tubes} entries for a robot of {n} tubes")
     if not (isinstance(tolerance, (int, float)) and tolerance > 0):
         raise ValueError(f"design.tolerance: expected a number > 0, got {tolerance!r}")
+    for name, value, least in (("snap_translations", snap_translations, 1), ("snap_rotations", snap_rotations, 1),
+                               ("certificate_translations", certificate_translations, 1),
+                               ("certificate_rotations", certificate_rotations, 1),
+                               ("certificate_starts", certificate_starts, 1), ("max_evaluations", max_evaluations, 1),
+                               ("reseed_joints", reseed_joints, 0)):
+        if not isinstance(value, int) or isinstance(value, bool) or value < least:
+            raise ValueError(f"design.{name}: expected an int >= {least}, got {value!r}")
     space = design_space(robot, free, bounds, materials=materials, clearance=clearance, min_wall=min_wall)
     objective = _objective_entry(space, maximise, minimise)
     limits = JointLimits(translation_min=jnp.asarray(task.translation_min),

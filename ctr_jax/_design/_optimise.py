@@ -8,7 +8,7 @@ Rockafellar is again a sum of squares,
     1/2 |r|^2 + 1/2 mu |h + lambda / mu|^2 + 1/2 mu |max(0, g + nu / mu)|^2 + const,
 so each outer iteration minimises it by Levenberg-Marquardt with the exact Jacobians the callback
 gives, projecting every step; then lambda += mu h, nu = max(0, nu + mu g), and mu grows tenfold where
-the violation did not fall by 4x. Host-side (NumPy): the callback is a compiled JAX program, and the
+the violation is above the tolerance and did not fall by 4x. Host-side (NumPy): the callback is a compiled JAX program, and the
 Jacobian it returns is the problem's own block structure (the design's parameters and each target's
 joints), which a generic solver would form column by column over all of them.
 """
@@ -131,7 +131,7 @@ def solve_augmented_lagrangian(evaluate: Callable[[np.ndarray], Evaluation], y0:
         if not done:
             lam = lam + mu * ev.h
             nu = np.maximum(0.0, nu + mu * ev.g)
-            if violation > 0.25 * previous_violation:
+            if violation > tolerance and violation > 0.25 * previous_violation:
                 mu *= 10.0
             previous_violation = violation
         proposal = None if reseed is None or evaluations >= max_evaluations else reseed(y, ev)
