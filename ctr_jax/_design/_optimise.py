@@ -8,9 +8,9 @@ Rockafellar is again a sum of squares,
     1/2 |r|^2 + 1/2 mu |h + lambda / mu|^2 + 1/2 mu |max(0, g + nu / mu)|^2 + const,
 so each outer iteration minimises it by Levenberg-Marquardt with the exact Jacobians the callback
 gives, projecting every step; then lambda += mu h, nu = max(0, nu + mu g), and mu grows tenfold where
-the violation is above the tolerance and did not fall by 4x. Host-side (NumPy): the callback is a compiled JAX program, and the
-Jacobian it returns is the problem's own block structure (the design's parameters and each target's
-joints), which a generic solver would form column by column over all of them.
+the violation is above the tolerance and did not fall by 4x. Host-side (NumPy): the callback is a
+compiled JAX program, and the Jacobian it returns is the problem's own block structure (the design's
+parameters and each target's joints), which a generic solver would form column by column over all of them.
 """
 
 from __future__ import annotations
