@@ -25,18 +25,18 @@ def twin(length, curved_length, curvature=KAPPA):
 def test_longest_snap_free_twin_with_a_straight_part_is_the_analytic_critical_length():
     """Two identical tubes, curved length L = 0.6 L_crit at their tips, the straight length T free (through
     the tubes' length): the half-turn is stable iff lambda T tan(lambda L) < 1. Asked for the longest
-    snap-free robot, `design` lands on T* = 1 / (lambda tan(lambda L)), and the certificate agrees on
-    both sides of it."""
+    snap-free robot, `design` lands on T* = 1 / (lambda tan(lambda L)); the certificate (independent of
+    the surrogate) agrees on both sides of it (2% off: at the limit itself the bifurcation is marginal)."""
     curved = 0.6 * CRITICAL_OVERLAP
     expected = curved + 1 / (LAMBDA * np.tan(LAMBDA * curved))
     result = ctr.design(twin(1.2 * curved, curved), NO_TARGETS, free=["length[0,1]"],
                         bounds={"length[0,1]": (1.05 * curved, 3 * curved)}, maximise="length[0,1]", solver=SOLVER,
-                        certificate_rotations=8, certificate_starts=12)
-    assert result.converged and result.feasible, result.violated
+                        certify=False)
+    assert result.converged and not result.violated
     np.testing.assert_allclose(result.parameters["length[0,1]"], expected, rtol=1e-3)
-    assert result.snap_free and result.certificate.fraction == 1.0
-    beyond = ctr.snap_free_certificate(twin(1.02 * expected, curved), [0.0, 0.0], [0.0, 0.0], rotations_per_tube=8,
-                                       num_starts=12)
+    within, beyond = (ctr.snap_free_certificate(twin(factor * expected, curved), [0.0, 0.0], [0.0, 0.0],
+                                                rotations_per_tube=8, num_starts=12) for factor in (0.98, 1.02))
+    assert within.snap_free and within.fraction == 1.0 and within.num_stable.shape == (1, 8)
     assert not beyond.snap_free and beyond.num_stable.max() >= 2
 
 

@@ -117,7 +117,7 @@ def check_design(ns, tmp_path):
     expected = np.pi / 2 / (ns["L"] * np.sqrt(ns["EI"] / ns["GJ"]))
     assert ns["result"].converged and not ns["result"].violated
     assert abs(ns["kappa"] / expected - 1) < 1e-3
-    assert ns["at_limit"].fraction == 1.0 and ns["beyond"].fraction < 1.0
+    assert ns["within"].fraction == 1.0 and ns["beyond"].fraction < 1.0
 
 
 def check_cli(ns, tmp_path):
